@@ -1,0 +1,16 @@
+# Two commands: `make run` (the main job) and `make test` (the suite CI runs).
+VENV ?= .venv
+PY := $(VENV)/bin/python
+
+.PHONY: setup run test bench
+setup:
+	@./scripts/setup.sh
+
+run: setup
+	$(PY) -m nlvrl render laser --out out/laser
+
+test: setup
+	$(PY) -m pytest -q
+
+bench: setup
+	$(PY) -m nlvrl.bench all
