@@ -1,0 +1,30 @@
+"""Run benchmarks: ``python -m nlvrl.bench NAME [NAME ...]`` or ``all``."""
+import argparse
+import json
+import sys
+
+import nlvrl  # noqa: F401  (variant and LLVM set-up)
+from nlvrl.bench import load_all
+
+
+def main(argv=None):
+    benchmarks = load_all()
+    parser = argparse.ArgumentParser(
+        prog="python -m nlvrl.bench",
+        description="Print one JSON line per figure: name, value, unit, the baseline measured in the "
+                    "same run (or a published figure, named), and value/baseline.")
+    parser.add_argument("names", nargs="+", metavar="NAME",
+                        help=f"benchmarks to run, or 'all'; known: {', '.join(sorted(benchmarks))}")
+    args = parser.parse_args(argv)
+    names = sorted(benchmarks) if args.names == ["all"] else args.names
+    unknown = [n for n in names if n not in benchmarks]
+    if unknown:
+        parser.error(f"unknown benchmark(s) {', '.join(unknown)}; known: {', '.join(sorted(benchmarks))}")
+    for name in names:
+        for figure in benchmarks[name]():
+            print(json.dumps(figure.as_dict()), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
