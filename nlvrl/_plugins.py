@@ -14,6 +14,9 @@ import mitsuba as mi
 
 # Every module that ends in a ``mi.register_*`` call. Later issues append here.
 PLUGIN_MODULES = (
+    "nlvrl.media.nonlinear",
+    "nlvrl.emitters.laser",
+    "nlvrl.integrators.volpath",
 )
 
 

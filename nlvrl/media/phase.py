@@ -39,3 +39,24 @@ def phase_g(phase):
         if key.endswith("g"):
             return float(dr.ravel(params[key])[0])
     raise ValueError(f"phase: nlvrl supports the 'isotropic' and 'hg' phase plugins, got {text.splitlines()[0]}")
+
+
+def hg_sample(g, direction, sample):
+    """Sample an outgoing propagation direction about ``direction`` (Dr.Jit).
+
+    ``sample`` is a ``mi.Point2f`` in [0, 1)². Returns ``(direction_out, pdf)``
+    with the pdf per unit solid angle, equal to :func:`hg_eval`.
+    """
+    import mitsuba as mi
+    g = float(g)
+    if abs(g) < 1e-4:
+        cos_theta = 1.0 - 2.0 * sample.x
+    else:
+        ratio = (1.0 - g * g) / (1.0 - g + 2.0 * g * sample.x)
+        cos_theta = (1.0 + g * g - ratio * ratio) / (2.0 * g)
+    cos_theta = dr.clip(cos_theta, -1.0, 1.0)
+    sin_theta = dr.safe_sqrt(1.0 - cos_theta * cos_theta)
+    sin_phi, cos_phi = dr.sincos(2.0 * dr.pi * sample.y)
+    local = mi.Vector3f(sin_theta * cos_phi, sin_theta * sin_phi, cos_theta)
+    out = mi.Frame3f(direction).to_world(local)
+    return out, hg_eval(g, cos_theta)

@@ -1,0 +1,171 @@
+"""The seed scenes as ``mi.load_dict`` dictionaries (DESIGN.md §4, thesis §9).
+
+Each builder takes keyword overrides: ``resolution`` (width, height), ``spp``,
+``medium`` (dict merged into the medium's properties: ``sigma_t``, ``albedo``,
+``ior_res``, ``ior_type``...), ``nonlinear`` (False: constant index 1, the
+linear case), and scene-specific ones. Units are the thesis's.
+
+- :func:`laser`: the gradient water tank with a green laser and two mirrors.
+- :func:`mirage`: a superior-mirage atmosphere lit by a procedural sky with a
+  horizon, optional fog.
+- :func:`cornell`: Mitsuba's Cornell box filled with a medium, a dielectric
+  sphere replacing the small box.
+
+``SCENES`` maps names to builders (used by ``python -m nlvrl render``).
+"""
+import numpy as np
+import mitsuba as mi
+
+MEDIUM_ID = "medium"
+
+
+def _medium_ref():
+    return {"type": "ref", "id": MEDIUM_ID}
+
+
+def _medium(box_min, box_max, base, nonlinear, overrides):
+    props = {"type": "nlvrl_nonlinear", "bbox_min": list(box_min), "bbox_max": list(box_max), **base}
+    if not nonlinear:
+        for key in [k for k in props if k.startswith("ior_")]:
+            del props[key]
+        props["ior_type"] = "constant"
+    props.update(overrides or {})
+    return props
+
+
+def _boundary(box_min, box_max):
+    """A null-BSDF cube whose interior is the medium."""
+    centre = (np.asarray(box_min, float) + np.asarray(box_max, float)) / 2
+    half = (np.asarray(box_max, float) - np.asarray(box_min, float)) / 2
+    return {"type": "cube", "to_world": mi.ScalarTransform4f().translate(centre.tolist()).scale(half.tolist()),
+            "bsdf": {"type": "null"}, "interior": _medium_ref()}
+
+
+def _sensor(origin, target, up, fov, resolution, spp, fov_axis="x"):
+    width, height = _check_resolution(resolution)
+    spp = int(spp)
+    if spp < 1:
+        raise ValueError(f"spp: samples per pixel must be >= 1, got {spp}")
+    return {"type": "perspective", "fov": float(fov), "fov_axis": fov_axis,
+            "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=up),
+            "sampler": {"type": "independent", "sample_count": spp},
+            "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"},
+                     "pixel_format": "rgb"}}
+
+
+def _check_resolution(resolution):
+    try:
+        width, height = (int(v) for v in resolution)
+    except (TypeError, ValueError):
+        raise ValueError(f"resolution: expected (width, height), got {resolution!r}") from None
+    if width < 1 or height < 1:
+        raise ValueError(f"resolution: width and height must be >= 1, got {width}x{height}")
+    return width, height
+
+
+LASER_BOX = ((-400.0, -150.0, -400.0), (400.0, 150.0, 400.0))
+
+
+def laser(resolution=(256, 256), spp=1, nonlinear=True, medium=None, laser_power=1.0e4, wavelength=532.0):
+    """The thesis's laser tank: index 1.0 (bottom) to 0.95 (top) in 640 layers.
+
+    The laser enters through x = −400 at y ≈ 109 heading slightly down, bends
+    downwards, reflects off the mirror floor and the mirror wall at x ≈ 400.
+    """
+    box_min, box_max = LASER_BOX
+    base = {"sigma_t": 0.05, "scale": 0.05, "albedo": 0.25,
+            "ior_bottom": 1.0, "ior_top": 0.95, "ior_res": 640, "ior_axis": "y"}
+    mirror = {"type": "conductor", "material": "none"}
+    return {
+        "type": "scene",
+        MEDIUM_ID: _medium(box_min, box_max, base, nonlinear, medium),
+        "boundary": _boundary(box_min, box_max),
+        "mirror-floor": {"type": "rectangle", "bsdf": mirror, "exterior": _medium_ref(), "interior": _medium_ref(),
+                         "to_world": mi.ScalarTransform4f().translate([0, -149.1, 0]).rotate([1, 0, 0], -90).scale(400)},
+        "mirror-wall": {"type": "rectangle", "bsdf": mirror, "exterior": _medium_ref(), "interior": _medium_ref(),
+                        "to_world": mi.ScalarTransform4f().translate([399.9, 0, 0]).rotate([0, 1, 0], -90).scale(200)},
+        "laser": {"type": "nlvrl_laser", "origin": [-810.0, 154.9, -149.9], "direction": [0.9, -0.1, 0.0],
+                  "power": float(laser_power), "wavelength": float(wavelength)},
+        "sensor": _sensor([0, 0, -800], [0, 0, 0], [0, 1, 0], 39.0, resolution, spp),
+    }
+
+
+MIRAGE_BOX = ((-500.0, -250.0, -500.0), (500.0, 250.0, 500.0))
+
+
+def sky_bitmap(width=512, height=256, seed=7):
+    """A procedural equirectangular sky: blue gradient above a ridge of hills
+    just above the horizon, dark ground below. Deterministic for ``seed``."""
+    rng = np.random.default_rng(seed)
+    phi = np.linspace(0, 2 * np.pi, width, endpoint=False)
+    elevation = np.pi / 2 - (np.arange(height) + 0.5) / height * np.pi  # top row looks up
+    # Ridge height in radians: a few random harmonics, 0.5°–3° above the horizon.
+    ridge = np.full(width, 0.03)
+    for k in range(1, 9):
+        ridge += 0.012 / k * np.sin(k * phi + rng.uniform(0, 2 * np.pi))
+    el = elevation[:, None]
+    sky = np.stack([0.25 + 0.35 * (1 - np.clip(el, 0, 1)), 0.45 + 0.3 * (1 - np.clip(el, 0, 1)),
+                    np.full_like(el, 0.95)], -1) * np.ones((1, width, 1))
+    hills = np.array([0.08, 0.12, 0.06])
+    ground = np.array([0.18, 0.14, 0.10])
+    image = np.where((el > ridge[None, :])[..., None], sky, np.where((el > 0)[..., None], hills, ground))
+    return mi.Bitmap(image.astype(np.float32))
+
+
+def mirage(resolution=(1024, 512), spp=16, nonlinear=True, medium=None, fog=False, sky_scale=1.0):
+    """The superior-mirage atmosphere: index 1.03 (bottom) to 1.0 (top), 2400 layers.
+
+    ``fog=False`` gives a clear atmosphere (σt = 0: pure refraction); ``fog=True``
+    the thesis's thin fog (σt = 0.002, albedo 0.9).
+    """
+    box_min, box_max = MIRAGE_BOX
+    base = {"sigma_t": 0.002 if fog else 0.0, "albedo": 0.9,
+            "ior_bottom": 1.03, "ior_top": 1.0, "ior_res": 2400, "ior_axis": "y"}
+    return {
+        "type": "scene",
+        MEDIUM_ID: _medium(box_min, box_max, base, nonlinear, medium),
+        "boundary": _boundary(box_min, box_max),
+        "sky": {"type": "envmap", "bitmap": sky_bitmap(), "scale": float(sky_scale)},
+        "sensor": _sensor([0, 0.01, -500.1], [0, 0.01, 0], [0, 1, 0], 40.0, resolution, spp),
+    }
+
+
+CORNELL_SIGMA_T = 0.0055 * 545.0 / 2.0  # the thesis's optical depth on Mitsuba's 2-unit box
+
+
+def cornell(resolution=(256, 256), spp=16, nonlinear=True, medium=None, sphere=True):
+    """Mitsuba's Cornell box filled with a medium (σt·size as the thesis's
+    0.0055 per unit on a 545-unit box, albedo 0.7), index 1.0 (bottom) to 0.75
+    (top) in 320 layers, and a dielectric sphere in place of the small box."""
+    box = mi.cornell_box()
+    eps = 1e-3
+    box_min, box_max = (-1.0 - eps, -1.0 - eps, -1.0 - eps), (1.0 + eps, 1.0 + eps, 1.0 + eps)
+    base = {"sigma_t": CORNELL_SIGMA_T, "albedo": 0.7,
+            "ior_bottom": 1.0, "ior_top": 0.75, "ior_res": 320, "ior_axis": "y"}
+    scene = {"type": "scene", MEDIUM_ID: _medium(box_min, box_max, base, nonlinear, medium),
+             "boundary": _boundary(box_min, box_max)}
+    for key, value in box.items():
+        if key in ("type", "integrator", "sensor"):
+            continue
+        if isinstance(value, dict) and value.get("type") in ("rectangle", "cube"):
+            value = {**value, "exterior": _medium_ref()}
+        scene[key] = value
+    if sphere:
+        del scene["small-box"]
+        scene["glass-sphere"] = {"type": "sphere", "center": [0.335, -0.68, 0.38], "radius": 0.32,
+                                 "bsdf": {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0},
+                                 "exterior": _medium_ref()}
+    sensor = box["sensor"]
+    scene["sensor"] = {**_sensor([0, 0, 3.9], [0, 0, 0], [0, 1, 0], sensor["fov"], resolution, spp, "smaller"),
+                       "to_world": sensor["to_world"]}
+    return scene
+
+
+SCENES = {"laser": laser, "mirage": mirage, "cornell": cornell}
+
+
+def build(name, **overrides):
+    """The dictionary of scene ``name`` with ``overrides`` (see each builder)."""
+    if name not in SCENES:
+        raise ValueError(f"scene: unknown scene {name!r}; known: {', '.join(SCENES)}")
+    return SCENES[name](**overrides)

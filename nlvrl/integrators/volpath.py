@@ -1,0 +1,130 @@
+"""``nlvrl_volpath``: an unbiased volumetric path tracer along curved rays.
+
+Parameters
+----------
+===========  =====  =======  =====================================================
+Name         Type   Default  Meaning
+===========  =====  =======  =====================================================
+max_depth    int    64       longest path (scatter + surface vertices + 1), -1: ∞;
+                             1 shows only directly visible emitters (Mitsuba's rule)
+rr_depth     int    5        depth from which Russian roulette may end paths
+max_pieces   int    100000   safety bound on straight pieces per path
+===========  =====  =======  =====================================================
+
+Paths follow the refractive-index field of the scene's ``nlvrl_nonlinear``
+medium through :func:`nlvrl.media.marcher.march`: free flights are sampled
+along the curved path, scattering samples the phase function, surfaces sample
+their BSDF. Light is collected only where a path hits an emitter (area lights,
+environment maps): a connection to a light would need a curved shadow ray, so
+there is no next-event estimation. It is therefore unbiased for every scene
+whose emitters can be hit, and it is the reference the other nlvrl
+integrators are judged against there; delta emitters (``nlvrl_laser``, point
+lights) are invisible to it.
+
+Example::
+
+    mi.render(scene, integrator=mi.load_dict({'type': 'nlvrl_volpath', 'max_depth': 32}), spp=256)
+"""
+import dataclasses
+
+import drjit as dr
+import mitsuba as mi
+
+from nlvrl.media import marcher
+from nlvrl.media.nonlinear import scene_medium
+from nlvrl.media.phase import hg_sample
+
+PLUGIN_NAME = "nlvrl_volpath"
+PLUGIN_KIND = "integrator"
+
+
+def read_depth(props, key, default):
+    """An integer depth property: -1 (unbounded) or >= 1."""
+    value = int(props.get(key, default))
+    if value == 0 or value < -1:
+        raise ValueError(f"{key}: must be -1 (unbounded) or >= 1, got {value}")
+    return 2**31 - 1 if value == -1 else value
+
+
+def read_positive_int(props, key, default):
+    value = int(props.get(key, default))
+    if value < 1:
+        raise ValueError(f"{key}: must be >= 1, got {value}")
+    return value
+
+
+@dataclasses.dataclass
+class PathState:
+    radiance: mi.Spectrum    # L collected so far
+    throughput: mi.Spectrum  # β of the path
+
+
+class NonlinearVolpath(mi.SamplingIntegrator):
+    __doc__ = __doc__
+
+    def __init__(self, props):
+        super().__init__(props)
+        self.max_depth = read_depth(props, "max_depth", 64)
+        self.rr_depth = read_positive_int(props, "rr_depth", 5)
+        self.max_pieces = read_positive_int(props, "max_pieces", 100_000)
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        nl_medium = scene_medium(scene)
+        albedo = nl_medium.albedo if nl_medium is not None else 0.0
+        g = nl_medium.g if nl_medium is not None else 0.0
+        max_depth, rr_depth = self.max_depth, self.rr_depth
+        width = dr.width(ray.o)
+        bsdf_context = mi.BSDFContext()
+
+        def on_event(event, state, sampler):
+            # Emission reached by this piece (surface emitters or the environment).
+            path_length = event.depth + 1
+            counts = path_length <= max_depth
+            reaches_emitter = (event.kind == marcher.SURFACE) | (event.kind == marcher.ESCAPE)
+            emitter = event.si.emitter(scene, reaches_emitter & counts)
+            emitted = emitter.eval(event.si, reaches_emitter & counts)
+            state.radiance += state.throughput * emitted
+
+            # Medium scattering: the albedo weights, the phase function is sampled exactly.
+            scatter = event.kind == marcher.SCATTER
+            phase_dir, _ = hg_sample(g, event.direction, sampler.next_2d(scatter))
+            state.throughput = dr.select(scatter, state.throughput * albedo, state.throughput)
+
+            # Surface scattering by BSDF sampling.
+            surface = event.kind == marcher.SURFACE
+            bsdf = event.si.bsdf()
+            bs, bsdf_weight = bsdf.sample(bsdf_context, event.si, sampler.next_1d(surface),
+                                          sampler.next_2d(surface), surface)
+            state.throughput = dr.select(surface, state.throughput * bsdf_weight, state.throughput)
+            surface_dir = event.si.to_world(bs.wo)
+
+            next_dir = dr.select(scatter, phase_dir, surface_dir)
+            bounced = scatter | surface
+            keep = ~bounced | ((path_length < max_depth) & dr.any(state.throughput != 0.0))
+
+            # Russian roulette on the throughput, as Mitsuba's volpath.
+            roulette = bounced & (path_length >= rr_depth)
+            survive = dr.minimum(dr.max(state.throughput), 0.95)
+            alive_rr = sampler.next_1d(roulette) < survive
+            state.throughput = dr.select(roulette, state.throughput / dr.maximum(survive, 1e-8), state.throughput)
+            keep &= ~roulette | alive_rr
+            return state, next_dir, keep
+
+        inside = (medium == mi.MediumPtr(nl_medium)) if nl_medium is not None else dr.zeros(mi.Bool, width)
+        state = PathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width))
+        state, _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event, state,
+                                 max_pieces=self.max_pieces, active=active)
+        radiance = dr.select(dr.isfinite(state.radiance), state.radiance, 0.0)
+        return radiance, mi.Bool(active), []
+
+    def aov_names(self):
+        return []
+
+    def traverse(self, callback):
+        pass
+
+    def to_string(self):
+        return f"NonlinearVolpath[max_depth={self.max_depth}, rr_depth={self.rr_depth}]"
+
+
+mi.register_integrator(PLUGIN_NAME, lambda props: NonlinearVolpath(props))

@@ -1,0 +1,165 @@
+"""The ``nlvrl_nonlinear`` medium: homogeneous σ, spatially varying refractive index.
+
+Parameters
+----------
+=================  =========  =========  ================================================
+Name               Type       Default    Meaning
+=================  =========  =========  ================================================
+sigma_t            float      1.0        extinction coefficient σt (per unit, before scale)
+albedo             float      0.8        single-scattering albedo σs/σt, in [0, 1]
+scale              float      1.0        multiplies σt (the thesis writes 0.05 × 0.05)
+phase              phase      isotropic  ``isotropic`` or ``hg`` child
+ior_type           string     (auto)     ``constant``, ``layered``, ``grid`` or ``smooth``;
+                                         inferred from the keys below when omitted
+ior                float      1.0        the index of a ``constant`` field
+bbox_min/bbox_max  point      —          box the field covers (required unless constant);
+                                         make it the medium's boundary shape
+ior_bottom/top     float      —          ``layered``: index of the first and last cell
+ior_res            int        —          ``layered``: number of cells along ``ior_axis``
+ior_values         tensor     —          ``layered``: per-cell indices (instead of the three above)
+ior_axis           string     ``y``      ``layered``: the axis the index varies along
+ior_grid           tensor or  —          ``grid``: cell indices ``[z, y, x]`` as a TensorXf
+                   volume                or a ``gridvolume`` child (e.g. a ``.vol`` file)
+ior_n0             float      1.0        ``smooth``: index at ``ior_origin``
+ior_origin         point      bbox_min   ``smooth``: reference point of the linear n² field
+ior_gradient_n2    vector     (0,0,0)    ``smooth``: ∇(n²) of the linear field
+ior_n2_grid        tensor or  —          ``smooth``: n² at grid corners ``[z, y, x]`` (trilinear)
+                   volume
+ior_step           float      1% of box  ``smooth``: arc length of each ray-equation step
+=================  =========  =========  ================================================
+
+Mitsuba's own integrators see a homogeneous medium (they ignore the index),
+which makes the constant-index case a direct reference for nlvrl's
+integrators. nlvrl's integrators follow the curved rays through
+:mod:`nlvrl.media.marcher`.
+
+Example::
+
+    medium = {'type': 'nlvrl_nonlinear', 'sigma_t': 0.05, 'scale': 0.05, 'albedo': 0.25,
+              'ior_bottom': 1.0, 'ior_top': 0.95, 'ior_res': 640,
+              'bbox_min': [-400, -150, -400], 'bbox_max': [400, 150, 400]}
+"""
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from nlvrl.media.fields import ConstantField, GridField, LayeredField, SmoothField
+from nlvrl.media.phase import phase_g
+
+PLUGIN_NAME = "nlvrl_nonlinear"
+PLUGIN_KIND = "medium"
+IOR_TYPES = ("constant", "layered", "grid", "smooth")
+
+
+def _finite_float(props, key, default, minimum=None, maximum=None):
+    value = float(props.get(key, default))
+    if not math.isfinite(value) or (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
+        bounds = f"[{minimum if minimum is not None else '-inf'}, {maximum if maximum is not None else 'inf'}]"
+        raise ValueError(f"{PLUGIN_NAME}: '{key}' must be a finite number in {bounds}, got {value}")
+    return value
+
+
+def _array_property(value):
+    """A numpy array from a TensorXf property or a volume child."""
+    if isinstance(value, mi.Volume):
+        data = mi.traverse(value)["data"]
+        return np.array(data)[..., 0]
+    return np.array(value)
+
+
+def field_from_properties(props):
+    """Build the index field named by the ``ior_*`` properties."""
+    keys = set(props.keys())
+    ior_type = props.get("ior_type", None)
+    if ior_type is None:
+        ior_type = ("layered" if keys & {"ior_bottom", "ior_values"} else "grid" if "ior_grid" in keys
+                    else "smooth" if keys & {"ior_gradient_n2", "ior_n2_grid"} else "constant")
+    if ior_type not in IOR_TYPES:
+        raise ValueError(f"{PLUGIN_NAME}: unknown ior_type {ior_type!r}; allowed: {', '.join(IOR_TYPES)}")
+    if ior_type == "constant":
+        props.get("bbox_min"), props.get("bbox_max")  # optional here: the box is the boundary shape's
+        ior = float(props.get("ior", 1.0))
+        if not (math.isfinite(ior) and ior > 0):
+            raise ValueError(f"{PLUGIN_NAME}: 'ior' must be finite and > 0, got {ior}")
+        return ConstantField(ior)
+    if "bbox_min" not in keys or "bbox_max" not in keys:
+        raise ValueError(f"{PLUGIN_NAME}: ior_type {ior_type!r} needs 'bbox_min' and 'bbox_max'")
+    lo, hi = np.array(props["bbox_min"], float), np.array(props["bbox_max"], float)
+    if ior_type == "layered":
+        axis = props.get("ior_axis", "y")
+        if "ior_values" in keys:
+            return LayeredField(_array_property(props["ior_values"]), lo, hi, axis)
+        for key in ("ior_bottom", "ior_top", "ior_res"):
+            if key not in keys:
+                raise ValueError(f"{PLUGIN_NAME}: a layered field needs '{key}' (or 'ior_values')")
+        return LayeredField.linear(float(props["ior_bottom"]), float(props["ior_top"]), int(props["ior_res"]), lo, hi, axis)
+    if ior_type == "grid":
+        if "ior_grid" not in keys:
+            raise ValueError(f"{PLUGIN_NAME}: a grid field needs 'ior_grid' (tensor [z, y, x] or gridvolume)")
+        return GridField(_array_property(props["ior_grid"]), lo, hi)
+    step = float(props.get("ior_step", 0.01 * float(np.linalg.norm(hi - lo))))
+    if "ior_n2_grid" in keys:
+        return SmoothField(lo, hi, step, n2_grid=_array_property(props["ior_n2_grid"]))
+    return SmoothField(lo, hi, step, n0=float(props.get("ior_n0", 1.0)),
+                       origin=np.array(props.get("ior_origin", lo), float),
+                       gradient_n2=np.array(props.get("ior_gradient_n2", [0.0, 0.0, 0.0]), float))
+
+
+class NonlinearMedium(mi.Medium):
+    __doc__ = __doc__
+
+    def __init__(self, props):
+        super().__init__(props)
+        scale = _finite_float(props, "scale", 1.0, minimum=0.0)
+        self.sigma_t = _finite_float(props, "sigma_t", 1.0, minimum=0.0) * scale
+        self.albedo = _finite_float(props, "albedo", 0.8, minimum=0.0, maximum=1.0)
+        self.sigma_s = self.sigma_t * self.albedo
+        self.g = phase_g(self.phase_function())
+        self.field = field_from_properties(props)
+        self.m_is_homogeneous = True
+        self.m_has_spectral_extinction = False
+
+    def get_majorant(self, mei, active=True):
+        return mi.UnpolarizedSpectrum(self.sigma_t)
+
+    def get_scattering_coefficients(self, mei, active=True):
+        sigma_t = mi.UnpolarizedSpectrum(self.sigma_t)
+        # (σs, σn, σt): the middle one is the null-collision coefficient.
+        return sigma_t * self.albedo, mi.UnpolarizedSpectrum(0.0), sigma_t
+
+    def intersect_aabb(self, ray):
+        return mi.Bool(True), mi.Float(0.0), mi.Float(dr.inf)
+
+    def traverse(self, callback):
+        pass
+
+    def parameters_changed(self, keys):
+        pass
+
+    def to_string(self):
+        return (f"NonlinearMedium[sigma_t={self.sigma_t}, albedo={self.albedo}, g={self.g}, "
+                f"field={type(self.field).__name__}]")
+
+
+def scene_medium(scene):
+    """The scene's single ``nlvrl_nonlinear`` medium, or None.
+
+    Raises ValueError when several distinct ones are present: the marcher
+    follows one medium.
+    """
+    found = []
+    for shape in scene.shapes():
+        for medium in (shape.interior_medium(), shape.exterior_medium()):
+            if isinstance(medium, NonlinearMedium) and all(medium is not m for m in found):
+                found.append(medium)
+    sensor_medium = scene.sensors()[0].get_medium() if scene.sensors() else None
+    if isinstance(sensor_medium, NonlinearMedium) and all(sensor_medium is not m for m in found):
+        found.append(sensor_medium)
+    if len(found) > 1:
+        raise ValueError(f"scene: nlvrl integrators support one {PLUGIN_NAME} medium per scene, found {len(found)}")
+    return found[0] if found else None
+
+
+mi.register_medium(PLUGIN_NAME, lambda props: NonlinearMedium(props))
