@@ -1,0 +1,443 @@
+"""Lightcuts over a VRL light tree, in Dr.Jit: one camera piece (query) per lane.
+
+Two traversals, both written as Dr.Jit loops that own the per-lane state and
+call back into the integrator for the one thing they cannot know, the
+contribution of a single VRL to the lane's query:
+
+    leaf_estimate(vrl_index: mi.UInt32, active: mi.Bool) -> mi.Spectrum
+
+- :func:`lightcut_deterministic` — Lightcuts (Walter et al. 2005) for VRLs
+  (Vibert et al. 2019): a cut that starts at the root and splits the node
+  with the largest error bound (:mod:`nlvrl.tree.bound`) until every bound is
+  below ``error_threshold`` × the cut's current estimate, or the cut holds
+  ``max_cut`` nodes. A node's estimate is its representative's contribution
+  scaled by Σ Φt(node) / Φt(representative) per channel, clamped to the node's
+  bound (the truth lies below the bound, so clamping only removes error).
+  Splitting a node re-uses its representative for the child that shares it,
+  so every split costs one ``leaf_estimate``.
+- :func:`lightcut_stochastic` — stochastic lightcuts (Yuksel 2019) with the
+  real-time cut of Lin & Yuksel 2020: a cut of up to ``max_leaves`` nodes
+  chosen by largest bound first (it depends on the query only, not on random
+  numbers), then one random descent per cut node, choosing a child with
+  probability ∝ its importance, and one ``leaf_estimate`` divided by the
+  descent's probability. Unbiased with respect to the sum over all VRLs.
+  :class:`TreeLightSampler` exposes the same descent pbrt-style, as
+  ``sample(query, u) → (vrl, pmf)`` and ``pmf(query, vrl)``.
+
+Child importance (``importance=``): ``'intensity'`` is the thesis's choice
+(luminance of Σ Φt); ``'bound'`` (default, after Lin & Yuksel 2020) multiplies
+it by the geometric and transmittance factors of the cluster's bound, with the
+distance floored at the half-diagonal of the child's box so that a child that
+the query passes through keeps a finite weight. ``nlvrl.bench.tree`` and
+``tests/test_tree.py`` measure the two; ``'bound'`` has the lower variance.
+
+The cut lives in a per-lane binary max-heap in local memory
+(``dr.alloc_local``) keyed by the bound's luminance; leaves sit in it with key
+−1, so they are never split. All loop state is created at full width (see
+DESIGN.md §5, the local-array pitfall). ``mode`` is passed to every loop:
+``'symbolic'`` (default) or ``'evaluated'`` to debug, as in ``drjit/dda.py``.
+"""
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .bound import Query, cluster_bound, geometric_bound, luminance, point_box_distance, segment_box_distance
+
+IMPORTANCE = ("bound", "intensity")
+MODES = ("symbolic", "evaluated")
+
+
+def _owned(dtype, array):
+    """A Dr.Jit copy that owns its memory: ``dtype(numpy)`` may alias the numpy buffer (DESIGN.md §5)."""
+    value = dtype(np.ascontiguousarray(array).ravel()) + dr.opaque(dtype, 0)
+    dr.eval(value)
+    return value
+
+
+@dataclasses.dataclass(frozen=True)
+class DeviceLightTree:
+    """A :class:`~nlvrl.tree.build.LightTree` as Dr.Jit arrays (from ``LightTree.upload()``).
+
+    Vector quantities are flat arrays with three entries per node, read with
+    :meth:`cluster`.
+    """
+    left: mi.Int32
+    right: mi.Int32
+    parent: mi.Int32
+    vrl: mi.UInt32
+    rep: mi.UInt32
+    leaf_node: mi.UInt32
+    bbox_min: mi.Float
+    bbox_max: mi.Float
+    power: mi.Float
+    intensity: mi.Float
+    length_max: mi.Float
+    n_nodes: int
+    n_vrls: int
+    max_depth: int
+
+    @classmethod
+    def from_tree(cls, tree):
+        return cls(
+            left=_owned(mi.Int32, tree.left), right=_owned(mi.Int32, tree.right),
+            parent=_owned(mi.Int32, tree.parent),
+            vrl=_owned(mi.UInt32, np.maximum(tree.vrl, 0)), rep=_owned(mi.UInt32, tree.rep),
+            leaf_node=_owned(mi.UInt32, tree.leaf_node),
+            bbox_min=_owned(mi.Float, tree.bbox_min), bbox_max=_owned(mi.Float, tree.bbox_max),
+            power=_owned(mi.Float, tree.power), intensity=_owned(mi.Float, tree.intensity),
+            length_max=_owned(mi.Float, tree.length_max),
+            n_nodes=tree.n_nodes, n_vrls=tree.n_vrls, max_depth=tree.max_depth)
+
+    @property
+    def nbytes(self):
+        return 4 * sum(dr.width(getattr(self, f.name)) for f in dataclasses.fields(self)
+                       if dr.is_array_v(getattr(self, f.name)))
+
+    def children(self, node, active=True):
+        """(left, right, is_leaf) of ``node``; children are meaningless for leaves."""
+        left = dr.gather(mi.Int32, self.left, node, active)
+        right = dr.gather(mi.Int32, self.right, node, active)
+        return mi.UInt32(dr.maximum(left, 0)), mi.UInt32(dr.maximum(right, 0)), left < 0
+
+    def cluster(self, node, active=True):
+        """(bbox_min, bbox_max, Σ Φ, Σ Φt, longest length) of ``node``."""
+        return (dr.gather(mi.Point3f, self.bbox_min, node, active),
+                dr.gather(mi.Point3f, self.bbox_max, node, active),
+                dr.gather(mi.Color3f, self.power, node, active),
+                dr.gather(mi.Color3f, self.intensity, node, active),
+                dr.gather(mi.Float, self.length_max, node, active))
+
+    def bound(self, query, node, sigma_s, sigma_t, g, active=True, tight=True):
+        """:func:`~nlvrl.tree.bound.cluster_bound` of ``node`` for ``query`` (RGB)."""
+        return cluster_bound(query, *self.cluster(node, active), sigma_s, sigma_t, g, tight)
+
+
+class LightcutResult(NamedTuple):
+    """Per lane: the estimate, the number of nodes in the cut, the ``leaf_estimate`` calls made."""
+    estimate: mi.Color3f
+    cut_size: mi.UInt32
+    leaf_evaluations: mi.UInt32
+
+
+# ---------------------------------------------------------------- per-lane max-heap in local memory
+
+@functools.lru_cache(maxsize=None)
+def _heap_entry_types(variant):
+    """Heap entry PyTrees of a variant: ``dr.alloc_local`` reads their field types."""
+    @dataclasses.dataclass
+    class CutNode:
+        key: mi.Float           # luminance of the node's bound, −1 for a leaf
+        node: mi.UInt32
+
+    @dataclasses.dataclass
+    class EstimatedNode:
+        key: mi.Float           # luminance of the node's bound, −1 for a leaf
+        node: mi.UInt32
+        estimate: mi.Color3f    # the node's share of the cut's estimate
+        rep_value: mi.Color3f   # leaf_estimate of the node's representative
+
+    return CutNode, EstimatedNode
+
+
+def _heap_replace_top(heap, size, item, active, mode):
+    """Put ``item`` in place of the maximum of ``heap[0:size]`` and sift it down."""
+    slot = dr.zeros(mi.UInt32, dr.width(size))
+    capacity = len(heap)
+
+    def body(heap, slot, moving):
+        first = 2 * slot + 1
+        second = first + 1
+        has_first, has_second = moving & (first < size), moving & (second < size)
+        key_first = heap.read(dr.minimum(first, capacity - 1), has_first).key
+        key_second = heap.read(dr.minimum(second, capacity - 1), has_second).key
+        take_second = has_second & (key_second > key_first)
+        child = dr.select(take_second, second, first)
+        moving = has_first & (dr.select(take_second, key_second, key_first) > item.key)
+        heap.write(heap.read(dr.minimum(child, capacity - 1), moving), slot, moving)
+        return heap, dr.select(moving, child, slot), moving
+
+    heap, slot, _ = dr.while_loop((heap, slot, mi.Bool(active)), lambda h, s, m: m, body,
+                                  labels=("heap", "slot", "moving"), mode=mode)
+    heap.write(item, slot, active)
+    return heap
+
+
+def _heap_push(heap, size, item, active, mode):
+    """Append ``item`` to ``heap[0:size]`` and sift it up; returns the heap and the new size."""
+    def body(heap, slot, moving):
+        parent = (dr.maximum(slot, 1) - 1) // 2
+        above = heap.read(parent, moving)
+        moving = moving & (above.key < item.key)
+        heap.write(above, slot, moving)
+        slot = dr.select(moving, parent, slot)
+        return heap, slot, moving & (slot > 0)
+
+    heap, slot, _ = dr.while_loop((heap, mi.UInt32(size), active & (size > 0)), lambda h, s, m: m, body,
+                                  labels=("heap", "slot", "moving"), mode=mode)
+    heap.write(item, slot, active)
+    return heap, dr.select(active, size + 1, size)
+
+
+def _check_mode(mode):
+    if mode not in MODES:
+        raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+
+
+def _lanes(query):
+    return dr.width(query.origin)
+
+
+# ---------------------------------------------------------------- deterministic lightcuts
+
+def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, error_threshold=0.02,
+                           max_cut=256, active=True, mode="symbolic"):
+    """Lightcut estimate of the contribution of all VRLs to each lane's query.
+
+    ==================  ==================  ===============================================
+    parameter           type                meaning
+    ==================  ==================  ===============================================
+    ``tree``            DeviceLightTree     from ``LightTree.upload()``
+    ``query``           Query               one camera piece per lane
+    ``sigma_s/t``, g    float               homogeneous medium (HG asymmetry g)
+    ``leaf_estimate``   callable            (vrl: UInt32, active: Bool) → Spectrum
+    ``error_threshold`` float ≥ 0           ε: split while some bound > ε · lum(estimate)
+    ``max_cut``         int ≥ 1             cut size limit (local memory per lane)
+    ``active``          Bool                lanes to evaluate
+    ``mode``            str                 ``'symbolic'`` or ``'evaluated'`` loops
+    ==================  ==================  ===============================================
+
+    Returns a :class:`LightcutResult`. When the cut stops below ``max_cut``,
+    every approximated node's bound is below ε times the estimate; since the
+    truth and the (clamped) estimate of a node both lie in [0, bound], the
+    total error is at most the sum of those bounds.
+    """
+    _check_mode(mode)
+    if not error_threshold >= 0:
+        raise ValueError(f"error_threshold: expected a number ≥ 0, got {error_threshold!r}")
+    if int(max_cut) != max_cut or max_cut < 1:
+        raise ValueError(f"max_cut: expected an integer ≥ 1, got {max_cut!r}")
+    width = _lanes(query)
+    active = mi.Bool(active) & dr.full(mi.Bool, True, width)
+    _, EstimatedNode = _heap_entry_types(mi.variant())
+
+    def entry(node, rep_value, mask):
+        _, _, leaf = tree.children(node, mask)
+        bmin, bmax, power, intensity, length_max = tree.cluster(node, mask)
+        bound = cluster_bound(query, bmin, bmax, power, intensity, length_max, sigma_s, sigma_t, g)
+        rep_leaf = dr.gather(mi.UInt32, tree.leaf_node, dr.gather(mi.UInt32, tree.rep, node, mask), mask)
+        rep_intensity = dr.gather(mi.Color3f, tree.intensity, rep_leaf, mask)
+        ratio = dr.select(rep_intensity > 0, intensity / dr.select(rep_intensity > 0, rep_intensity, 1), 0)
+        estimate = dr.select(leaf, rep_value, dr.minimum(rep_value * ratio, bound))
+        return EstimatedNode(dr.select(leaf, -1.0, luminance(bound)), mi.UInt32(node), estimate, rep_value)
+
+    # Phase 1: the cut is the root, estimated by its representative.
+    root = dr.zeros(mi.UInt32, width)
+    heap = dr.alloc_local(EstimatedNode, int(max_cut))
+    first = entry(root, leaf_estimate(dr.gather(mi.UInt32, tree.rep, root, active), active), active)
+    heap[root] = first
+    size = dr.full(mi.UInt32, 1, width)
+    evaluations = dr.full(mi.UInt32, 1, width)
+
+    def wants_split(top_key, total, size):
+        return active & (top_key > error_threshold * luminance(total)) & (size < max_cut)
+
+    # Phase 2: split the node of largest bound until all bounds are small.
+    def body(heap, size, total, evaluations, split):
+        top = heap.read(root, split)
+        a, b, _ = tree.children(top.node, split)
+        a_shares = dr.gather(mi.UInt32, tree.rep, a, split) == dr.gather(mi.UInt32, tree.rep, top.node, split)
+        fresh = dr.select(a_shares, b, a)
+        value = leaf_estimate(dr.gather(mi.UInt32, tree.rep, fresh, split), split)
+        entry_a = entry(a, dr.select(a_shares, top.rep_value, value), split)
+        entry_b = entry(b, dr.select(a_shares, value, top.rep_value), split)
+        total = dr.select(split, total + entry_a.estimate + entry_b.estimate - top.estimate, total)
+        heap = _heap_replace_top(heap, size, entry_a, split, mode)
+        heap, size = _heap_push(heap, size, entry_b, split, mode)
+        evaluations = dr.select(split, evaluations + 1, evaluations)
+        split = wants_split(heap.read(root, split).key, total, size) & split
+        return heap, size, total, evaluations, split
+
+    heap, size, _, evaluations, _ = dr.while_loop(
+        (heap, size, first.estimate, evaluations, wants_split(first.key, first.estimate, size)),
+        lambda heap, size, total, evaluations, split: split, body,
+        labels=("heap", "size", "total", "evaluations", "split"), mode=mode)
+
+    # Phase 3: sum the cut afresh (the running total only steered the loop).
+    def add(heap, slot, estimate):
+        more = slot < size
+        estimate += heap.read(dr.minimum(slot, max_cut - 1), more).estimate
+        return heap, slot + 1, estimate
+
+    _, _, estimate = dr.while_loop((heap, dr.zeros(mi.UInt32, width), dr.zeros(mi.Color3f, width)),
+                                   lambda heap, slot, estimate: slot < size, add, mode=mode)
+    return LightcutResult(dr.select(active, estimate, 0), size, dr.select(active, evaluations, 0))
+
+
+# ---------------------------------------------------------------- stochastic lightcuts
+
+class TreeLightSampler:
+    """Random descent of a light tree for camera-piece queries (pbrt's light-sampler interface).
+
+    ``sample(query, u)`` walks from the root, choosing a child with
+    probability ∝ its importance and re-using ``u`` rescaled at every level,
+    and returns (VRL index, probability); ``pmf(query, vrl)`` gives the same
+    probability by walking from the VRL's leaf up. Importances see the
+    medium's σt only (σs and the phase maximum scale every node alike).
+    """
+
+    def __init__(self, tree, sigma_t, importance="bound", mode="symbolic"):
+        _check_mode(mode)
+        if importance not in IMPORTANCE:
+            raise ValueError(f"importance: expected one of {IMPORTANCE}, got {importance!r}")
+        if not sigma_t >= 0:
+            raise ValueError(f"sigma_t: expected a number ≥ 0, got {sigma_t!r}")
+        self.tree, self.sigma_t, self.importance, self.mode = tree, float(sigma_t), importance, mode
+
+    def _weights(self, query, node, active):
+        """Unnormalised importance of ``node`` and the transmittance reach it was computed for."""
+        bmin, bmax, power, intensity, length_max = self.tree.cluster(node, active)
+        if self.importance == "intensity":
+            return luminance(intensity), dr.zeros(mi.Float, dr.width(node))
+        h = segment_box_distance(query.origin, query.direction, query.length, bmin, bmax)
+        reach = dr.maximum(h, point_box_distance(query.origin, bmin, bmax))
+        floor = 0.5 * dr.norm(bmax - bmin)
+        return luminance(geometric_bound(dr.maximum(h, floor), query.length, intensity, power, length_max)), reach
+
+    def child_probability(self, query, a, b, active=True):
+        """Probability of choosing child ``a`` over its sibling ``b`` (½ if neither has importance)."""
+        w_a, reach_a = self._weights(query, a, active)
+        w_b, reach_b = self._weights(query, b, active)
+        # Transmittances relative to the nearer child, so that both cannot underflow together.
+        near = dr.minimum(reach_a, reach_b)
+        w_a = w_a * dr.exp(-self.sigma_t * (reach_a - near))
+        w_b = w_b * dr.exp(-self.sigma_t * (reach_b - near))
+        total = w_a + w_b
+        return dr.select(total > 0, w_a / dr.select(total > 0, total, 1), 0.5)
+
+    def descend(self, query, node, u, sampler=None, active=True):
+        """From ``node`` down to a leaf: (leaf node, probability of reaching it from ``node``).
+
+        With ``sampler``, every level draws a fresh ``sampler.next_1d()``
+        (exact for any depth); without, ``u`` is rescaled per level (pbrt).
+        """
+        tree = self.tree
+        _, _, leaf = tree.children(node, active)
+
+        def body(node, pmf, u, sampler, descending):
+            a, b, _ = tree.children(node, descending)
+            p_a = self.child_probability(query, a, b, descending)
+            go_a = u < p_a
+            pmf = dr.select(descending, pmf * dr.select(go_a, p_a, 1 - p_a), pmf)
+            node = dr.select(descending, dr.select(go_a, a, b), node)
+            if sampler is None:
+                scaled = dr.select(go_a, u / dr.select(go_a, p_a, 1), (u - p_a) / dr.select(go_a, 1, 1 - p_a))
+                u = dr.minimum(scaled, dr.one_minus_epsilon(mi.Float))
+            else:
+                u = dr.select(descending, sampler.next_1d(descending), u)
+            _, _, leaf = tree.children(node, descending)
+            return node, pmf, u, sampler, descending & ~leaf
+
+        width = dr.width(node)
+        state = (mi.UInt32(node), dr.full(mi.Float, 1, width), mi.Float(u) + dr.zeros(mi.Float, width),
+                 sampler, mi.Bool(active) & ~leaf)
+        node, pmf, _, _, _ = dr.while_loop(state, lambda *s: s[-1], body,
+                                           labels=("node", "pmf", "u", "sampler", "descending"), mode=self.mode)
+        return node, pmf
+
+    def sample(self, query, u, active=True):
+        """A VRL for each lane's query and its probability: (UInt32, Float)."""
+        root = dr.zeros(mi.UInt32, _lanes(query))
+        leaf, pmf = self.descend(query, root, u, None, active)
+        return dr.gather(mi.UInt32, self.tree.vrl, leaf, active), pmf
+
+    def pmf(self, query, vrl_index, active=True):
+        """Probability that :meth:`sample` returns ``vrl_index`` for the lane's query."""
+        tree = self.tree
+        node = dr.gather(mi.UInt32, tree.leaf_node, mi.UInt32(vrl_index), active)
+
+        def body(node, pmf, climbing):
+            parent = mi.UInt32(dr.maximum(dr.gather(mi.Int32, tree.parent, node, climbing), 0))
+            a, b, _ = tree.children(parent, climbing)
+            p_a = self.child_probability(query, a, b, climbing)
+            pmf = dr.select(climbing, pmf * dr.select(node == a, p_a, 1 - p_a), pmf)
+            node = dr.select(climbing, parent, node)
+            return node, pmf, climbing & (node != 0)
+
+        width = max(dr.width(node), _lanes(query))
+        state = (node + dr.zeros(mi.UInt32, width), dr.full(mi.Float, 1, width), mi.Bool(active) & (node != 0))
+        _, pmf, _ = dr.while_loop(state, lambda *s: s[-1], body, labels=("node", "pmf", "climbing"),
+                                  mode=self.mode)
+        return dr.select(active, pmf, 0)
+
+
+def lightcut_stochastic(tree, query, sigma_s, sigma_t, g, leaf_estimate, sampler, max_leaves=1,
+                        importance="bound", active=True, mode="symbolic"):
+    """Stochastic lightcut estimate (Yuksel 2019; Lin & Yuksel 2020), unbiased w.r.t. all VRLs.
+
+    ==================  ==================  ===============================================
+    parameter           type                meaning
+    ==================  ==================  ===============================================
+    ``tree``            DeviceLightTree     from ``LightTree.upload()``
+    ``query``           Query               one camera piece per lane
+    ``sigma_s/t``, g    float               homogeneous medium (HG asymmetry g)
+    ``leaf_estimate``   callable            (vrl: UInt32, active: Bool) → Spectrum
+    ``sampler``         mi.Sampler          one ``next_1d()`` per tree level descended
+    ``max_leaves``      int ≥ 1             leaf evaluations (cut size) per lane
+    ``importance``      str                 ``'bound'`` (default) or ``'intensity'``
+    ``active``          Bool                lanes to evaluate
+    ``mode``            str                 ``'symbolic'`` or ``'evaluated'`` loops
+    ==================  ==================  ===============================================
+
+    The cut is the first ``max_leaves`` nodes of a largest-bound-first split
+    of the root (deterministic per query), each cut node then contributes one
+    leaf sampled within it by :class:`TreeLightSampler`: the estimate is
+    Σ_cut leaf_estimate(leaf) / P(leaf | cut node). Returns a :class:`LightcutResult`.
+    """
+    if int(max_leaves) != max_leaves or max_leaves < 1:
+        raise ValueError(f"max_leaves: expected an integer ≥ 1, got {max_leaves!r}")
+    descent = TreeLightSampler(tree, sigma_t, importance, mode)
+    width = _lanes(query)
+    active = mi.Bool(active) & dr.full(mi.Bool, True, width)
+    CutNode, _ = _heap_entry_types(mi.variant())
+
+    def cut_node(node, mask):
+        _, _, leaf = tree.children(node, mask)
+        key = luminance(tree.bound(query, node, sigma_s, sigma_t, g, mask))
+        return CutNode(dr.select(leaf, -1.0, key), mi.UInt32(node))
+
+    # Phase 1: the cut, by largest bound first (independent of the random numbers).
+    root = dr.zeros(mi.UInt32, width)
+    heap = dr.alloc_local(CutNode, int(max_leaves))
+    first = cut_node(root, active)
+    heap[root] = first
+    size = dr.full(mi.UInt32, 1, width)
+
+    def body(heap, size, split):
+        top = heap.read(root, split)
+        a, b, _ = tree.children(top.node, split)
+        heap = _heap_replace_top(heap, size, cut_node(a, split), split, mode)
+        heap, size = _heap_push(heap, size, cut_node(b, split), split, mode)
+        return heap, size, split & (size < max_leaves) & (heap.read(root, split).key > 0)
+
+    heap, size, _ = dr.while_loop((heap, size, active & (size < max_leaves) & (first.key > 0)),
+                                  lambda heap, size, split: split, body,
+                                  labels=("heap", "size", "split"), mode=mode)
+
+    # Phase 2: one random leaf per cut node, weighted by 1 / its probability.
+    def sample_one(heap, slot, estimate, sampler):
+        more = active & (slot < size)
+        start = heap.read(dr.minimum(slot, max_leaves - 1), more).node
+        leaf, pmf = descent.descend(query, start, sampler.next_1d(more), sampler, more)
+        value = leaf_estimate(dr.gather(mi.UInt32, tree.vrl, leaf, more), more)
+        estimate = dr.select(more, estimate + value / pmf, estimate)
+        return heap, slot + 1, estimate, sampler
+
+    _, _, estimate, _ = dr.while_loop(
+        (heap, dr.zeros(mi.UInt32, width), dr.zeros(mi.Color3f, width), sampler),
+        lambda heap, slot, estimate, sampler: active & (slot < size), sample_one,
+        labels=("heap", "slot", "estimate", "sampler"), mode=mode)
+    return LightcutResult(estimate, size, dr.select(active, size, 0))
