@@ -1,0 +1,53 @@
+"""Experiments: ``python -m nlvrl.experiments laser|mirage|cornell|all|stability``.
+
+Sweeps over methods (VPM, VRL brute force, lightcuts LC/SLC/ALC/SALC, the
+reference path tracer), VRL and photon counts, spp and camera-ray models,
+scored against a cached reference per scene, charted and summarised.
+
+- :mod:`.config`: the typed configuration (Method, Reference, Experiment,
+  Point) and the method catalogue;
+- ``scenes_laser``, ``scenes_mirage``, ``scenes_cornell``: each scene's
+  presets (full, default, quick) as data; ``experiments/*.py`` at the
+  repository root re-export them;
+- :mod:`.runner`: renders, scores and appends rows (resumable);
+- :mod:`.charts`: charts and summary.md from an output folder;
+- :mod:`.stability`: studies of the methods' failure modes.
+
+Nothing in nlvrl imports this package; it imports the rest of nlvrl.
+"""
+import importlib
+import importlib.util
+import pathlib
+
+SCENE_EXPERIMENTS = {"laser": "nlvrl.experiments.scenes_laser",
+                     "mirage": "nlvrl.experiments.scenes_mirage",
+                     "cornell": "nlvrl.experiments.scenes_cornell"}
+PRESET_NAMES = ("quick", "default", "full")
+
+
+def experiment_module(name):
+    """The module defining experiment ``name`` (a key of SCENE_EXPERIMENTS or
+    the path of a Python file with a ``PRESETS`` dict); ValueError lists the
+    known names."""
+    if name in SCENE_EXPERIMENTS:
+        return importlib.import_module(SCENE_EXPERIMENTS[name])
+    path = pathlib.Path(name)
+    if path.suffix == ".py":
+        if not path.is_file():
+            raise ValueError(f"experiment file {name!r} not found")
+        spec = importlib.util.spec_from_file_location(f"nlvrl_experiment_{path.stem}", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        if not isinstance(getattr(module, "PRESETS", None), dict):
+            raise ValueError(f"experiment file {name!r} defines no PRESETS dict")
+        return module
+    raise ValueError(f"unknown experiment {name!r}; known: {', '.join(SCENE_EXPERIMENTS)}, all, stability, "
+                     "or the path of a .py file defining PRESETS")
+
+
+def load_experiment(name, preset="default"):
+    """The :class:`~nlvrl.experiments.config.Experiment` of ``name`` at ``preset``."""
+    presets = experiment_module(name).PRESETS
+    if preset not in presets:
+        raise ValueError(f"experiment {name!r} has no preset {preset!r}; known: {', '.join(presets)}")
+    return presets[preset]

@@ -1,0 +1,193 @@
+"""``python -m nlvrl.experiments``: the sweeps, their charts and the stability studies.
+
+Exit status: 0 when every point ran or was already done, 1 when a point
+failed or nothing could run (no reference can be made), 2 for bad arguments
+(unknown scene or method, an output folder holding another configuration),
+130 when interrupted (finished points are kept: rerun with --resume).
+"""
+import argparse
+import dataclasses
+import pathlib
+import sys
+
+import nlvrl  # noqa: F401  (variant, LLVM path and plugins before anything else)
+from nlvrl.experiments import PRESET_NAMES, SCENE_EXPERIMENTS, charts, load_experiment, runner, stability
+
+TARGETS = (*SCENE_EXPERIMENTS, "all", "stability")
+
+DESCRIPTION = """\
+Sweep methods (VPM, VRL brute force, VRL lightcuts LC / SLC / ALC / SALC, the
+nlvrl_volpath path tracer), VRL and photon counts, spp and camera-ray models
+in one scene; score every render against a cached reference (RMSE, relative
+MSE, mean relative bias); write rows, renders, charts and summary.md.
+
+Targets: laser, mirage, cornell (one scene each), all (the three scenes and
+the stability studies, each in a subfolder of --out), stability (index-grid
+TIR lines, VRL singularities, too few photons, SLC with few leaves), or the
+path of a .py file that defines PRESETS = {'quick': ..., 'default': ...,
+'full': ...} of nlvrl.experiments.config.Experiment.
+
+Methods whose integrator is not registered yet (or refuses its parameters)
+are skipped with a message; they run once they exist (use --resume)."""
+
+EPILOG = """\
+output folder:
+  config.json      the resolved experiment and all its points (the folder's identity)
+  results.jsonl    one JSON row per finished point (metrics, timings, counts, memory)
+  runs.jsonl       one line per invocation; references.json  the current references
+  reference/       reference render(s) with provenance (.json); renders/  every point
+  charts/          error_vs_time, error_vs_count, time_breakdown, slc_error_vs_spp (.png, .svg)
+  summary.md       reference, skipped methods, Table-1-style equal-time comparison
+
+examples:
+  python -m nlvrl.experiments cornell --quick --out /tmp/cornell
+  python -m nlvrl.experiments laser --methods vpm,vrl_lc --resume
+  python -m nlvrl.experiments all --full --out results_full"""
+
+
+def parse_methods(text):
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("expected a comma-separated list of method names")
+    return names
+
+
+def non_negative_int(text):
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="python -m nlvrl.experiments", description=DESCRIPTION,
+                                     epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("target", metavar="TARGET",
+                        help=f"{', '.join(TARGETS)}, or an experiment .py file")
+    size = parser.add_mutually_exclusive_group()
+    size.add_argument("--quick", dest="preset", action="store_const", const="quick",
+                      help="tiny films and two counts per method: finishes within about 2 minutes on "
+                           "2 cores (what the tests run)")
+    size.add_argument("--full", dest="preset", action="store_const", const="full",
+                      help="the thesis's ranges: VRL counts 1k-128k, photon counts 1k-8M, spp 1-128 "
+                           "for the SLC study, 256x256 films (hours)")
+    parser.set_defaults(preset="default")
+    parser.add_argument("--out", metavar="DIR", type=pathlib.Path,
+                        help="output folder (default results/TARGET; for 'all', the parent of one "
+                             "folder per target)")
+    again = parser.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue in a folder of the same configuration: finished points are "
+                            "skipped, the cached reference is reused")
+    again.add_argument("--overwrite", action="store_true",
+                       help="delete the folder's previous results (only the files this command writes) "
+                            "and start again, even if their configuration differs")
+    parser.add_argument("--methods", type=parse_methods, metavar="A,B",
+                        help="render only these methods (names as in --list); the folder keeps the "
+                             "whole experiment's identity, so other methods can follow with --resume")
+    parser.add_argument("--studies", type=parse_methods, metavar="A,B",
+                        help=f"stability only: run these studies ({', '.join(stability.STUDY_NAMES)})")
+    parser.add_argument("--seed", type=non_negative_int, metavar="S",
+                        help="seed of every point (default: the preset's, 0); references use "
+                             "S + 1000003. A different seed is a different configuration")
+    parser.add_argument("--list", action="store_true",
+                        help="print the methods and points of the preset and exit without rendering")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def list_experiment(experiment, preset):
+    print(f"{experiment.name} ({preset}): scene {experiment.scene} {experiment.resolution[0]}x"
+          f"{experiment.resolution[1]}, seed {experiment.seed}")
+    for method in experiment.methods:
+        status = runner.integrator_status({"type": method.plugin})
+        print(f"  {method.name:12s} {method.label:18s} {method.plugin:14s} "
+              f"{'available' if status is None else status}")
+    points = experiment.points()
+    print(f"  {len(points)} points; references: "
+          + "; ".join(f"{r.method.label} {r.spp} spp" for r in experiment.references))
+
+
+def scene_methods(experiment, names, strict):
+    """``names`` restricted to ``experiment``'s methods; for 'all' (not
+    strict) names that only other scenes know are dropped."""
+    if names is None or strict:
+        return names
+    known = {m.name for m in experiment.methods}
+    return [n for n in names if n in known]
+
+
+def run_scene(name, args, out, argv, strict=True):
+    experiment = load_experiment(name, args.preset)
+    if args.seed is not None:
+        experiment = dataclasses.replace(experiment, seed=args.seed)
+    if args.list:
+        list_experiment(experiment, args.preset)
+        return 0
+    methods = scene_methods(experiment, args.methods, strict)
+    if methods == []:
+        print(f"{experiment.name}: none of --methods {','.join(args.methods)} belongs here; skipped",
+              file=sys.stderr)
+        return 0
+    report = runner.run_experiment(experiment, out, preset=args.preset, resume=args.resume,
+                                   overwrite=args.overwrite, methods=methods, argv=argv,
+                                   progress=not args.no_progress)
+    paths = charts.draw_all(out)
+    print(f"{experiment.name}: {len(report.rendered)} rendered, {report.skipped_done} already done, "
+          f"{len(report.unavailable)} method(s) skipped, {len(report.failed)} failed; "
+          f"summary: {paths[-1]}", file=sys.stderr)
+    if not report.rendered and not report.skipped_done and not report.failed:
+        print(f"{experiment.name}: nothing could run: every selected method was skipped (see above)",
+              file=sys.stderr)
+    return 0 if report.ok else 1
+
+
+def check_all_methods(names):
+    """For 'all': every --methods name must belong to at least one scene."""
+    known = {m.name for name in SCENE_EXPERIMENTS for m in load_experiment(name).methods}
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise runner.UnknownNameError(f"unknown method(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+
+
+def main(argv=None):
+    """Entry point; returns the exit status (argparse exits 2 by itself on bad options)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    is_file = args.target.endswith(".py")
+    if args.target not in TARGETS and not is_file:
+        parser.error(f"unknown target {args.target!r}; known: {', '.join(TARGETS)}, or an experiment .py file")
+    if args.studies and args.target not in ("stability", "all"):
+        parser.error("--studies applies to the stability target only")
+    if args.target == "all":
+        base = args.out or pathlib.Path("results")
+        jobs = [(t, base / t) for t in (*SCENE_EXPERIMENTS, "stability")]
+    else:
+        name = pathlib.Path(args.target).stem if is_file else args.target
+        jobs = [(args.target, args.out or pathlib.Path("results") / name)]
+    status = 0
+    try:
+        if args.target == "all" and args.methods:
+            check_all_methods(args.methods)
+        for target, out in jobs:
+            try:
+                if target == "stability":
+                    status = max(status, stability.main(args, out, argv))
+                else:
+                    status = max(status, run_scene(target, args, out, argv, strict=args.target != "all"))
+            except runner.NoReferenceError as error:
+                print(f"{parser.prog}: {error}", file=sys.stderr)
+                status = max(status, 1)
+    except (runner.UnknownNameError, runner.OutputFolderError) as error:
+        parser.error(str(error))
+    except ValueError as error:  # experiment file or preset problems
+        parser.error(str(error))
+    except KeyboardInterrupt:
+        print(f"{parser.prog}: interrupted; finished points are saved: rerun with --resume", file=sys.stderr)
+        return 130
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,393 @@
+"""Charts and the summary of an experiment's output folder.
+
+Everything here reads what :mod:`nlvrl.experiments.runner` wrote
+(config.json, results.jsonl, references.json, runs.jsonl), so the command
+line and the notebooks draw the same charts from the same files:
+
+>>> results = load_results("results/laser")
+>>> figure = error_vs_time(results)      # a matplotlib Figure
+>>> draw_all("results/laser")            # charts/*.png, charts/*.svg, summary.md
+
+Figures are built with ``matplotlib.figure.Figure`` (no pyplot), so writing
+them needs no display and never changes the caller's backend; Jupyter shows
+a returned Figure inline.
+
+Charts (each PNG and SVG in ``charts/``):
+
+- ``error_vs_time``: RMSE and relative MSE against total time per method,
+  the headline;
+- ``error_vs_count``: RMSE against the VRL count, the photon count, and spp
+  for methods without a count;
+- ``time_breakdown``: trace / map or tree build / render / other per count;
+- ``slc_error_vs_spp``: the stochastic lightcuts' error against spp.
+"""
+import dataclasses
+import json
+import math
+import pathlib
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from nlvrl.experiments import runner
+
+CHART_NAMES = ("error_vs_time", "error_vs_count", "time_breakdown", "slc_error_vs_spp")
+COUNT_LABELS = {"vrl_count": "VRLs", "volume_photons": "volume photons"}
+TIME_PARTS = (("trace_s", "trace"), ("build_s", "map / tree build"), ("render_s", "render"))
+LINESTYLES = {"curved": "-", "linear": "--"}
+
+
+@dataclasses.dataclass
+class Results:
+    """An output folder read back."""
+    folder: pathlib.Path
+    config: dict          # config.json
+    rows: list            # the current row of every finished point
+    references: dict      # camera rays -> reference provenance
+    unavailable: dict     # method name -> why it did not run (latest invocation)
+
+    @property
+    def experiment(self):
+        return self.config["experiment"]
+
+    @property
+    def name(self):
+        return self.experiment["name"]
+
+    def sweep_rows(self):
+        """Rows of the count sweeps (at the experiment's spp) and of the spp-swept methods."""
+        spp = self.experiment["spp"]
+        return [r for r in self.rows if (r["count_param"] is None) or r["spp"] == spp]
+
+    def spp_rows(self):
+        """Rows of the error-vs-spp study."""
+        study = self.experiment.get("spp_study")
+        if not study:
+            return []
+        return [r for r in self.rows if r["method"] in study["methods"] and r["count"] == study["count"]
+                and r["camera_rays"] == study["camera_rays"]]
+
+
+def load_results(folder):
+    """Read an output folder (see :mod:`nlvrl.experiments.runner`)."""
+    folder = pathlib.Path(folder)
+    config_path = folder / runner.CONFIG_FILE
+    if not config_path.is_file():
+        raise FileNotFoundError(f"{folder} holds no {runner.CONFIG_FILE}: not an experiment output folder")
+    config = json.loads(config_path.read_text(encoding="utf-8"))
+    references = runner.load_references(folder)
+    keys = {p["key"] for p in references.values()} or None
+    runs = runner.read_jsonl(folder / runner.RUNS_FILE)
+    unavailable = runs[-1].get("unavailable", {}) if runs else {}
+    return Results(folder=folder, config=config, rows=runner.current_rows(folder, keys),
+                   references=references, unavailable=unavailable)
+
+
+# ----------------------------------------------------------------- helpers
+
+def _series(rows, x):
+    """``{series: (xs, rows)}`` sorted by ``x``; rows without a finite x dropped."""
+    grouped = {}
+    for row in rows:
+        value = row.get(x)
+        if value is None or (isinstance(value, float) and not math.isfinite(value)):
+            continue
+        grouped.setdefault(row["series"], []).append(row)
+    return {name: sorted(group, key=lambda r: r[x]) for name, group in sorted(grouped.items())}
+
+
+def _colours(results):
+    """A fixed colour per method label, in the experiment's method order."""
+    labels = [m["label"] for m in results.experiment["methods"]]
+    palette = [f"C{i}" for i in range(10)]
+    return {label: palette[i % len(palette)] for i, label in enumerate(labels)}
+
+
+def _style(results, rows):
+    row = rows[0]
+    return {"color": _colours(results).get(row["label"], "k"),
+            "linestyle": LINESTYLES.get(row["camera_rays"], "-") if "camera_rays" in row["integrator"] else "-",
+            "marker": "o", "markersize": 4}
+
+
+def _finite(values):
+    return np.array([np.nan if v is None else v for v in values], dtype=float)
+
+
+def no_data(ax, results, what, methods=None):
+    """Say in the panel that it is empty, and which of ``methods`` (default
+    all) did not run and why."""
+    lines = [f"no finished points {what}".strip()]
+    lines += [f"{name}: {reason}" for name, reason in sorted(results.unavailable.items())
+              if methods is None or name in methods][:8]
+    ax.text(0.5, 0.5, "\n".join(lines), ha="center", va="center", transform=ax.transAxes, fontsize=7,
+            wrap=True)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def plot_lines(ax, results, rows, x, y):
+    series = _series(rows, x)
+    for name, group in series.items():
+        ys = _finite([r.get(y) for r in group])
+        if np.all(np.isnan(ys)):
+            continue
+        ax.plot([r[x] for r in group], ys, label=name, **_style(results, group))
+    return bool(series)
+
+
+def log_axes(ax):
+    for axis, set_scale in ((ax.xaxis, ax.set_xscale), (ax.yaxis, ax.set_yscale)):
+        low, high = axis.get_data_interval()
+        if np.isfinite(low) and low > 0 and high > low:
+            set_scale("log")
+    ax.grid(True, which="both", alpha=0.3)
+
+
+def _title(results, text):
+    return f"{results.name} ({results.config.get('preset', '?')}): {text}"
+
+
+# ------------------------------------------------------------------ charts
+
+def error_vs_time(results):
+    """The headline: RMSE and relative MSE against total time, per method."""
+    figure = Figure(figsize=(11, 4.5), layout="constrained")
+    axes = figure.subplots(1, 2)
+    rows = results.sweep_rows()
+    for ax, metric, name in ((axes[0], "rmse", "RMSE"), (axes[1], "relative_mse", "relative MSE")):
+        if plot_lines(ax, results, rows, "total_s", metric):
+            log_axes(ax)
+            ax.set_xlabel("total time (s)")
+            ax.set_ylabel(name)
+        else:
+            no_data(ax, results, "")
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:
+        figure.legend(handles, labels, loc="outside right upper", fontsize=8)
+    figure.suptitle(_title(results, "error against total time"))
+    return figure
+
+
+def error_vs_count(results):
+    """RMSE against each swept count (VRLs, photons) and against spp."""
+    methods = results.experiment["methods"]
+    count_params = list(dict.fromkeys(m["count_param"] for m in methods if m["count_param"]))
+    rows = results.sweep_rows()
+    panels = [(p, [r for r in rows if r["count_param"] == p]) for p in count_params]
+    spp_rows = [r for r in rows if r["count_param"] is None]
+    if spp_rows or not panels:
+        panels.append((None, spp_rows))
+    figure = Figure(figsize=(5 * len(panels) + 2, 4.5), layout="constrained")
+    axes = np.atleast_1d(figure.subplots(1, len(panels)))
+    for ax, (param, group) in zip(axes, panels):
+        x = "count" if param else "spp"
+        label = COUNT_LABELS.get(param, param) if param else "samples per pixel"
+        if group and plot_lines(ax, results, group, x, "rmse"):
+            log_axes(ax)
+            ax.set_xlabel(label)
+            ax.set_ylabel("RMSE")
+            ax.legend(fontsize=7)
+        else:
+            no_data(ax, results, f"over {label}", [m["name"] for m in methods if m["count_param"] == param])
+        ax.set_title(f"RMSE against {label}", fontsize=10)
+    figure.suptitle(_title(results, "error against count"))
+    return figure
+
+
+def time_breakdown(results):
+    """Stacked trace / build / render / other time, one panel per method."""
+    series = _series(results.sweep_rows(), "total_s")
+    names = list(series)
+    columns = max(1, min(4, len(names)))
+    rows_count = max(1, math.ceil(len(names) / columns))
+    figure = Figure(figsize=(4 * columns + 1, 3.2 * rows_count + 0.6), layout="constrained")
+    axes = np.atleast_1d(figure.subplots(rows_count, columns)).ravel()
+    if not names:
+        no_data(axes[0], results, "")
+    for ax, name in zip(axes, names):
+        group = sorted(series[name], key=lambda r: (r["count"] or 0, r["spp"]))
+        xs = np.arange(len(group))
+        bottom = np.zeros(len(group))
+        for index, (field, part) in enumerate(TIME_PARTS):
+            values = np.nan_to_num(_finite([r.get(field) for r in group]))
+            ax.bar(xs, values, bottom=bottom, color=f"C{index}", label=part)
+            bottom += values
+        # Whatever the integrator did not itemise (or all of it, for wall-time-only rows).
+        other = np.maximum(_finite([r["total_s"] for r in group]) - bottom, 0.0)
+        ax.bar(xs, other, bottom=bottom, color="0.7", label="other / not itemised")
+        ticks = [f"{r['count']:,}" if r["count"] is not None else f"{r['spp']} spp" for r in group]
+        ax.set_xticks(xs, ticks, rotation=45, fontsize=7)
+        ax.set_title(name, fontsize=9)
+        ax.set_ylabel("time (s)")
+    for ax in axes[len(names):]:
+        ax.set_visible(False)
+    if names:
+        handles, labels = axes[0].get_legend_handles_labels()
+        figure.legend(handles, labels, loc="outside lower center", ncols=4, fontsize=8)
+    figure.suptitle(_title(results, "time breakdown"))
+    return figure
+
+
+def slc_error_vs_spp(results):
+    """The stochastic lightcuts' RMSE against spp, and against total time."""
+    figure = Figure(figsize=(11, 4.5), layout="constrained")
+    axes = figure.subplots(1, 2)
+    rows = results.spp_rows()
+    study = results.experiment.get("spp_study") or {}
+    for ax, x, label in ((axes[0], "spp", "samples per pixel"), (axes[1], "total_s", "total time (s)")):
+        if rows and plot_lines(ax, results, rows, x, "rmse"):
+            log_axes(ax)
+            ax.set_xlabel(label)
+            ax.set_ylabel("RMSE")
+            ax.legend(fontsize=7)
+        else:
+            no_data(ax, results, "of the spp study" if study else "(no spp study)", study.get("methods", []))
+    count = f" at {study['count']:,} VRLs" if study else ""
+    figure.suptitle(_title(results, f"stochastic lightcuts against spp{count}"))
+    return figure
+
+
+CHARTS = {"error_vs_time": error_vs_time, "error_vs_count": error_vs_count,
+          "time_breakdown": time_breakdown, "slc_error_vs_spp": slc_error_vs_spp}
+
+
+def save_figure(figure, stem):
+    """Write ``stem.png`` and ``stem.svg``; returns both paths."""
+    stem = pathlib.Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for suffix, options in ((".png", {"dpi": 120}), (".svg", {})):
+        path = stem.with_suffix(suffix)
+        temporary = path.with_name(f".{path.name}.tmp")
+        figure.savefig(temporary, format=suffix[1:], **options)
+        temporary.replace(path)
+        paths.append(path)
+    return paths
+
+
+# ----------------------------------------------------------------- summary
+
+def _fmt(value, digits=3):
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    if isinstance(value, int) or (isinstance(value, float) and value.is_integer() and abs(value) >= 1000):
+        return f"{int(value):,}"
+    return f"{value:.{digits}g}"
+
+
+def _mib(value):
+    return _fmt(value / 2**20) if isinstance(value, (int, float)) and math.isfinite(value) else "—"
+
+
+def equal_time_points(rows):
+    """``(target_s, {series: row})``: the largest total time every method
+    reaches, and per method the point with the largest total time not above it
+    (its fastest point when even that is slower)."""
+    series = _series(rows, "total_s")
+    if not series:
+        return None, {}
+    target = min(max(r["total_s"] for r in group) for group in series.values())
+    chosen = {}
+    for name, group in series.items():
+        within = [r for r in group if r["total_s"] <= target * (1 + 1e-9)]
+        chosen[name] = within[-1] if within else group[0]
+    return target, chosen
+
+
+TABLE_ROWS = (
+    ("Photons/VRLs", lambda r: _fmt(r["count"]) if r["count"] is not None else "—"),
+    ("spp", lambda r: _fmt(r["spp"])),
+    ("Volume map size (MiB)", lambda r: _mib(r.get("map_bytes"))),
+    ("Total emissions", lambda r: _fmt(r.get("emissions"))),
+    ("Pre time (s)", lambda r: _fmt(r.get("trace_s", math.nan) + r.get("build_s", math.nan))),
+    ("Pre trace time (s)", lambda r: _fmt(r.get("trace_s"))),
+    ("Map construct time (s)", lambda r: _fmt(r.get("build_s"))),
+    ("Render time (s)", lambda r: _fmt(r.get("render_s"))),
+    ("Total time (s)", lambda r: _fmt(r["total_s"]) + ("" if r.get("total_source") == "record" else " (wall)")),
+    ("Queries", lambda r: _fmt(r.get("queries"))),
+    ("Mean cut size", lambda r: _fmt(r.get("mean_cut_size"))),
+    ("RMSE", lambda r: _fmt(r["rmse"])),
+    ("Relative MSE", lambda r: _fmt(r["relative_mse"])),
+    ("Mean relative bias", lambda r: _fmt(r["mean_relative_bias"], 2)),
+)
+
+
+def equal_time_table(rows):
+    """Markdown for the thesis's Table 1 layout at equal time; '' without rows."""
+    target, chosen = equal_time_points(rows)
+    if not chosen:
+        return "", None, {}
+    names = list(chosen)
+    lines = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for title, cell in TABLE_ROWS:
+        lines.append(f"| {title} | " + " | ".join(cell(chosen[n]) for n in names) + " |")
+    return "\n".join(lines), target, chosen
+
+
+def finding(target, chosen):
+    """One line: who has the lowest error at equal time, and by how much."""
+    ranked = sorted(((r["rmse"], name) for name, r in chosen.items() if math.isfinite(r["rmse"])))
+    if not ranked:
+        return "no finished point has an error yet."
+    best_rmse, best = ranked[0]
+    line = f"at ≈{target:.3g} s the lowest RMSE is {best}'s ({best_rmse:.3g})"
+    if len(ranked) > 1:
+        runner_up_rmse, runner_up = ranked[1]
+        line += f"; next is {runner_up} ({runner_up_rmse:.3g}, ×{runner_up_rmse / best_rmse:.2g})"
+    return line + "."
+
+
+def summary_markdown(results):
+    """The whole summary.md text."""
+    experiment = results.experiment
+    lines = [f"# {results.name} — {results.config.get('preset', '?')} preset", ""]
+    if experiment.get("description"):
+        lines += [experiment["description"], ""]
+    width, height = experiment["resolution"]
+    lines += [f"Scene `{experiment['scene']}` {width}×{height}, overrides "
+              f"`{json.dumps(experiment['scene_overrides'])}`, seed {experiment['seed']}. "
+              f"{len(results.rows)} of {len(results.config['points'])} points finished.", "",
+              "## Reference", ""]
+    if results.references:
+        lines += [f"- {mode} camera rays: {runner.describe_reference(p)}" for mode, p in
+                  sorted(results.references.items())]
+    else:
+        lines.append("- none made yet")
+    if results.unavailable:
+        lines += ["", "## Not run", ""]
+        lines += [f"- `{name}`: {reason}" for name, reason in sorted(results.unavailable.items())]
+    sweep = results.sweep_rows()
+    for mode in ("linear", "curved"):
+        rows = [r for r in sweep if r["camera_rays"] == mode]
+        table, target, chosen = equal_time_table(rows)
+        if not table:
+            continue
+        lines += ["", f"## Equal-time comparison, {mode} camera rays", "",
+                  f"Target {target:.3g} s, the largest total time every method reaches; per method the "
+                  "point with the largest total time not above it. '(wall)': the integrator reports no "
+                  "timings, the wall time around mi.render is shown.", "", table, "",
+                  f"Finding: {finding(target, chosen)}"]
+    if sweep:
+        lines += ["", "## All points", "",
+                  "| method | count | spp | total (s) | RMSE | relative MSE | mean relative bias |",
+                  "|---|---|---|---|---|---|---|"]
+        for row in sorted(sweep, key=lambda r: (r["series"], r["count"] or 0, r["spp"])):
+            lines.append(f"| {row['series']} | {_fmt(row['count']) if row['count'] is not None else '—'} | "
+                         f"{row['spp']} | {_fmt(row['total_s'])} | {_fmt(row['rmse'])} | "
+                         f"{_fmt(row['relative_mse'])} | {_fmt(row['mean_relative_bias'], 2)} |")
+    lines += ["", "Charts: " + ", ".join(f"[{name}](charts/{name}.png)" for name in CHART_NAMES), ""]
+    return "\n".join(lines)
+
+
+def draw_all(folder):
+    """Write every chart (PNG and SVG) and summary.md; returns the paths."""
+    results = load_results(folder)
+    paths = []
+    for name, draw in CHARTS.items():
+        paths += save_figure(draw(results), results.folder / "charts" / name)
+    summary = results.folder / "summary.md"
+    temporary = summary.with_name(".summary.md.tmp")
+    temporary.write_text(summary_markdown(results), encoding="utf-8")
+    temporary.replace(summary)
+    return paths + [summary]

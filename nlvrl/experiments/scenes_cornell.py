@@ -1,0 +1,73 @@
+"""Cornell-box sweeps (DESIGN.md §4, thesis §9.1): the box filled with a
+medium whose index falls from 1.0 (bottom) to 0.75 (top), a glass sphere and
+an area light.
+
+The area light can be hit, so ``nlvrl_volpath`` is the reference and also a
+swept method (error against spp). VPM and VRL render the whole transport
+(``components='all'``) with photons for surfaces and single scattering.
+VRL LC runs with linear and curved camera rays: the thesis saw 27× more
+lightcut queries with curved ones.
+
+Radii are the thesis's fractions of the scene's bounding-box size;
+``min_vrl_length`` is its 50 units on a 545-unit box, scaled to Mitsuba's
+2-unit box.
+"""
+from dataclasses import replace
+
+from nlvrl.experiments.config import (VOLPATH, VPM, VRL_ALC, VRL_BRUTE, VRL_LC, Experiment,
+                                      Reference, SppStudy, geometric, vrl_salc, vrl_slc)
+
+MAX_DEPTH = 16
+_PHOTONS = {"components": "all", "volume_radius": 0.05, "surface_radius": 0.1, "max_depth": MAX_DEPTH}
+
+FULL = Experiment(
+    name="cornell",
+    scene="cornell",
+    description="Cornell box in a medium with a height-varying index (1.0 bottom to 0.75 top, 320 "
+                "layers): every method against nlvrl_volpath.",
+    resolution=(256, 256),
+    methods=(VOLPATH, VPM, replace(VRL_BRUTE, camera_rays=("curved",)), VRL_LC,
+             vrl_slc(1, ("curved",)), vrl_slc(10, ("curved",)), VRL_ALC, vrl_salc(1), vrl_salc(10)),
+    references=(Reference(VOLPATH, spp=4096,
+                          note="nlvrl_volpath, unbiased here: the area light can be hit"),),
+    plugin_params={
+        "nlvrl_volpath": {"max_depth": MAX_DEPTH},
+        "nlvrl_vpm": {**_PHOTONS, "global_photons": 5_000_000, "caustic_photons": 500_000},
+        "nlvrl_vrl": {**_PHOTONS, "volume_photons": 1_000_000, "global_photons": 5_000_000,
+                      "caustic_photons": 500_000, "error_threshold": 0.02, "min_vrl_length": 0.18},
+    },
+    counts={"vrl_count": geometric(1000, 128_000), "volume_photons": geometric(1000, 8_000_000)},
+    spp=1,
+    spp_values=geometric(1, 1024, 4),
+    spp_study=SppStudy(methods=("vrl_salc1", "vrl_salc10"), count=32_000, spp_values=geometric(1, 128)),
+)
+
+DEFAULT = replace(
+    FULL,
+    resolution=(64, 64),
+    references=tuple(replace(r, spp=1024) for r in FULL.references),
+    plugin_params={**FULL.plugin_params,
+                   "nlvrl_vpm": {**FULL.plugin_params["nlvrl_vpm"], "global_photons": 100_000,
+                                 "caustic_photons": 10_000},
+                   "nlvrl_vrl": {**FULL.plugin_params["nlvrl_vrl"], "volume_photons": 20_000,
+                                 "global_photons": 100_000, "caustic_photons": 10_000}},
+    counts={"vrl_count": geometric(1000, 16_000), "volume_photons": geometric(10_000, 640_000, 4)},
+    spp_values=geometric(1, 256, 4),
+    spp_study=replace(FULL.spp_study, count=4000, spp_values=geometric(1, 16)),
+)
+
+QUICK = replace(
+    DEFAULT,
+    resolution=(32, 32),
+    references=tuple(replace(r, spp=256) for r in DEFAULT.references),
+    plugin_params={**DEFAULT.plugin_params,
+                   "nlvrl_vpm": {**DEFAULT.plugin_params["nlvrl_vpm"], "global_photons": 10_000,
+                                 "caustic_photons": 1000},
+                   "nlvrl_vrl": {**DEFAULT.plugin_params["nlvrl_vrl"], "volume_photons": 5000,
+                                 "global_photons": 10_000, "caustic_photons": 1000}},
+    counts={"vrl_count": (1000, 4000), "volume_photons": (10_000, 40_000)},
+    spp_values=(1, 4, 16),
+    spp_study=replace(DEFAULT.spp_study, count=1000, spp_values=(1, 4)),
+)
+
+PRESETS = {"full": FULL, "default": DEFAULT, "quick": QUICK}

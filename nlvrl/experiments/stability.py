@@ -1,0 +1,493 @@
+"""Stability studies: where the methods break, each with a chart and a one-line finding.
+
+``python -m nlvrl.experiments stability`` runs, each into its own subfolder
+of the output folder (``results/stability``):
+
+- ``tir_lines``: index-grid resolution (layers) against artificial total
+  internal reflection lines [thesis §9.1]. Camera rays are marched through
+  the medium (no scattering) with :func:`nlvrl.media.marcher.march` and a
+  callback that counts TIR at cell faces; the fraction of camera rays with
+  TIR is charted with the error of an ``nlvrl_volpath`` render against the
+  finest grid's.
+- ``vrl_singularities``: VRLs passing near camera rays (the 1/w² kernel),
+  uniform against importance sampling: RMSE and the share of the squared
+  error in the worst 1% of pixels (``error_top1_share``).
+- ``few_photons``: VPM with too few photons, at three gathering radii:
+  RMSE and mean relative bias against the photon count.
+- ``slc_leaves``: stochastic lightcuts with few leaf evaluations against
+  LC and brute force: RMSE and time against ``max_leaves``.
+
+The last three run on the laser tank (multiple scattering, the laser
+scene's reference); a study whose integrator is not registered is skipped
+with a message. Rows, references and resume work as for the scene sweeps
+(:mod:`nlvrl.experiments.runner`); the references live in
+``stability/reference`` and are shared by the studies. ``findings.md``
+collects the findings; ``charts/<study>.png|svg`` the charts.
+
+:func:`trace_paths` (ray paths as polylines) and :func:`count_tir` are also
+what the curved-rays notebook plots.
+"""
+import dataclasses
+import math
+import pathlib
+import sys
+import time
+import uuid
+from dataclasses import replace
+from typing import Mapping
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+from matplotlib.figure import Figure
+from tqdm.auto import tqdm
+
+from nlvrl import io
+from nlvrl.experiments import charts, runner, scenes_laser
+from nlvrl.experiments.config import (VOLPATH, VPM, VRL_BRUTE, VRL_LC, Experiment, Method, Reference,
+                                      canonical_json, vrl_slc)
+from nlvrl.media import marcher
+from nlvrl.media.nonlinear import scene_medium
+
+STUDY_NAMES = ("tir_lines", "vrl_singularities", "few_photons", "slc_leaves")
+FINDINGS_FILE = "findings.md"
+
+
+# ------------------------------------------------------- marcher callbacks
+
+def pixel_rays(scene, resolution=None):
+    """One camera ray through the centre of every pixel (row-major), and
+    whether each starts inside the scene's nlvrl medium."""
+    sensor = scene.sensors()[0]
+    width, height = resolution or sensor.film().crop_size()
+    index = dr.arange(mi.UInt32, width * height)
+    position = mi.Point2f((mi.Float(index % width) + 0.5) / width, (mi.Float(index // width) + 0.5) / height)
+    rays, _ = sensor.sample_ray(0.0, 0.5, position, mi.Point2f(0.5))
+    medium = scene_medium(scene)
+    starts_inside = medium is not None and sensor.get_medium() is not None and \
+        sensor.get_medium() == mi.MediumPtr(medium)
+    return rays, dr.full(mi.Bool, bool(starts_inside), width * height)
+
+
+@dataclasses.dataclass
+class TirState:
+    previous_kind: mi.UInt32          # event that ended the previous piece
+    previous_direction: mi.Vector3f   # direction of the previous piece
+    tir: mi.UInt32                    # TIR reflections so far
+
+
+def _reflected(a, b):
+    # Refraction keeps the sign of every component (Snell scales the
+    # tangential ones and keeps the normal's side); reflection flips one.
+    return (a.x * b.x < 0) | (a.y * b.y < 0) | (a.z * b.z < 0)
+
+
+def count_tir(scene, origins, directions, inside, stop_at_surface=True):
+    """TIR reflections at cell faces along each ray (no scattering), as a numpy array.
+
+    A FACE event followed by a piece whose direction has a flipped component
+    is a total internal reflection. Rays stop at the first non-null surface
+    (``stop_at_surface``) or when they leave the scene.
+    """
+    width = dr.width(origins)
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(0, width)
+
+    def on_event(event, state, sampler):
+        flipped = (state.previous_kind == marcher.FACE) & _reflected(state.previous_direction, event.direction)
+        state.tir = dr.select(flipped, state.tir + 1, state.tir)
+        state.previous_kind = mi.UInt32(event.kind)
+        state.previous_direction = mi.Vector3f(event.direction)
+        keep = (event.kind != marcher.SURFACE) if stop_at_surface else mi.Bool(True)
+        return state, event.direction, keep
+
+    state = TirState(previous_kind=dr.full(mi.UInt32, marcher.ESCAPE, width),
+                     previous_direction=mi.Vector3f(directions), tir=dr.zeros(mi.UInt32, width))
+    state, _ = marcher.march(scene, scene_medium(scene), origins, directions, inside, sampler, on_event, state,
+                             sample_scattering=False)
+    return np.array(state.tir)
+
+
+@dataclasses.dataclass
+class PathState:
+    vertex: mi.UInt32   # vertices written for this ray
+
+
+def trace_paths(scene, origins, directions, inside=False, max_vertices=4096, escape_length=100.0,
+                bounce=True):
+    """Curved ray paths as polylines: a numpy array (rays, max_vertices, 3),
+    NaN after each path's end.
+
+    Rays are marched without scattering. At a non-null surface the path
+    goes on in the BSDF-sampled direction (mirrors reflect) if ``bounce``,
+    else it ends there; an escaping ray gets a last vertex ``escape_length``
+    further on. Paths longer than ``max_vertices`` are cut.
+    """
+    width = dr.width(origins)
+    vertices = dr.full(mi.Float, dr.nan, width * max_vertices * 3)
+    ray_index = dr.arange(mi.UInt32, width)
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(0, width)
+    context = mi.BSDFContext()
+
+    def write(state, point, active):
+        slot = (ray_index * max_vertices + state.vertex) * 3
+        active &= state.vertex < max_vertices
+        for axis in range(3):
+            dr.scatter(vertices, point[axis], slot + axis, active)
+        state.vertex = dr.select(active, state.vertex + 1, state.vertex)
+
+    def on_event(event, state, sampler):
+        write(state, event.origin, mi.Bool(True))
+        escaped = event.kind == marcher.ESCAPE
+        stopped = (event.kind == marcher.SURFACE) & (not bounce)
+        write(state, event.origin + event.direction * escape_length, escaped)
+        write(state, event.si.p, stopped)
+        surface = event.kind == marcher.SURFACE
+        sample, _ = event.si.bsdf().sample(context, event.si, sampler.next_1d(surface), sampler.next_2d(surface),
+                                           surface)
+        keep = (~stopped) & (state.vertex < max_vertices)
+        return state, event.si.to_world(sample.wo), keep
+
+    state = PathState(vertex=dr.zeros(mi.UInt32, width))
+    marcher.march(scene, scene_medium(scene), mi.Point3f(origins), mi.Vector3f(directions),
+                  dr.full(mi.Bool, bool(inside), width) if isinstance(inside, bool) else inside,
+                  sampler, on_event, state, sample_scattering=False)
+    return np.array(vertices).reshape(width, max_vertices, 3)
+
+
+# ------------------------------------------------------------ definitions
+
+@dataclasses.dataclass(frozen=True)
+class TirScene:
+    """One scene of the TIR study."""
+    scene: str
+    resolution: tuple
+    overrides: Mapping = dataclasses.field(default_factory=dict)
+    """Scene-builder overrides besides the medium's ``ior_res``."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TirStudy:
+    """Index-grid resolution against TIR lines."""
+    scenes: tuple
+    """:class:`TirScene` objects."""
+    ior_res: tuple
+    """Layer counts to test."""
+    reference_ior_res: int
+    """Layer count of the reference render (finer than all tested)."""
+    spp: int
+    reference_spp: int
+    max_depth: int = 16
+    seed: int = 0
+
+    def experiment(self, tir_scene, ior_res):
+        """The one-point path-tracer experiment of ``tir_scene`` at ``ior_res`` layers."""
+        medium = {**tir_scene.overrides.get("medium", {}), "ior_res": int(ior_res)}
+        return Experiment(name=f"tir_lines_{tir_scene.scene}", scene=tir_scene.scene,
+                          resolution=tir_scene.resolution, methods=(VOLPATH,),
+                          references=(Reference(VOLPATH, spp=self.reference_spp, note=(
+                              f"nlvrl_volpath with {self.reference_ior_res} index layers"),),),
+                          scene_overrides={**tir_scene.overrides, "medium": medium},
+                          plugin_params={"nlvrl_volpath": {"max_depth": self.max_depth}},
+                          spp_values=(self.spp,), seed=self.seed)
+
+    def to_dict(self):
+        return runner.json_ready(dataclasses.asdict(self))
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A sweep study: an experiment, its chart and its finding."""
+    name: str
+    experiment: Experiment
+    x: str
+    """Row field on the chart's x axis (``count`` or ``max_leaves``)."""
+    metrics: tuple
+    """Row fields charted, one panel each."""
+
+
+def vrl_uniform(camera_rays=("linear",)):
+    return Method("vrl_uniform", "VRL uniform", {**VRL_BRUTE.integrator, "sampling": "uniform"},
+                  count_param="vrl_count", camera_rays=camera_rays)
+
+
+def vpm_radius(factor, radius):
+    return Method(f"vpm_r{factor:g}x", f"VPM radius ×{factor:g}", {"type": "nlvrl_vpm", "volume_radius": radius * factor},
+                  count_param="volume_photons", camera_rays=("linear",))
+
+
+def laser_studies(base, vrl_counts, photon_counts, slc_count, leaves=(1, 2, 4, 10, 32)):
+    """The three laser-tank studies derived from the laser preset ``base``.
+
+    Linear camera rays throughout: the studies isolate the VRL and photon
+    estimators from the curved camera path.
+    """
+    linear = ("linear",)
+    radius = base.plugin_params["nlvrl_vpm"]["volume_radius"]
+    # One reference shared by the three (same key): brute force at the singularity study's largest count.
+    references = tuple(replace(r, count=max(vrl_counts) if r.method.plugin == "nlvrl_vrl" else max(photon_counts))
+                       for r in base.references)
+    common = dict(references=references, spp_study=None)
+    return (
+        Study("vrl_singularities", replace(
+            base, name="vrl_singularities", methods=(vrl_uniform(), replace(VRL_BRUTE, camera_rays=linear)),
+            counts={"vrl_count": tuple(vrl_counts)}, **common), x="count", metrics=("rmse", "error_top1_share")),
+        Study("few_photons", replace(
+            base, name="few_photons", methods=tuple(vpm_radius(f, radius) for f in (0.5, 1, 2)),
+            counts={"volume_photons": tuple(photon_counts)}, **common),
+            x="count", metrics=("rmse", "mean_relative_bias")),
+        Study("slc_leaves", replace(
+            base, name="slc_leaves",
+            methods=(*(vrl_slc(n, linear) for n in leaves), replace(VRL_LC, camera_rays=linear),
+                     replace(VRL_BRUTE, camera_rays=linear)),
+            counts={"vrl_count": (int(slc_count),)}, **common), x="max_leaves", metrics=("rmse", "total_s")),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class StabilityPreset:
+    tir: TirStudy
+    studies: tuple
+
+
+FULL = StabilityPreset(
+    tir=TirStudy(scenes=(TirScene("cornell", (128, 128)), TirScene("mirage", (256, 128), {"fog": False})),
+                 ior_res=(10, 20, 40, 80, 160, 320, 640, 1280, 2560), reference_ior_res=5120,
+                 spp=64, reference_spp=1024),
+    studies=laser_studies(scenes_laser.FULL, vrl_counts=(1000, 4000, 16_000, 64_000),
+                          photon_counts=(1000, 4000, 16_000, 64_000, 256_000, 1_000_000), slc_count=16_000),
+)
+DEFAULT = replace(
+    FULL,
+    tir=replace(FULL.tir, scenes=(replace(FULL.tir.scenes[0], resolution=(48, 48)),
+                                  replace(FULL.tir.scenes[1], resolution=(96, 48))),
+                ior_res=(10, 40, 160, 640, 2560), spp=16, reference_spp=128),
+    studies=laser_studies(scenes_laser.DEFAULT, vrl_counts=(1000, 4000, 16_000),
+                          photon_counts=(1000, 4000, 16_000, 64_000), slc_count=4000),
+)
+QUICK = replace(
+    DEFAULT,
+    tir=replace(DEFAULT.tir, scenes=(replace(DEFAULT.tir.scenes[0], resolution=(24, 24)),
+                                     replace(DEFAULT.tir.scenes[1], resolution=(32, 16))),
+                ior_res=(10, 40, 160), reference_ior_res=640, spp=8, reference_spp=32),
+    studies=laser_studies(scenes_laser.QUICK, vrl_counts=(1000, 4000), photon_counts=(1000, 10_000),
+                          slc_count=1000, leaves=(1, 10)),
+)
+PRESETS = {"full": FULL, "default": DEFAULT, "quick": QUICK}
+
+
+# -------------------------------------------------------------- TIR study
+
+def run_tir(study, out, *, preset, resume, overwrite, argv=(), progress=True, log=print):
+    """Run the TIR study into ``out``; returns its :class:`runner.RunReport`."""
+    identity = {"format": runner.FORMAT_VERSION, "preset": preset,
+                "experiment": {"name": "tir_lines", **study.to_dict()}}
+    folder = runner.OutputFolder(out, identity, resume=resume, overwrite=overwrite)
+    report = runner.RunReport(folder=folder.path)
+    reason = runner.integrator_status({"type": VOLPATH.plugin})
+    if reason is not None:
+        report.unavailable["volpath"] = reason
+        return report
+    run_id = uuid.uuid4().hex[:12]
+    cache = runner.SceneCache()
+    jobs = []
+    for tir_scene in study.scenes:
+        ref_point = study.experiment(tir_scene, study.reference_ior_res).reference_for(
+            study.experiment(tir_scene, study.reference_ior_res).references[0], "curved")
+        jobs += [(tir_scene, r, study.experiment(tir_scene, r).points()[0], ref_point) for r in study.ior_res]
+    done = {(row["key"], row["reference"]) for row in runner.read_jsonl(folder.results)}
+    todo = [job for job in jobs if (job[2].key(), job[3].key()) not in done]
+    report.skipped_done = len(jobs) - len(todo)
+    references = {}
+    for tir_scene, ior_res, point, ref_point in tqdm(todo, desc="tir_lines", unit="render", disable=not progress,
+                                                    file=sys.stderr, dynamic_ncols=True):
+        if ref_point.key() not in references:
+            note = ref_point.label + f", {study.reference_ior_res} layers"
+            image, provenance = runner.ensure_reference(folder, ref_point, note, cache, log)
+            references[ref_point.key()] = (image, provenance)
+            report.references[tir_scene.scene] = provenance
+        reference, _ = references[ref_point.key()]
+        result = runner.render_point(point, cache)
+        start = time.perf_counter()
+        scene = cache.get(point)
+        rays, inside = pixel_rays(scene)
+        tir = count_tir(scene, rays.o, rays.d, inside)
+        march_s = time.perf_counter() - start
+        row = {**runner.point_fields(point), **runner.score(result.image, reference),
+               **runner.timing_fields(result), "run_id": run_id, "finished_at": runner.now(),
+               "reference": ref_point.key(), "ior_res": int(ior_res), "tir_fraction": float(np.mean(tir > 0)),
+               "tir_per_affected_ray": float(tir[tir > 0].mean()) if np.any(tir > 0) else 0.0,
+               "march_s": march_s, "exr": f"renders/{point.stem}.exr", "png": f"renders/{point.stem}.png"}
+        io.save_render(folder.subfolder("renders") / point.stem, result.image, runner.json_ready(row))
+        folder.append_row(row)
+        report.rendered.append(point.key())
+    folder.append_run({"run_id": run_id, "argv": list(argv), "preset": preset, "rendered": len(report.rendered),
+                       "already_done": report.skipped_done, "finished_at": runner.now()})
+    return report
+
+
+def tir_chart(rows):
+    """TIR fraction and RMSE against the number of index layers, per scene."""
+    figure = Figure(figsize=(11, 4.2), layout="constrained")
+    axes = figure.subplots(1, 2)
+    by_scene = {}
+    for row in rows:
+        by_scene.setdefault(row["scene"], []).append(row)
+    for scene, group in sorted(by_scene.items()):
+        group.sort(key=lambda r: r["ior_res"])
+        layers = [r["ior_res"] for r in group]
+        axes[0].plot(layers, [100 * r["tir_fraction"] for r in group], "o-", label=scene)
+        axes[1].plot(layers, [r["rmse"] for r in group], "o-", label=scene)
+    for ax, label in ((axes[0], "camera rays with TIR (%)"), (axes[1], "RMSE against the finest grid")):
+        ax.set_xlabel("index layers (ior_res)")
+        ax.set_ylabel(label)
+        if rows:
+            ax.set_xscale("log")
+            ax.legend(fontsize=8)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[1].set_yscale("log") if rows and min(r["rmse"] for r in rows) > 0 else None
+    figure.suptitle("tir_lines: index-grid resolution against artificial TIR lines")
+    return figure
+
+
+def tir_finding(rows, study):
+    if not rows:
+        return "no finished points."
+    parts = []
+    for scene in sorted({r["scene"] for r in rows}):
+        group = sorted((r for r in rows if r["scene"] == scene), key=lambda r: r["ior_res"])
+        first, last = group[0], group[-1]
+        parts.append(f"{scene}: {first['ior_res']}→{last['ior_res']} layers, TIR on "
+                     f"{first['tir_fraction']:.1%}→{last['tir_fraction']:.1%} of camera rays, RMSE against "
+                     f"{study.reference_ior_res} layers {first['rmse']:.3g}→{last['rmse']:.3g}")
+    return "; ".join(parts) + "."
+
+
+# ------------------------------------------------------------ sweep studies
+
+def study_chart(study, results):
+    """One panel per metric against ``study.x``, one line per method."""
+    figure = Figure(figsize=(5.5 * len(study.metrics) + 1, 4.2), layout="constrained")
+    axes = np.atleast_1d(figure.subplots(1, len(study.metrics)))
+    rows = results.rows
+    if study.x == "max_leaves":
+        rows = [{**r, "max_leaves": r["integrator"].get("max_leaves")} for r in rows]
+        baselines = [r for r in rows if r["max_leaves"] is None]
+        rows = [r for r in rows if r["max_leaves"] is not None]
+    else:
+        baselines = []
+    for ax, metric in zip(axes, study.metrics):
+        if rows and charts.plot_lines(ax, results, rows, study.x, metric):
+            for index, row in enumerate(baselines):
+                ax.axhline(row[metric], color=f"C{index + 5}", linestyle=":", label=row["series"])
+            if metric != "mean_relative_bias":
+                charts.log_axes(ax)
+            else:
+                ax.set_xscale("log")
+                ax.axhline(0.0, color="k", linewidth=0.5)
+                ax.grid(True, which="both", alpha=0.3)
+            ax.set_xlabel(study.x.replace("_", " "))
+            ax.set_ylabel(metric.replace("_", " "))
+            ax.legend(fontsize=7)
+        else:
+            charts.no_data(ax, results, "")
+    figure.suptitle(f"{study.name} ({results.config.get('preset', '?')})")
+    return figure
+
+
+def _by_method(rows):
+    grouped = {}
+    for row in rows:
+        grouped.setdefault(row["method"], []).append(row)
+    return {name: sorted(group, key=lambda r: r["count"]) for name, group in grouped.items()}
+
+
+def study_finding(study, results):
+    """One line computed from the rows (no conclusion written in advance)."""
+    rows = results.rows
+    if not rows:
+        return "no finished points."
+    grouped = _by_method(rows)
+    if study.name == "vrl_singularities":
+        parts = [f"{grouped[m][-1]['label']}: RMSE {grouped[m][-1]['rmse']:.3g}, worst 1% of pixels carry "
+                 f"{grouped[m][-1]['error_top1_share']:.0%} of the squared error at {grouped[m][-1]['count']:,} VRLs"
+                 for m in grouped]
+        return "; ".join(parts) + "."
+    if study.name == "few_photons":
+        parts = [f"{g[0]['label']}: {g[0]['count']:,}→{g[-1]['count']:,} photons, RMSE {g[0]['rmse']:.3g}→"
+                 f"{g[-1]['rmse']:.3g}, mean bias {g[0]['mean_relative_bias']:+.1%}→{g[-1]['mean_relative_bias']:+.1%}"
+                 for g in grouped.values()]
+        return "; ".join(parts) + "."
+    lc = grouped.get("vrl_lc", [None])[0]
+    parts = []
+    for name, group in grouped.items():
+        row = group[0]
+        if row["integrator"].get("max_leaves") is None:
+            continue
+        relative = f" (×{row['rmse'] / lc['rmse']:.2g} LC's RMSE, ×{row['total_s'] / lc['total_s']:.2g} its time)" \
+            if lc else ""
+        parts.append(f"{row['label']}: RMSE {row['rmse']:.3g}{relative}")
+    return ("; ".join(parts) or "no SLC points") + "."
+
+
+# ------------------------------------------------------------------ driver
+
+def main(args, out, argv=()):
+    """Run the studies for parsed ``args`` (see ``python -m nlvrl.experiments --help``)."""
+    preset = PRESETS[args.preset]
+    names = list(STUDY_NAMES) if not args.studies else args.studies
+    unknown = [n for n in names if n not in STUDY_NAMES]
+    if unknown:
+        raise runner.UnknownNameError(f"unknown stud(y/ies) {', '.join(unknown)}; known: {', '.join(STUDY_NAMES)}")
+    out = pathlib.Path(out)
+    log = (lambda message: tqdm.write(message, file=sys.stderr))
+    if args.overwrite:
+        for name in (FINDINGS_FILE, "charts", "reference"):
+            entry = out / name
+            if entry.is_dir():
+                runner.shutil.rmtree(entry)
+            elif entry.exists():
+                entry.unlink()
+    if args.list:
+        print(f"stability ({args.preset}): {', '.join(names)}")
+        for study in preset.studies:
+            if study.name in names:
+                print(f"  {study.name}: methods {', '.join(m.name for m in study.experiment.methods)}")
+        return 0
+    findings, status = {}, 0
+    chart_dir = out / "charts"
+    if "tir_lines" in names:
+        tir = preset.tir if args.seed is None else replace(preset.tir, seed=args.seed)
+        report = run_tir(tir, out / "tir_lines", preset=args.preset, resume=args.resume,
+                         overwrite=args.overwrite, argv=argv, progress=not args.no_progress, log=log)
+        rows = runner.current_rows(out / "tir_lines", {p["key"] for p in report.references.values()} or None)
+        charts.save_figure(tir_chart(rows), chart_dir / "tir_lines")
+        findings["tir_lines"] = (tir_finding(rows, tir) if not report.unavailable
+                                 else f"skipped: {'; '.join(report.unavailable.values())}")
+    for study in preset.studies:
+        if study.name not in names:
+            continue
+        experiment = study.experiment if args.seed is None else replace(study.experiment, seed=args.seed)
+        try:
+            report = runner.run_experiment(experiment, out / study.name, preset=args.preset, resume=args.resume,
+                                           overwrite=args.overwrite, argv=argv, progress=not args.no_progress,
+                                           log=log, reference_dir=out / "reference")
+        except runner.NoReferenceError as error:
+            findings[study.name] = f"skipped: {error}"
+            log(f"stability: {study.name} skipped: {error}")
+            continue
+        if report.failed:
+            status = 1
+        results = charts.load_results(out / study.name)
+        charts.save_figure(study_chart(study, results), chart_dir / study.name)
+        if not results.rows and report.unavailable:
+            findings[study.name] = "skipped: " + "; ".join(f"{m}: {r}" for m, r in report.unavailable.items())
+        else:
+            findings[study.name] = study_finding(study, results)
+    lines = [f"# Stability studies ({args.preset} preset)", ""]
+    lines += [f"- **{name}**: {text} ([chart](charts/{name}.png))" for name, text in findings.items()]
+    (out / FINDINGS_FILE).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    for name, text in findings.items():
+        print(f"{name}: {text}", file=sys.stderr)
+    return status
