@@ -1,0 +1,353 @@
+"""The experiments job: ``--quick`` runs end to end, resume after an
+interruption, refusals, bad names, and the pieces they rest on.
+
+Two runs carry most tests (module fixtures): the real cornell ``--quick``
+sweep (every method registered now: more join by themselves as their
+plugins register) and a sweep of ``test_experiments_fake``, a tiny Python
+integrator defined here that reports a ``record`` like nlvrl_vpm/nlvrl_vrl
+will, loaded from an experiment file by path. Films are tiny (≤ 32×32).
+"""
+import dataclasses
+import json
+import math
+import pathlib
+import shutil
+
+import pytest
+
+import nlvrl  # noqa: F401  (variant and plugins first)
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from nlvrl.experiments import charts, load_experiment, runner, scenes_cornell, scenes_laser, stability
+from nlvrl.experiments.__main__ import main
+from nlvrl.experiments.config import VOLPATH, Experiment, Reference, geometric
+
+FAKE = "test_experiments_fake"
+REAL_RENDER_POINT = runner.render_point
+CHART_FILES = [f"{name}{suffix}" for name in charts.CHART_NAMES for suffix in (".png", ".svg")]
+
+
+class FakeEstimator(mi.SamplingIntegrator):
+    """0.5 ± noise/√(count/1000) (+0.05 with linear camera rays), with a record."""
+
+    def __init__(self, props):
+        super().__init__(props)
+        self.count = int(props.get("vrl_count", 1000))
+        self.linear = props.get("camera_rays", "curved") == "linear"
+        props.get("seed", 0)
+        props.get("max_leaves", 0)
+        self.record = None
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        image = super().render(scene, sensor, seed, spp, develop, evaluate)
+        # No mean_cut_size and no photons: the runner must give NaN for them.
+        self.record = {"trace_s": 0.001, "build_s": 0.002 * self.count / 1000, "render_s": 0.003,
+                       "total_s": 0.005 + 0.002 * self.count / 1000, "map_bytes": 64 * self.count,
+                       "emissions": self.count // 10, "vrls": self.count, "queries": 4096}
+        return image
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        value = 0.5 + 0.05 * self.linear + (sampler.next_1d() - 0.5) / math.sqrt(self.count / 1000)
+        return mi.Spectrum(value), mi.Bool(True), []
+
+    def aov_names(self):
+        return []
+
+    def to_string(self):
+        return "FakeEstimator[]"
+
+
+mi.register_integrator(FAKE, lambda props: FakeEstimator(props))
+
+FAKE_EXPERIMENT = f'''
+from dataclasses import replace
+from nlvrl.experiments.config import Experiment, Method, Reference, SppStudy
+
+LC = Method("fake_lc", "Fake LC", {{"type": "{FAKE}"}}, count_param="vrl_count", camera_rays=("linear", "curved"))
+SLC = Method("fake_slc1", "Fake SLC 1", {{"type": "{FAKE}", "max_leaves": 1}}, count_param="vrl_count")
+MISSING = Method("missing", "Not written yet", {{"type": "test_experiments_no_such_plugin"}}, count_param="vrl_count")
+FULL = Experiment(name="fake", scene="cornell", resolution=(8, 8), methods=(LC, SLC, MISSING),
+                  references=(Reference(LC, spp=16, note="the fake's own most converged render"),),
+                  counts={{"vrl_count": (1000, 4000, 16000)}},
+                  spp_study=SppStudy(methods=("fake_slc1",), count=1000, spp_values=(1, 2, 4)))
+QUICK = replace(FULL, counts={{"vrl_count": (1000, 4000)}})
+PRESETS = {{"full": FULL, "default": FULL, "quick": QUICK}}
+'''
+
+
+class RenderSpy:
+    """Wraps runner.render_point: records what is rendered, can interrupt."""
+
+    def __init__(self, monkeypatch, interrupt_at=None):
+        self.points = []
+        self.interrupt_at = interrupt_at
+        monkeypatch.setattr(runner, "render_point", self)
+
+    def __call__(self, point, scene_cache):
+        if self.interrupt_at is not None and len(self.points) + 1 == self.interrupt_at:
+            raise KeyboardInterrupt
+        self.points.append(point)
+        return REAL_RENDER_POINT(point, scene_cache)
+
+
+def rows_of(folder):
+    return runner.read_jsonl(pathlib.Path(folder) / runner.RESULTS_FILE)
+
+
+def usage_error(capsys, argv):
+    """Run main, expect argparse's exit 2; returns stderr."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    return capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def cornell_quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cornell") / "run"
+    assert main(["cornell", "--quick", "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def fake_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("fake_experiment") / "fake_sweep.py"
+    path.write_text(FAKE_EXPERIMENT)
+    return path
+
+
+@pytest.fixture(scope="module")
+def fake_quick(tmp_path_factory, fake_file):
+    out = tmp_path_factory.mktemp("fake") / "run"
+    assert main([str(fake_file), "--quick", "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+# ------------------------------------------------------------ quick runs
+
+def test_cornell_quick_writes_every_available_point(cornell_quick):
+    experiment = load_experiment("cornell", "quick")
+    available = [p for p in experiment.points() if runner.integrator_status(p.integrator) is None]
+    assert available, "nlvrl_volpath at least must be registered"
+    rows = rows_of(cornell_quick)
+    assert sorted(r["key"] for r in rows) == sorted(p.key() for p in available)
+    for row in rows:
+        for name in ("rmse", "relative_mse", "wall_s", "total_s"):
+            assert math.isfinite(row[name]) and row[name] >= 0, (name, row)
+        assert (cornell_quick / row["exr"]).is_file() and (cornell_quick / row["png"]).is_file()
+    # The path tracer's error falls with spp (1 → 16: 4× fewer, about halves twice).
+    path_tracer = sorted((r for r in rows if r["method"] == "volpath"), key=lambda r: r["spp"])
+    assert path_tracer[-1]["rmse"] < path_tracer[0]["rmse"]
+
+
+def test_cornell_quick_writes_charts_summary_and_provenance(cornell_quick):
+    for name in CHART_FILES:
+        assert (cornell_quick / "charts" / name).stat().st_size > 1000, name
+    summary = (cornell_quick / "summary.md").read_text()
+    assert "## Reference" in summary and "nlvrl_volpath" in summary and "Equal-time comparison" in summary
+    references = runner.load_references(cornell_quick)
+    assert set(references) == {"curved"}
+    provenance = references["curved"]
+    assert provenance["plugin"] == "nlvrl_volpath" and provenance["spp"] == 256
+    assert provenance["seed"] == 1_000_003 and provenance["wall_s"] > 0
+    assert (cornell_quick / provenance["exr"]).is_file()
+    config = json.loads((cornell_quick / "config.json").read_text())
+    assert config["preset"] == "quick"
+    assert config["experiment"] == scenes_cornell.QUICK.to_dict()
+    assert len(config["points"]) == len(scenes_cornell.QUICK.points())
+    # Methods that could not run are named with the reason.
+    unavailable = runner.read_jsonl(cornell_quick / runner.RUNS_FILE)[-1]["unavailable"]
+    for name, reason in unavailable.items():
+        assert f"`{name}`: {reason}" in summary
+
+
+def test_resume_after_interruption_renders_only_the_lost_point(cornell_quick, tmp_path, monkeypatch):
+    out = tmp_path / "copy"
+    shutil.copytree(cornell_quick, out)
+    results = out / runner.RESULTS_FILE
+    lines = results.read_text().splitlines(keepends=True)
+    lost = json.loads(lines[-1])["key"]
+    # The last row is gone and the interrupted append left half a line.
+    results.write_text("".join(lines[:-1]) + lines[-1][: len(lines[-1]) // 2])
+    reference_before = (out / "references.json").read_text()
+
+    spy = RenderSpy(monkeypatch)
+    assert main(["cornell", "--quick", "--out", str(out), "--resume", "--no-progress"]) == 0
+    assert [p.key() for p in spy.points] == [lost]  # no reference, no finished point again
+    rows = rows_of(out)
+    assert sorted(r["key"] for r in rows) == sorted(json.loads(line)["key"] for line in lines)
+    assert len({r["run_id"] for r in rows if r["key"] == lost} - {r["run_id"] for r in rows if r["key"] != lost}) == 1
+    assert (out / "references.json").read_text() == reference_before
+
+    spy.points.clear()
+    assert main(["cornell", "--quick", "--out", str(out), "--resume", "--no-progress"]) == 0
+    assert spy.points == []
+
+
+def test_refuses_a_finished_folder_without_resume_or_overwrite(cornell_quick, capsys):
+    err = usage_error(capsys, ["cornell", "--quick", "--out", str(cornell_quick)])
+    assert "--resume" in err and "--overwrite" in err
+
+
+def test_refuses_a_different_configuration_unless_overwrite(cornell_quick, tmp_path, capsys):
+    out = tmp_path / "copy"
+    shutil.copytree(cornell_quick, out)
+    err = usage_error(capsys, ["cornell", "--quick", "--out", str(out), "--seed", "5", "--resume"])
+    assert "different configuration" in err and "seed" in err
+    err = usage_error(capsys, ["laser", "--quick", "--out", str(out)])
+    assert "different configuration" in err
+    assert rows_of(out) == rows_of(cornell_quick)
+
+    assert main(["cornell", "--quick", "--out", str(out), "--seed", "5", "--overwrite", "--methods", "volpath",
+                 "--no-progress"]) == 0
+    rows = rows_of(out)
+    assert rows and all(r["seed"] == 5 and r["method"] == "volpath" for r in rows)
+    assert json.loads((out / "config.json").read_text())["experiment"]["seed"] == 5
+
+
+def test_unknown_names_list_the_known_ones(tmp_path, capsys):
+    err = usage_error(capsys, ["atlantis", "--quick"])
+    assert "atlantis" in err and all(name in err for name in ("laser", "mirage", "cornell", "all", "stability"))
+    out = tmp_path / "never"
+    err = usage_error(capsys, ["cornell", "--quick", "--out", str(out), "--methods", "volpath,warp_drive"])
+    assert "warp_drive" in err and "vrl_salc10" in err and "volpath" in err
+    assert not out.exists()
+    err = usage_error(capsys, ["stability", "--quick", "--out", str(out), "--studies", "tir_lines,nope"])
+    assert "nope" in err and "slc_leaves" in err
+    err = usage_error(capsys, ["all", "--quick", "--out", str(out), "--methods", "nope"])
+    assert "nope" in err and "vpm" in err
+
+
+def test_help_explains_every_option(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    for option in ("--out", "--quick", "--full", "--resume", "--overwrite", "--methods", "--seed", "--studies",
+                   "laser", "mirage", "cornell", "all", "stability"):
+        assert option in text
+
+
+# ------------------------------------------- methods with a record (fake)
+
+def test_fake_sweep_reads_records_and_scores_per_camera_ray_model(fake_quick, fake_file):
+    experiment = load_experiment(str(fake_file), "quick")
+    rows = rows_of(fake_quick)
+    expected = [p for p in experiment.points() if p.method != "missing"]
+    assert sorted(r["key"] for r in rows) == sorted(p.key() for p in expected)
+    references = runner.load_references(fake_quick)
+    assert set(references) == {"linear", "curved"}
+    for row in rows:
+        assert row["reference"] == references[row["camera_rays"]]["key"]
+        assert row["total_source"] == "record" and row["vrls"] == row["count"]
+        assert row["mean_cut_size"] is None and row["photons"] is None  # not in the record
+        assert row["wall_s"] > 0 and math.isfinite(row["rmse"])
+        # Scored against its own camera-ray model's reference: no 0.05 offset left.
+        assert abs(row["mean_relative_bias"]) < 0.05
+    loaded = charts.load_results(fake_quick)
+    assert all(math.isnan(r["mean_cut_size"]) for r in loaded.rows)
+    lc = sorted((r for r in rows if r["method"] == "fake_lc" and r["camera_rays"] == "curved"),
+                key=lambda r: r["count"])
+    assert lc[-1]["rmse"] < lc[0]["rmse"]  # 4× the count: half the noise
+    assert len(loaded.spp_rows()) == 3
+    summary = (fake_quick / "summary.md").read_text()
+    assert "`missing`: test_experiments_no_such_plugin is not registered" in summary
+    assert "Equal-time comparison, linear camera rays" in summary
+    assert "| Total emissions |" in summary and "Finding:" in summary
+    for name in CHART_FILES:
+        assert (fake_quick / "charts" / name).is_file()
+
+
+def test_interrupted_run_resumes_without_repeating_points(fake_file, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    # Renders: the curved and linear references, one point, then the interruption.
+    spy = RenderSpy(monkeypatch, interrupt_at=4)
+    assert main([str(fake_file), "--quick", "--out", str(out), "--no-progress"]) == 130
+    first = [p.key() for p in spy.points]
+    assert [p.role for p in spy.points] == ["reference", "reference", "sweep"]
+    assert [r["key"] for r in rows_of(out)] == first[2:]
+
+    resumed = RenderSpy(monkeypatch)
+    assert main([str(fake_file), "--quick", "--out", str(out), "--resume", "--no-progress"]) == 0
+    again = [p.key() for p in resumed.points]
+    assert not set(again) & set(first)  # neither the references nor the finished point
+    experiment = load_experiment(str(fake_file), "quick")
+    assert sorted(r["key"] for r in rows_of(out)) == sorted(
+        p.key() for p in experiment.points() if p.method != "missing")
+
+
+# ----------------------------------------------------------- the pieces
+
+def test_presets_derive_and_full_has_the_thesis_ranges():
+    for module in (scenes_laser, scenes_cornell):
+        full, default, quick = module.FULL, module.DEFAULT, module.QUICK
+        assert quick.methods is default.methods is full.methods  # derived, not copied
+        assert full.counts["vrl_count"][0] == 1000 and full.counts["vrl_count"][-1] == 128_000
+        assert full.counts["volume_photons"][0] == 1000 and full.counts["volume_photons"][-1] == 8_000_000
+        assert len(quick.points()) < len(default.points()) < len(full.points())
+    assert geometric(1000, 8_000_000)[-2:] == (4_096_000, 8_000_000)
+    names = {m.name for m in scenes_laser.FULL.methods}
+    assert {"vpm", "vrl", "vrl_lc", "vrl_slc1", "vrl_slc10", "vrl_alc", "vrl_salc1", "vrl_salc10"} <= names
+    modes = {p.camera_rays for p in scenes_laser.FULL.points()}
+    assert modes == {"linear", "curved"}
+
+
+def test_point_keys_are_stable_and_cover_what_makes_the_image():
+    experiment = Experiment(name="k", scene="cornell", resolution=(8, 8), methods=(VOLPATH,),
+                            references=(Reference(VOLPATH, spp=4),), spp_values=(1, 2))
+    one, two = experiment.points()
+    assert one.key() != two.key()
+    relabelled = dataclasses.replace(experiment, methods=(dataclasses.replace(VOLPATH, label="PT"),))
+    assert relabelled.points()[0].key() == one.key()
+    assert experiment.reference_for(experiment.references[0], "linear").seed == 1_000_003
+    assert one.key() == experiment.points()[0].key()  # deterministic
+
+
+def test_jsonl_append_and_torn_line_repair(tmp_path):
+    path = tmp_path / "rows.jsonl"
+    runner.append_line(path, {"a": 1, "b": float("nan"), "c": np.float32(2.5)})
+    runner.append_line(path, {"a": 2})
+    with open(path, "a") as file:
+        file.write('{"a": 3, "b"')
+    assert [r["a"] for r in runner.read_jsonl(path)] == [1, 2]
+    assert runner.read_jsonl(path)[0]["b"] is None and runner.read_jsonl(path)[0]["c"] == 2.5
+    assert runner.repair_jsonl(path) and path.read_text().endswith("}\n")
+    assert not runner.repair_jsonl(path)
+
+
+def test_count_tir_and_trace_paths_follow_the_layered_invariant():
+    scene = mi.load_dict(nlvrl.scenes.mirage(resolution=(8, 8), spp=1))
+    n0 = 1.015  # index at y = 0 (1.03 bottom to 1.0 top over y = ±250)
+    angles = np.radians([1.0, 2.0, 20.0, 40.0])  # turning (TIR) iff n0·cos(angle) > 1.0 (top)
+    # From x = −450 the low rays turn (x ≈ 150 at 2°) before leaving the box at x = 500.
+    origins = mi.Point3f(np.full(4, -450.0), np.zeros(4), np.zeros(4))
+    directions = mi.Vector3f(np.cos(angles), np.sin(angles), np.zeros(4))
+    inside = dr.full(mi.Bool, True, 4)
+    tir = stability.count_tir(scene, origins, directions, inside)
+    assert list(tir > 0) == list(n0 * np.cos(angles) > 1.0)
+    paths = stability.trace_paths(scene, origins, directions, inside=True, max_vertices=8192)
+    top = np.nanmax(paths[:2, :, 1], axis=1)
+    # Turning height where n(y) = n0·cos(angle), n(y) = 1.015 − 0.03·y/500, to two layers (500/2400).
+    expected = (n0 - n0 * np.cos(angles[:2])) / 0.03 * 500
+    assert np.allclose(top, expected, atol=2 * 500 / 2400), (top, expected)
+    assert np.all(np.nanmax(paths[2:, :, 1], axis=1) > 250)  # the steep rays leave through the top
+
+
+def test_stability_quick_writes_findings_and_charts(tmp_path):
+    out = tmp_path / "stability"
+    assert main(["stability", "--quick", "--out", str(out), "--no-progress"]) == 0
+    findings = (out / stability.FINDINGS_FILE).read_text()
+    for name in stability.STUDY_NAMES:
+        assert f"**{name}**" in findings
+        assert (out / "charts" / f"{name}.png").is_file() and (out / "charts" / f"{name}.svg").is_file()
+    assert "layers, TIR on" in findings
+    rows = rows_of(out / "tir_lines")
+    assert {r["scene"] for r in rows} == {"cornell", "mirage"}
+    assert all(0 <= r["tir_fraction"] <= 1 and math.isfinite(r["rmse"]) for r in rows)
+    # Studies whose integrators are missing say so; the others have rows.
+    for study in stability.QUICK.studies:
+        line = next(line for line in findings.splitlines() if f"**{study.name}**" in line)
+        runnable = [p for p in study.experiment.points() if runner.integrator_status(p.integrator) is None]
+        assert rows_of(out / study.name) if runnable else "skipped" in line and "not registered" in line
