@@ -64,6 +64,7 @@ class Piece:
     next_direction: mi.Vector3f  # direction after that change
     next_cell: mi.Vector3i       # cell after that change
     total_internal_reflection: mi.Bool
+    ior: mi.Float                # refractive index along the piece
 
 
 class IndexField:
@@ -90,7 +91,8 @@ class ConstantField(IndexField):
 
     def piece(self, p, d, cell):
         width = dr.width(p)
-        return Piece(d, dr.full(mi.Float, dr.inf, width), d, cell, dr.zeros(mi.Bool, width))
+        return Piece(d, dr.full(mi.Float, dr.inf, width), d, cell, dr.zeros(mi.Bool, width),
+                     dr.full(mi.Float, self.ior, width))
 
     def index_at(self, p):
         return dr.full(mi.Float, self.ior, dr.width(p))
@@ -142,9 +144,21 @@ class LayeredField(IndexField):
         face_up = padded[np.where(up < changes.size, up, -1)]
         down = np.searchsorted(changes, cells, side="right") - 1
         face_down = padded[down]
+        # One gather per piece: row 2k + (going up) of ``runs`` holds, for cell
+        # k, the coordinate of the face ending its run of equal index (±inf:
+        # none), the index beyond it, the index in k, and the cell beyond it.
+        runs = np.empty((self.resolution, 2, 4))
+        lo = self.bbox_min[self.axis]
+        for going_up, face, beyond, no_face in ((0, face_down, face_down - 1, -np.inf),
+                                                (1, face_up, face_up, np.inf)):
+            has_face = face >= 0
+            beyond = np.where(has_face, beyond, cells)
+            runs[:, going_up, 0] = np.where(has_face, lo + face * self.cell_size, no_face)
+            runs[:, going_up, 1] = values[beyond]
+            runs[:, going_up, 2] = values
+            runs[:, going_up, 3] = beyond
         self.values = _owned(mi.Float, values.astype(np.float32))
-        self.face_up = _owned(mi.Int32, np.asarray(face_up, np.int32))
-        self.face_down = _owned(mi.Int32, np.asarray(face_down, np.int32))
+        self.runs = _owned(mi.Float, runs.astype(np.float32).ravel())
         self.is_constant = changes.size == 0
 
     @classmethod
@@ -179,22 +193,17 @@ class LayeredField(IndexField):
     def piece(self, p, d, cell):
         axis = self.axis
         k = cell[axis]
-        going_up = d[axis] > 0
-        face = dr.select(going_up, dr.gather(mi.Int32, self.face_up, mi.UInt32(k)),
-                         dr.gather(mi.Int32, self.face_down, mi.UInt32(k)))
-        has_face = (face >= 0) & (d[axis] != 0)
-        face_coord = float(self.bbox_min[axis]) + mi.Float(face) * float(self.cell_size)
-        length = dr.select(has_face, (face_coord - p[axis]) / d[axis], dr.inf)
-        length = dr.select(has_face, dr.maximum(length, 0.0), length)
-        beyond = dr.select(going_up, face, face - 1)
-        n1 = dr.gather(mi.Float, self.values, mi.UInt32(k))
-        n2 = dr.gather(mi.Float, self.values, mi.UInt32(dr.clip(beyond, 0, self.resolution - 1)), has_face)
-        n2 = dr.select(has_face, n2, n1)
+        run = dr.gather(mi.Vector4f, self.runs, mi.UInt32(2 * k + mi.Int32(d[axis] > 0)))
+        face_coord, n2, n1, beyond = run.x, run.y, run.z, mi.Int32(run.w)
+        # ±inf face coordinates (no change ahead) and d[axis] = 0 give a non-finite length.
+        distance = (face_coord - p[axis]) / d[axis]
+        has_face = dr.isfinite(distance)
+        length = dr.select(has_face, dr.maximum(distance, 0.0), dr.inf)
         new_d, tir = _refract_axis(d, axis, n1, n2)
         tir &= has_face
         next_cell = mi.Vector3i(cell)
-        next_cell[axis] = dr.select(has_face & ~tir, beyond, k)
-        return Piece(d, length, dr.select(has_face, new_d, d), next_cell, tir)
+        next_cell[axis] = dr.select(tir, k, beyond)
+        return Piece(d, length, dr.select(has_face, new_d, d), next_cell, tir, n1)
 
 
 class GridField(IndexField):
@@ -239,6 +248,7 @@ class GridField(IndexField):
 
     def piece(self, p, d, cell):
         lo, size, res = self.bbox_min, self.cell_size, self.resolution_xyz
+        width = dr.width(p)
         n_here = dr.gather(mi.Float, self.values, self._linear(cell))
         step = mi.Vector3i(0)
         t_next = mi.Vector3f(dr.inf)
@@ -250,47 +260,60 @@ class GridField(IndexField):
             t_next[a] = dr.select(d[a] != 0, dr.maximum((boundary - p[a]) / d[a], 0.0), dr.inf)
             t_delta[a] = dr.select(d[a] != 0, float(size[a]) / dr.abs(d[a]), dr.inf)
 
-        # Walk cells of equal index; stop at the first face with a change
-        # or at the box boundary (beyond it the scene geometry takes over).
-        cur = mi.Vector3i(cell)
-        t_face = dr.full(mi.Float, dr.inf, dr.width(p))
-        face_axis = dr.zeros(mi.Int32, dr.width(p))
-        n_next = mi.Float(n_here)
-        searching = dr.full(mi.Bool, True, dr.width(p))
-        steps = dr.zeros(mi.UInt32, dr.width(p))
-
-        def cond(cur, t_next, t_face, face_axis, n_next, searching, steps):
-            return searching & (steps < self.max_cells)
-
-        def body(cur, t_next, t_face, face_axis, n_next, searching, steps):
+        def look_across(cur, t_next):
+            """The nearest face of cell ``cur``: its axis and distance, the cell beyond, its index."""
             axis = dr.select((t_next[0] <= t_next[1]) & (t_next[0] <= t_next[2]), 0,
                              dr.select(t_next[1] <= t_next[2], 1, 2))
             t_cross = dr.select(axis == 0, t_next[0], dr.select(axis == 1, t_next[1], t_next[2]))
             nxt = mi.Vector3i(cur)
-            inside = dr.full(mi.Bool, True, dr.width(t_cross))
+            inside = dr.isfinite(t_cross)
             for a in range(3):
                 nxt[a] = dr.select(axis == a, cur[a] + step[a], cur[a])
                 inside &= (nxt[a] >= 0) & (nxt[a] < int(res[a]))
-            inside &= dr.isfinite(t_cross)
             n_there = dr.gather(mi.Float, self.values, self._linear(dr.select(inside, nxt, cur)), inside)
-            change = inside & (n_there != n_here)
-            t_face = dr.select(change, t_cross, t_face)
-            face_axis = dr.select(change, axis, face_axis)
-            n_next = dr.select(change, n_there, n_next)
-            advance = inside & ~change
+            return axis, t_cross, nxt, inside, n_there
+
+        def cross(cur, t_next, axis, nxt, advance):
             for a in range(3):
                 moved = advance & (axis == a)
                 cur[a] = dr.select(moved, nxt[a], cur[a])
                 t_next[a] = dr.select(moved, t_next[a] + t_delta[a], t_next[a])
-            searching = advance
-            return cur, t_next, t_face, face_axis, n_next, searching, steps + 1
+            return cur, t_next
 
-        cur, t_next, t_face, face_axis, n_next, searching, steps = dr.while_loop(
-            (cur, t_next, t_face, face_axis, n_next, searching, steps), cond, body)
+        # The first face decides most pieces of a finely varying grid: no loop.
+        axis, t_cross, nxt, inside, n_there = look_across(cell, t_next)
+        change = inside & (n_there != n_here)
+        t_face = dr.select(change, t_cross, dr.inf)
+        n_next = dr.select(change, n_there, n_here)
+        searching = inside & ~change
+        cur, t_next = cross(mi.Vector3i(cell), t_next, axis, nxt, searching)
+
+        # Otherwise walk cells of equal index; stop at the first face with a
+        # change or at the box boundary (beyond it the scene geometry takes over).
+        def walk(cur, t_next, t_face, face_axis, n_next, searching):
+            def body(cur, t_next, t_face, face_axis, n_next, searching, steps):
+                axis, t_cross, nxt, inside, n_there = look_across(cur, t_next)
+                change = searching & inside & (n_there != n_here)
+                t_face = dr.select(change, t_cross, t_face)
+                face_axis = dr.select(change, axis, face_axis)
+                n_next = dr.select(change, n_there, n_next)
+                searching &= inside & ~change
+                cur, t_next = cross(cur, t_next, axis, nxt, searching)
+                return cur, t_next, t_face, face_axis, n_next, searching, steps + 1
+
+            state = dr.while_loop((cur, t_next, t_face, face_axis, n_next, searching, dr.zeros(mi.UInt32, width)),
+                                  lambda *s: s[5] & (s[6] < self.max_cells), body)
+            return state[:5]
+
+        def found(cur, t_next, t_face, face_axis, n_next, searching):
+            return cur, t_next, t_face, face_axis, n_next
+
+        cur, t_next, t_face, face_axis, n_next = dr.if_stmt(
+            (cur, t_next, t_face, mi.Int32(axis), n_next, searching), searching, walk, found)
 
         has_face = dr.isfinite(t_face)
         new_d = mi.Vector3f(d)
-        tir = dr.zeros(mi.Bool, dr.width(p))
+        tir = dr.zeros(mi.Bool, width)
         for a in range(3):
             d_a, tir_a = _refract_axis(d, a, n_here, n_next)
             on_axis = has_face & (face_axis == a)
@@ -300,7 +323,7 @@ class GridField(IndexField):
         for a in range(3):
             crossed = has_face & ~tir & (face_axis == a)
             next_cell[a] = dr.select(crossed, cur[a] + step[a], cur[a])
-        return Piece(d, t_face, new_d, next_cell, tir)
+        return Piece(d, t_face, new_d, next_cell, tir, n_here)
 
 
 class SmoothField(IndexField):
@@ -384,7 +407,7 @@ class SmoothField(IndexField):
         chord = x1 - p
         length = dr.norm(chord)
         direction = dr.select(length > 0, chord / length, d)
-        return Piece(direction, length, dr.normalize(v1), cell, dr.zeros(mi.Bool, dr.width(p)))
+        return Piece(direction, length, dr.normalize(v1), cell, dr.zeros(mi.Bool, dr.width(p)), n)
 
 
 def gladstone_dale_index(temperature, pressure, gladstone_dale_constant=2.26e-4, gas_constant=287.05):

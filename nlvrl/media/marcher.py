@@ -33,6 +33,7 @@ import dataclasses
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 SCATTER, SURFACE, PASS, FACE, ESCAPE = 0, 1, 2, 3, 4
 EVENT_NAMES = ("scatter", "surface", "pass", "face", "escape")
@@ -64,6 +65,76 @@ class MarchState:
     depth: mi.UInt32
     pieces: mi.UInt32
     alive: mi.Bool
+    free: mi.Float              # path length from p that surely meets no surface
+
+
+MAX_SURFACE_BOXES = 32
+
+
+def surface_boxes(scene, max_boxes=MAX_SURFACE_BOXES):
+    """Axis-aligned boxes that together contain every surface of ``scene``.
+
+    Used to skip scene intersections: a path that stays closer to its start
+    than the nearest box cannot meet a surface. Triangles of a mesh that lie
+    in one axis-aligned plane share a flat box (the faces of a cube, the
+    walls of a Cornell box), the other triangles of a mesh share one box, and
+    other shapes contribute their bounding box. Mesh boxes are computed from
+    the vertices (a merged mesh's ``bbox()`` can be stale). Returns a numpy
+    array ``[count, 2, 3]``, or None when there are more than ``max_boxes``
+    (the test would then cost more than it saves).
+    """
+    boxes = []
+    for shape in scene.shapes():
+        params = mi.traverse(shape) if shape.is_mesh() else None
+        if params is None or "vertex_positions" not in params or "faces" not in params:
+            bbox = shape.bbox()
+            if not bbox.valid():
+                return None
+            boxes.append((np.array(bbox.min, float), np.array(bbox.max, float)))
+            continue
+        vertices = np.array(params["vertex_positions"], float).reshape(-1, 3)
+        faces = np.array(params["faces"], np.int64).reshape(-1, 3)
+        triangles = vertices[faces]
+        lo, hi = triangles.min(axis=1), triangles.max(axis=1)
+        flat_tolerance = 1e-6 * max(float(np.abs(vertices).max(initial=0.0)), 1.0)
+        flat_axis = np.where(hi - lo <= flat_tolerance, 1, 0).argmax(axis=1)
+        is_flat = np.take_along_axis(hi - lo, flat_axis[:, None], 1)[:, 0] <= flat_tolerance
+        groups = {}
+        for i in range(len(triangles)):
+            key = (int(flat_axis[i]), float(lo[i, flat_axis[i]])) if is_flat[i] else None
+            groups.setdefault(key, []).append(i)
+            if len(groups) > max_boxes:
+                return None
+        for members in groups.values():
+            boxes.append((lo[members].min(axis=0), hi[members].max(axis=0)))
+        if len(boxes) > max_boxes:
+            return None
+    return np.array(boxes).reshape(-1, 2, 3)
+
+
+def _distance_to_boxes(p, boxes):
+    """Distance from ``p`` to the nearest of ``boxes`` (0 inside one)."""
+    nearest_sq = dr.full(mi.Float, dr.inf, dr.width(p))
+    for lo, hi in boxes:
+        gap_sq = mi.Float(0.0)
+        for a in range(3):
+            gap = dr.maximum(dr.maximum(float(lo[a]) - p[a], p[a] - float(hi[a])), 0.0)
+            gap_sq = dr.fma(gap, gap, gap_sq)
+        nearest_sq = dr.minimum(nearest_sq, gap_sq)
+    return dr.sqrt(nearest_sq)
+
+
+def _segment_touches_boxes(p, d, t, boxes, margin):
+    """Whether the bounding box of the segment p + [0, t]·d, grown by ``margin``, overlaps a box."""
+    q = dr.fma(d, dr.minimum(t, dr.largest(mi.Float)), p)
+    seg_lo, seg_hi = dr.minimum(p, q) - margin, dr.maximum(p, q) + margin
+    touches = ~dr.isfinite(t)
+    for lo, hi in boxes:
+        overlap = mi.Bool(True)
+        for a in range(3):
+            overlap &= (seg_lo[a] <= float(hi[a])) & (seg_hi[a] >= float(lo[a]))
+        touches |= overlap
+    return touches
 
 
 def _sample_optical_depth(sampler, active):
@@ -97,6 +168,11 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
     mode : None, 'symbolic' or 'evaluated'
         Dr.Jit loop mode; 'evaluated' helps debugging.
 
+    Inside the medium, a piece is intersected with the scene only when it
+    may leave the ball around the last intersected point that
+    :func:`surface_boxes` proves free of surfaces; the others end in FACE or
+    SCATTER events without a scene query (an invalid ``si``).
+
     Returns ``(user_state, state)`` with the final :class:`MarchState`.
     """
     width = dr.width(origin)
@@ -104,6 +180,13 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
     sigma_t = float(medium.sigma_t) if medium is not None else 0.0
     medium_ptr = mi.MediumPtr(medium) if medium is not None else None
     scatter_here = bool(sample_scattering) and sigma_t > 0.0
+    curved = field is not None and not field.is_constant
+    constant_ior = field.ior if field is not None and field.is_constant and hasattr(field, "ior") else 1.0
+    boxes = surface_boxes(scene) if medium is not None else None
+    if boxes is not None:
+        scene_box = scene.bbox()
+        extent = max(float(dr.max(dr.abs(scene_box.min))), float(dr.max(dr.abs(scene_box.max))), 1.0)
+        free_margin = 1e-4 * extent  # covers round-off in positions and in the intersector
 
     alive = dr.full(mi.Bool, True, width) & active
     inside = mi.Bool(inside) & alive if medium is not None else dr.zeros(mi.Bool, width)
@@ -114,43 +197,80 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
         inside=inside,
         tau=_sample_optical_depth(sampler, alive) if scatter_here else dr.full(mi.Float, dr.inf, width),
         optical_depth=dr.zeros(mi.Float, width), depth=dr.zeros(mi.UInt32, width),
-        pieces=dr.zeros(mi.UInt32, width), alive=alive)
+        pieces=dr.zeros(mi.UInt32, width), alive=alive, free=dr.zeros(mi.Float, width))
+
+    def intersect(ray, cast):
+        si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=cast)
+        return si, mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+
+    def no_intersection(ray, cast):
+        si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.o))
+        si.t = dr.inf
+        si.wi = -ray.d
+        return si, dr.zeros(mi.Bool, dr.width(ray.o))
+
+    def cross_surface(p, d, cell, inside, si):
+        p = mi.Point3f(si.spawn_ray(d).o)
+        if medium_ptr is not None:
+            inside = si.target_medium(d) == medium_ptr
+            if field is not None:
+                cell = field.locate(p, d)
+        return p, cell, inside
+
+    def stay(p, d, cell, inside, si):
+        return p, cell, inside
 
     def step(state, user_state, sampler):
         s = state
+        lanes = dr.width(s.p)
         # The straight piece the field allows (inside) or an unbounded ray (outside).
-        if field is not None and not field.is_constant:
+        if curved:
             piece = field.piece(s.p, s.d, s.cell)
             piece_dir = dr.select(s.inside, piece.direction, s.d)
             t_field = dr.select(s.inside, piece.length, dr.inf)
+            ior = dr.select(s.inside, piece.ior, 1.0)
         else:
             piece = None
-            piece_dir, t_field = s.d, dr.full(mi.Float, dr.inf, dr.width(s.p))
-
-        # Surfaces on the piece.
-        ray = mi.Ray3f(s.p, piece_dir)
-        ray.maxt = dr.select(dr.isfinite(t_field), t_field, dr.largest(mi.Float))
-        si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=s.alive)
-        hit = s.alive & si.is_valid()
-        t_piece = dr.select(hit, si.t, t_field)
+            piece_dir, t_field = s.d, dr.full(mi.Float, dr.inf, lanes)
+            ior = dr.select(s.inside, constant_ior, 1.0)
 
         # Free flight along the piece.
         if scatter_here:
             t_scatter = dr.select(s.inside, s.tau / sigma_t, dr.inf)
-            scatter = s.alive & s.inside & (t_scatter < t_piece)
         else:
-            t_scatter = dr.full(mi.Float, dr.inf, dr.width(s.p))
-            scatter = dr.zeros(mi.Bool, dr.width(s.p))
+            t_scatter = dr.full(mi.Float, dr.inf, lanes)
+        t_reach = dr.minimum(t_field, t_scatter)
+
+        # Surfaces on the piece, looked for only where one may be met: not
+        # while the path stays in a ball around an earlier point that holds
+        # no surface, nor where the piece's bounding box meets no surface box.
+        cast = mi.Bool(s.alive)
+        if boxes is not None:
+            def renew_ball(p, d, t, free):
+                touches = _segment_touches_boxes(p, d, t, boxes, free_margin)
+                return _distance_to_boxes(p, boxes) - free_margin, touches
+
+            def keep_ball(p, d, t, free):
+                return free, dr.zeros(mi.Bool, dr.width(free))
+
+            renew = s.alive & s.inside & (t_reach > s.free)
+            s.free, touches = dr.if_stmt((s.p, piece_dir, t_reach, s.free), renew, renew_ball, keep_ball, mode=mode)
+            cast &= ~s.inside | touches
+        ray = mi.Ray3f(s.p, piece_dir)
+        ray.maxt = dr.select(dr.isfinite(t_reach), t_reach, dr.largest(mi.Float))
+        si, null_bsdf = dr.if_stmt((ray, cast), cast, intersect, no_intersection, mode=mode)
+        hit = s.alive & si.is_valid()
+        t_piece = dr.select(hit, si.t, t_field)
+        scatter = s.alive & s.inside & (t_scatter < t_piece) if scatter_here else dr.zeros(mi.Bool, lanes)
         length = dr.select(scatter, t_scatter, t_piece)
-        null_surface = hit & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+        null_surface = hit & null_bsdf
         kind = dr.select(scatter, SCATTER,
                          dr.select(hit, dr.select(null_surface, PASS, SURFACE),
                                    dr.select(dr.isfinite(t_field), FACE, ESCAPE)))
         kind = mi.UInt32(kind)
-        ior = field.index_at(s.p) if field is not None else dr.ones(mi.Float, dr.width(s.p))
         event = MarchEvent(kind=kind, origin=mi.Point3f(s.p), direction=mi.Vector3f(piece_dir), length=length,
                            inside=mi.Bool(s.inside), optical_depth=mi.Float(s.optical_depth), si=si,
-                           depth=mi.UInt32(s.depth), ior=dr.select(s.inside, ior, 1.0))
+                           depth=mi.UInt32(s.depth), ior=ior)
         user_state, next_d, keep = on_event(event, user_state, sampler)
 
         # Advance every lane by its event.
@@ -163,17 +283,15 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
         is_scatter = s.alive & (kind == SCATTER)
         is_surface = s.alive & (kind == SURFACE)
         crosses_surface = is_surface | (s.alive & (kind == PASS))
-        end_point = s.p + piece_dir * travelled
+        s.p = dr.fma(piece_dir, travelled, s.p)
         if piece is not None:
-            s.d = dr.select(is_face, piece.next_direction, s.d)
+            s.d = dr.select(is_face, piece.next_direction, piece_dir)
             s.cell = dr.select(is_face, piece.next_cell, s.cell)
-        s.d = mi.Vector3f(dr.select(is_scatter | is_surface, dr.normalize(next_d), dr.select(is_face, s.d, piece_dir)))
-        spawned = si.spawn_ray(s.d)
-        s.p = mi.Point3f(dr.select(crosses_surface, spawned.o, end_point))
-        if medium_ptr is not None:
-            s.inside = dr.select(crosses_surface, si.target_medium(s.d) == medium_ptr, s.inside)
-            if field is not None:
-                s.cell = dr.select(crosses_surface, field.locate(s.p, s.d), s.cell)
+        s.d = mi.Vector3f(dr.select(is_scatter | is_surface, dr.normalize(next_d), s.d))
+        s.p, s.cell, s.inside = dr.if_stmt((s.p, s.d, s.cell, s.inside, si), crosses_surface,
+                                           cross_surface, stay, mode=mode)
+        if boxes is not None:
+            s.free = dr.select(crosses_surface, 0.0, s.free - travelled)
         if scatter_here:
             s.tau = dr.select(is_scatter, _sample_optical_depth(sampler, is_scatter), s.tau)
         s.depth = dr.select(is_scatter | is_surface, s.depth + 1, s.depth)
