@@ -1,0 +1,367 @@
+"""The photon-tracing pass shared by ``nlvrl_vpm`` and ``nlvrl_vrl``.
+
+Photons leave the scene's emitters (``scene.sample_emitter_ray``: area
+lights, ``nlvrl_laser``, environment maps — which pick a direction, then an
+origin on a disc covering the scene), follow curved paths through
+:func:`nlvrl.media.marcher.march`, and in one pass store, up to target counts:
+
+- volume photons at medium scattering events, flagged ``direct`` (the path's
+  first medium interaction: these give single scattering), ``caustic`` (only
+  specular surfaces came before) and ``after_medium`` (the previous vertex was
+  a medium scattering);
+- surface photons at non-specular surfaces, split into the caustic map
+  (≥ 1 specular surface and nothing else before) and the global map (the rest);
+- virtual ray lights: the straight pieces of the paths inside the medium,
+  from the piece's start to where the path actually ended it (scattering,
+  surface, boundary) — so the VRL's transmittance is already in its sampled
+  length — merged along curved paths into chords of at least
+  ``min_vrl_length`` (the thesis's rule, so fine index grids do not shatter them).
+
+Stored powers are flux per emission: each map's powers are divided by the
+number of emissions it took to fill it. Paths are analog: scattering
+survives with probability equal to the albedo, surfaces by their reflectance,
+so stored powers stay near the emitted power. Everything is vectorised over
+photons in batches; no Python code runs per photon.
+"""
+import dataclasses
+import os
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from nlvrl.media import marcher
+from nlvrl.media.nonlinear import scene_medium
+from nlvrl.media.phase import hg_sample
+
+# Flags of volume photons.
+DIRECT, CAUSTIC, AFTER_MEDIUM = 1, 2, 4
+# Record layouts (float32 columns); every record ends with its emission's lane
+# in the batch, so a map can be cut at a whole number of emissions.
+FLOATS_PER_VOLUME_PHOTON = 9 + 1 + 1  # position, direction, power, flags, lane
+FLOATS_PER_SURFACE_PHOTON = 12 + 1    # position, direction, power, normal, lane
+FLOATS_PER_VRL = 10 + 1               # origin, direction, length, power, lane
+
+
+@dataclasses.dataclass(frozen=True)
+class PhotonTargets:
+    """How many records the pass should store (0: none of that kind)."""
+    volume: int = 0
+    global_surface: int = 0
+    caustic_surface: int = 0
+    vrls: int = 0
+    min_vrl_length: float = 0.0
+    max_depth: int = 32
+    seed: int = 0
+    max_emissions: int = 1 << 26
+    memory_fraction: float = 0.5
+
+    def __post_init__(self):
+        for name in ("volume", "global_surface", "caustic_surface", "vrls"):
+            value = getattr(self, name)
+            if int(value) != value or value < 0:
+                raise ValueError(f"{name}: photon/VRL counts must be integers >= 0, got {value}")
+        if self.volume + self.global_surface + self.caustic_surface + self.vrls == 0:
+            raise ValueError("photon targets: all counts are zero; ask for at least one photon or VRL")
+        if not np.isfinite(self.min_vrl_length) or self.min_vrl_length < 0:
+            raise ValueError(f"min_vrl_length: must be finite and >= 0, got {self.min_vrl_length}")
+        if self.max_depth < 1:
+            raise ValueError(f"max_depth: must be >= 1, got {self.max_depth}")
+
+    def estimated_bytes(self):
+        """Host + device bytes the stored records will take (float32)."""
+        floats = (self.volume * FLOATS_PER_VOLUME_PHOTON + (self.global_surface + self.caustic_surface)
+                  * FLOATS_PER_SURFACE_PHOTON + self.vrls * FLOATS_PER_VRL)
+        return 2 * 4 * floats  # one copy on the host, one on the device
+
+
+@dataclasses.dataclass(frozen=True)
+class VolumePhotons:
+    position: np.ndarray   # (n, 3)
+    direction: np.ndarray  # (n, 3) propagation direction on arrival
+    power: np.ndarray      # (n, 3) flux per emission
+    flags: np.ndarray      # (n,) DIRECT | CAUSTIC | AFTER_MEDIUM bits
+
+    @property
+    def count(self):
+        return len(self.position)
+
+    def subset(self, mask):
+        return VolumePhotons(self.position[mask], self.direction[mask], self.power[mask], self.flags[mask])
+
+
+@dataclasses.dataclass(frozen=True)
+class SurfacePhotons:
+    position: np.ndarray
+    direction: np.ndarray
+    power: np.ndarray
+    normal: np.ndarray
+
+    @property
+    def count(self):
+        return len(self.position)
+
+
+@dataclasses.dataclass(frozen=True)
+class VirtualRayLights:
+    origin: np.ndarray     # (n, 3)
+    direction: np.ndarray  # (n, 3) unit
+    length: np.ndarray     # (n,)
+    power: np.ndarray      # (n, 3) flux per emission at the origin
+
+    @property
+    def count(self):
+        return len(self.origin)
+
+
+@dataclasses.dataclass(frozen=True)
+class PhotonPassResult:
+    volume: VolumePhotons
+    global_surface: SurfacePhotons
+    caustic_surface: SurfacePhotons
+    vrls: VirtualRayLights
+    emissions: int          # photons emitted in all
+    emissions_per_map: dict  # emissions it took to fill each map
+    trace_s: float
+    nbytes: int
+
+
+def _empty(shape_tail):
+    return np.zeros((0,) + shape_tail, np.float32)
+
+
+@dataclasses.dataclass
+class _PathState:
+    power: mi.Spectrum
+    medium_events: mi.UInt32
+    diffuse_seen: mi.Bool
+    specular_seen: mi.Bool
+    previous_medium: mi.Bool
+    vrl_start: mi.Point3f
+    vrl_power: mi.Spectrum
+    vrl_open: mi.Bool
+
+
+class _Buffer:
+    """A flat device buffer with an atomic fill counter, for records of ``stride`` floats."""
+
+    def __init__(self, capacity, stride):
+        self.capacity, self.stride = int(capacity), stride
+        self.data = dr.zeros(mi.Float, max(self.capacity, 1) * stride)
+        self.counter = dr.zeros(mi.UInt32, 1)
+        # Opaque, so batches of other sizes reuse the compiled kernel.
+        self.limit = dr.opaque(mi.UInt32, self.capacity)
+
+    def append(self, values, active):
+        slot = dr.scatter_inc(self.counter, mi.UInt32(0), active)
+        fits = active & (slot < self.limit)
+        for k, value in enumerate(values):
+            dr.scatter(self.data, value, slot * self.stride + k, fits)
+
+    def read(self):
+        dr.eval(self.data, self.counter)
+        count = int(self.counter[0])
+        if count > self.capacity:
+            return None
+        return np.array(self.data)[: count * self.stride].reshape(count, self.stride)
+
+
+def _flatten(*vectors):
+    out = []
+    for v in vectors:
+        if isinstance(v, (mi.Point3f, mi.Vector3f, mi.Normal3f, mi.Color3f)) or dr.size_v(v) == 3:
+            out += [v[0], v[1], v[2]]
+        else:
+            out.append(mi.Float(v))
+    return out
+
+
+def trace_photons(scene, targets, progress=None):
+    """Run the photon pass until every target is met; see the module docstring.
+
+    ``progress`` (optional) is called with the number of emissions so far.
+    Raises ValueError for a scene without emitters, MemoryError when the
+    targets would not fit in memory (the estimate is in the message).
+    """
+    if not scene.emitters():
+        raise ValueError("scene: the photon pass needs at least one emitter")
+    needed = targets.estimated_bytes()
+    available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if needed > targets.memory_fraction * available:
+        raise MemoryError(f"photon targets need about {needed / 2**30:.1f} GiB, more than "
+                          f"{targets.memory_fraction:.0%} of this machine's {available / 2**30:.1f} GiB; reduce the counts")
+    medium = scene_medium(scene)
+    albedo = medium.albedo if medium is not None else 0.0
+    g = medium.g if medium is not None else 0.0
+    medium_ptr = mi.MediumPtr(medium) if medium is not None else None
+    wanted = {"volume": targets.volume, "global": targets.global_surface,
+              "caustic": targets.caustic_surface, "vrls": targets.vrls}
+    stored = {name: [] for name in wanted}
+    counts = {name: 0 for name in wanted}
+    emissions_per_map = {name: 0 for name in wanted}
+    emissions, batch_index, batch_size = 0, 0, 1 << 10
+    start = time.perf_counter()
+
+    while any(counts[n] < wanted[n] for n in wanted):
+        if emissions >= targets.max_emissions:
+            raise RuntimeError(f"photon pass: {emissions} emissions did not fill the maps "
+                               f"({counts} of {wanted}); does light reach the medium/surfaces?")
+        open_maps = {n: counts[n] < wanted[n] for n in wanted}
+        starved = [n for n in wanted if open_maps[n] and counts[n] == 0 and emissions >= (1 << 20)]
+        if starved:
+            raise ValueError(f"photon targets: {emissions} emissions stored nothing in the {', '.join(starved)} "
+                             "map(s) (e.g. no diffuse surface or no medium the light reaches); set those counts to 0")
+        # Buffers sized from the store rates seen so far (generous: overflow only costs a retry).
+        capacity = {n: int(min(batch_size * min(targets.max_depth, 64) * (4 if n == "vrls" else 1),
+                               max(1 << 14, 3 * batch_size * counts[n] / emissions if emissions else batch_size * 64)))
+                    if open_maps[n] else 0 for n in wanted}
+        records = _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity,
+                               batch_size, targets.seed * 7919 + batch_index)
+        if records is None:  # a buffer overflowed: same seed, smaller batch
+            batch_size = max(batch_size // 2, 64)
+            continue
+        batch_index += 1
+        emissions += batch_size
+        for name, rows in records.items():
+            if open_maps[name]:
+                # Keep the records of the first L emissions that reach the target:
+                # a map made of whole emissions stays unbiased.
+                lanes = rows[:, -1].astype(np.int64)
+                per_lane = np.bincount(lanes, minlength=batch_size)
+                needed = wanted[name] - counts[name]
+                cumulative = np.cumsum(per_lane)
+                used = batch_size if cumulative[-1] < needed else int(np.searchsorted(cumulative, needed)) + 1
+                rows = rows[lanes < used]
+                stored[name].append(rows)
+                counts[name] += len(rows)
+                emissions_per_map[name] = emissions - batch_size + used
+        if progress is not None:
+            progress(emissions)
+        # Aim the next batch at the largest remaining need, from the rates seen so far.
+        rates = [counts[n] / emissions for n in wanted if open_maps[n] and counts[n] < wanted[n] and counts[n] > 0]
+        remaining = [wanted[n] - counts[n] for n in wanted if open_maps[n] and counts[n] < wanted[n] and counts[n] > 0]
+        if rates:
+            batch_size = int(np.clip(max(r / q for r, q in zip(remaining, rates)) * 1.1, 1 << 10, 1 << 18))
+        else:
+            batch_size = min(batch_size * 4, 1 << 18)
+
+    def stack(name, width):
+        return np.concatenate(stored[name], axis=0) if stored[name] else _empty((width,))
+
+    def scale(name):
+        return 1.0 / emissions_per_map[name] if emissions_per_map[name] else 0.0
+
+    vol = stack("volume", FLOATS_PER_VOLUME_PHOTON)
+    volume = VolumePhotons(vol[:, 0:3], vol[:, 3:6], vol[:, 6:9] * scale("volume"), vol[:, 9].astype(np.uint32))
+
+    def surface(name):
+        rows = stack(name, FLOATS_PER_SURFACE_PHOTON)
+        return SurfacePhotons(rows[:, 0:3], rows[:, 3:6], rows[:, 6:9] * scale(name), rows[:, 9:12])
+
+    vrl_rows = stack("vrls", FLOATS_PER_VRL)
+    vrls = VirtualRayLights(vrl_rows[:, 0:3], vrl_rows[:, 3:6], vrl_rows[:, 6], vrl_rows[:, 7:10] * scale("vrls"))
+    global_surface, caustic_surface = surface("global"), surface("caustic")
+    nbytes = sum(a.nbytes for rec in (volume, global_surface, caustic_surface, vrls)
+                 for a in dataclasses.astuple(rec))
+    return PhotonPassResult(volume, global_surface, caustic_surface, vrls, emissions,
+                            emissions_per_map, time.perf_counter() - start, nbytes)
+
+
+def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity, batch_size, seed):
+    """Trace one batch of photons; returns numpy records per map, or None on overflow."""
+    strides = {"volume": FLOATS_PER_VOLUME_PHOTON, "global": FLOATS_PER_SURFACE_PHOTON,
+               "caustic": FLOATS_PER_SURFACE_PHOTON, "vrls": FLOATS_PER_VRL}
+    buffers = {name: _Buffer(capacity[name], stride) for name, stride in strides.items()}
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(seed, batch_size)
+    ray, weight, _ = scene.sample_emitter_ray(0.0, sampler.next_1d(), sampler.next_2d(), sampler.next_2d(), True)
+    if medium is not None:
+        inside = _starts_inside(scene, medium_ptr, ray)
+    else:
+        inside = dr.zeros(mi.Bool, batch_size)
+    lane = mi.Float(dr.arange(mi.UInt32, batch_size))
+    min_vrl_length = float(targets.min_vrl_length)
+    max_depth = int(targets.max_depth)
+    bsdf_context = mi.BSDFContext()
+
+    def on_event(event, path, sampler):
+        kind = event.kind
+        end = event.origin + event.direction * dr.select(dr.isfinite(event.length), event.length, 0.0)
+
+        # Virtual ray lights: runs of pieces in the medium, closed at events or once long enough.
+        if open_maps["vrls"]:
+            starts = event.inside & ~path.vrl_open
+            path.vrl_start = dr.select(starts, event.origin, path.vrl_start)
+            path.vrl_power = dr.select(starts, path.power, path.vrl_power)
+            path.vrl_open |= starts
+            chord = end - path.vrl_start
+            chord_length = dr.norm(chord)
+            closes = path.vrl_open & event.inside & (
+                (kind == marcher.SCATTER) | (kind == marcher.SURFACE) | (kind == marcher.PASS)
+                | ((kind == marcher.FACE) & (chord_length >= min_vrl_length)))
+            buffers["vrls"].append(_flatten(path.vrl_start, chord / dr.maximum(chord_length, 1e-30),
+                                            chord_length, path.vrl_power, lane), closes & (chord_length > 0))
+            reopens = closes & (kind == marcher.FACE)
+            path.vrl_start = dr.select(reopens, end, path.vrl_start)
+            path.vrl_open = dr.select(closes, reopens, path.vrl_open)
+
+        # Volume photons at medium scattering; the albedo decides survival.
+        scatter = kind == marcher.SCATTER
+        flags = (dr.select(path.medium_events == 0, DIRECT, 0)
+                 | dr.select(path.specular_seen & ~path.diffuse_seen & (path.medium_events == 0), CAUSTIC, 0)
+                 | dr.select(path.previous_medium, AFTER_MEDIUM, 0))
+        if open_maps["volume"]:
+            buffers["volume"].append(_flatten(end, event.direction, path.power, mi.Float(flags), lane), scatter)
+        phase_dir, _ = hg_sample(g, event.direction, sampler.next_2d(scatter))
+        survives_scatter = sampler.next_1d(scatter) < albedo
+        path.medium_events = dr.select(scatter, path.medium_events + 1, path.medium_events)
+
+        # Surface photons at non-specular surfaces, then BSDF sampling.
+        surface = kind == marcher.SURFACE
+        si = event.si
+        bsdf = si.bsdf()
+        specular_only = ~mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+        store_surface = surface & ~specular_only
+        is_caustic = path.specular_seen & ~path.diffuse_seen & (path.medium_events == 0)
+        surface_record = _flatten(si.p, event.direction, path.power, si.n, lane)
+        if open_maps["caustic"]:
+            buffers["caustic"].append(surface_record, store_surface & is_caustic)
+        if open_maps["global"]:
+            buffers["global"].append(surface_record, store_surface & ~is_caustic)
+        bs, bsdf_weight = bsdf.sample(bsdf_context, si, sampler.next_1d(surface), sampler.next_2d(surface), surface)
+        # Photons carry importance-free flux: absorb by the reflectance, keep the power level.
+        reflect_prob = dr.minimum(dr.max(bsdf_weight), 1.0)
+        survives_surface = (sampler.next_1d(surface) < reflect_prob) & (bs.pdf > 0)
+        path.power = dr.select(surface, path.power * bsdf_weight / dr.maximum(reflect_prob, 1e-8), path.power)
+        sampled_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+        path.specular_seen |= surface & sampled_delta
+        path.diffuse_seen |= surface & ~sampled_delta
+        path.previous_medium = dr.select(scatter, True, dr.select(surface, False, path.previous_medium))
+
+        next_dir = dr.select(scatter, phase_dir, si.to_world(bs.wo))
+        keep = ((~scatter | survives_scatter) & (~surface | survives_surface)
+                & ((~scatter & ~surface) | (event.depth + 1 < max_depth)))
+        return path, next_dir, keep
+
+    path = _PathState(power=mi.Spectrum(weight), medium_events=dr.zeros(mi.UInt32, batch_size),
+                      diffuse_seen=dr.zeros(mi.Bool, batch_size), specular_seen=dr.zeros(mi.Bool, batch_size),
+                      previous_medium=dr.zeros(mi.Bool, batch_size), vrl_start=dr.zeros(mi.Point3f, batch_size),
+                      vrl_power=dr.zeros(mi.Spectrum, batch_size), vrl_open=dr.zeros(mi.Bool, batch_size))
+    marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, path)
+    records = {}
+    for name, buffer in buffers.items():
+        if not open_maps[name]:
+            continue
+        rows = buffer.read()
+        if rows is None:
+            return None
+        records[name] = rows
+    return records
+
+
+def _starts_inside(scene, medium_ptr, ray):
+    """Whether emitted rays start in the medium: the side of the first surface
+    they meet that faces back along the ray belongs to the medium."""
+    si = scene.ray_intersect(ray)
+    return si.is_valid() & (si.target_medium(-ray.d) == medium_ptr)
