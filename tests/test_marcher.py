@@ -19,7 +19,7 @@ from nlvrl.media import marcher
 @pytest.mark.parametrize("medium", [
     {"ior_type": "constant", "ior": 1.33},
     {"ior_values": [1.2] * 7},                            # a layered field with one value
-    {"ior_grid": mi.TensorXf(np.full((3, 4, 5), 1.4, np.float32))},  # a grid with one value
+    {"ior_grid": mi.TensorXf(np.full((4, 4, 5), 1.4, np.float32))},  # a grid with one value
 ])
 def test_constant_index_rays_are_straight(medium):
     rng = np.random.default_rng(3)
