@@ -142,7 +142,7 @@ def _sample_optical_depth(sampler, active):
 
 
 def march(scene, medium, origin, direction, inside, sampler, on_event, user_state,
-          sample_scattering=True, max_pieces=100_000, active=True, mode=None):
+          sample_scattering=True, follow_field=True, max_pieces=100_000, active=True, mode=None):
     """Trace rays from ``origin`` along ``direction`` until the callback stops them.
 
     Parameters
@@ -163,6 +163,9 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
     sample_scattering : bool
         If False, rays are never scattered by the medium (camera rays of
         estimators that gather along them); transmittance is then theirs to apply.
+    follow_field : bool
+        If False, rays ignore the index field and go straight (the thesis's
+        "linear camera rays"); surfaces and free flights are unchanged.
     max_pieces : int
         Safety bound on straight pieces per ray (e.g. endless TIR in σt = 0).
     mode : None, 'symbolic' or 'evaluated'
@@ -180,7 +183,7 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
     sigma_t = float(medium.sigma_t) if medium is not None else 0.0
     medium_ptr = mi.MediumPtr(medium) if medium is not None else None
     scatter_here = bool(sample_scattering) and sigma_t > 0.0
-    curved = field is not None and not field.is_constant
+    curved = field is not None and not field.is_constant and bool(follow_field)
     constant_ior = field.ior if field is not None and field.is_constant and hasattr(field, "ior") else 1.0
     boxes = surface_boxes(scene) if medium is not None else None
     if boxes is not None:
