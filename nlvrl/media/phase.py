@@ -8,14 +8,15 @@ Works on Python floats, numpy arrays and Dr.Jit arrays alike.
 import math
 
 import drjit as dr
+import numpy as np
 
 
 def hg_eval(g, cos_theta):
     """p(cos θ) = (1 − g²) / (4π (1 + g² − 2g cos θ)^{3/2})."""
     denom = 1.0 + g * g - 2.0 * g * cos_theta
-    if isinstance(denom, (float, int)):
-        return (1.0 - g * g) / (4.0 * math.pi * denom * math.sqrt(denom))
-    return (1.0 - g * g) * dr.rsqrt(denom) / (4.0 * dr.pi * denom)
+    if dr.is_array_v(denom):
+        return (1.0 - g * g) * dr.rsqrt(denom) / (4.0 * dr.pi * denom)
+    return (1.0 - g * g) / (4.0 * math.pi * denom * np.sqrt(denom))
 
 
 def hg_max(g):
