@@ -17,6 +17,7 @@ PLUGIN_MODULES = (
     "nlvrl.media.nonlinear",
     "nlvrl.emitters.laser",
     "nlvrl.integrators.volpath",
+    "nlvrl.integrators.vpm",
 )
 
 

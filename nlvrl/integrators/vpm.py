@@ -1,0 +1,310 @@
+"""``nlvrl_vpm``: volumetric photon mapping along curved rays.
+
+Parameters
+----------
+================  ======  ==========  ==================================================
+Name              Type    Default     Meaning
+================  ======  ==========  ==================================================
+volume_photons    int     100000      target number of volume photons
+global_photons    int     100000      target number of global surface photons
+caustic_photons   int     10000       target number of caustic surface photons
+volume_radius     float   0.005       beam-estimate radius
+surface_radius    float   0.01        surface-estimate radius
+radius_units      string  relative    ``relative``: radii are fractions of the scene's
+                                      bounding-box diagonal; ``absolute``: scene units
+components        string  all         ``all``, ``volume`` (= ``single`` + ``multiple``),
+                                      ``single`` (one medium scattering), ``multiple``
+                                      (two or more: medium-to-medium), ``surface``
+camera_rays       string  curved      ``curved`` follows the index field; ``linear``
+                                      sends camera rays straight (the thesis's option)
+max_depth         int     32          longest photon path, and most specular bounces of
+                                      camera paths
+seed              int     0           seed of the photon pass
+================  ======  ==========  ==================================================
+
+Photons come from the shared pass (:mod:`nlvrl.integrators.photons`).
+Camera rays march through the medium without scattering; along each straight
+piece inside it the beam radiance estimate (Jarosz et al. 2008) adds
+Σ α f(θ_p) Φ_p e^{−σt t_p} / (π r²) over the volume photons within r of the
+piece (α the albedo: photons are stored at collisions, sampled ∝ σt).
+Specular surfaces are followed; at other surfaces the global and caustic
+maps give Σ ρ/π Φ_p / (π R²) (Lambertian reflectance ρ of the BSDF), and
+directly seen emitters add their radiance. Single scattering uses the
+photons flagged ``direct``, multiple scattering the others, so the two parts
+sum to the whole.
+
+After a render, ``integrator.record`` holds ``trace_s``, ``build_s``,
+``render_s``, ``total_s``, ``map_bytes``, ``emissions`` and photon counts.
+
+Example::
+
+    mi.render(scene, integrator=mi.load_dict({'type': 'nlvrl_vpm', 'volume_photons': 200000,
+                                              'components': 'volume'}))
+"""
+import dataclasses
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from nlvrl.integrators.photon_grid import PhotonGrid
+from nlvrl.integrators.photons import DIRECT, PhotonTargets, trace_photons
+from nlvrl.integrators.volpath import read_depth
+from nlvrl.media import marcher
+from nlvrl.media.nonlinear import scene_medium
+from nlvrl.media.phase import hg_eval
+
+PLUGIN_NAME = "nlvrl_vpm"
+PLUGIN_KIND = "integrator"
+COMPONENTS = ("all", "volume", "single", "multiple", "surface")
+CAMERA_RAYS = ("curved", "linear")
+RADIUS_UNITS = ("relative", "absolute")
+
+
+def read_choice(props, key, default, choices):
+    value = props.get(key, default)
+    if value not in choices:
+        raise ValueError(f"{key}: unknown value {value!r}; allowed: {', '.join(choices)}")
+    return value
+
+
+def read_count(props, key, default):
+    value = int(props.get(key, default))
+    if value < 0:
+        raise ValueError(f"{key}: must be >= 0, got {value}")
+    return value
+
+
+def read_radius(props, key, default):
+    value = float(props.get(key, default))
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{key}: must be finite and > 0, got {value}")
+    return value
+
+
+class PhotonEstimates:
+    """Photon maps on the device with the beam and surface estimates.
+
+    Shared by ``nlvrl_vpm`` and ``nlvrl_vrl`` (which takes single scattering
+    and surface light from photons). ``volume_mask`` picks the volume photons
+    to gather (e.g. only the direct ones).
+    """
+
+    def __init__(self, scene, photons, volume_mask, volume_radius, surface_radius, use_surface):
+        box = scene.bbox()
+        lo, hi = np.array(box.min), np.array(box.max)
+        medium = scene_medium(scene)
+        self.albedo = medium.albedo if medium is not None else 0.0
+        self.sigma_t = medium.sigma_t if medium is not None else 0.0
+        self.g = medium.g if medium is not None else 0.0
+        volume = photons.volume.subset(volume_mask)
+        self.volume_grid = PhotonGrid(volume.position, volume_radius, lo, hi) if volume.count else None
+        if self.volume_grid is not None:
+            self.volume_direction = _vector_array(volume.direction)
+            self.volume_power = _colour_array(volume.power)
+        self.volume_norm = 1.0 / (np.pi * volume_radius ** 2)
+        self.surface_maps = []
+        if use_surface:
+            for surface_photons in (photons.global_surface, photons.caustic_surface):
+                if surface_photons.count:
+                    grid = PhotonGrid(surface_photons.position, surface_radius, lo, hi)
+                    self.surface_maps.append((grid, _vector_array(surface_photons.direction),
+                                              _vector_array(surface_photons.normal), _colour_array(surface_photons.power)))
+        self.surface_norm = 1.0 / (np.pi * surface_radius ** 2)
+        self.surface_radius_sq = surface_radius ** 2
+        self.nbytes = sum(m[0].nbytes + 36 * m[0].count for m in self.surface_maps)
+        if self.volume_grid is not None:
+            self.nbytes += self.volume_grid.nbytes + 24 * self.volume_grid.count
+
+    def beam(self, origin, direction, length, active):
+        """In-scattered radiance gathered along one straight camera piece
+        (transmittance from the piece's start on)."""
+        if self.volume_grid is None:
+            return dr.zeros(mi.Spectrum, dr.width(origin))
+        toward_camera = -direction
+
+        def visit(index, t, mask):
+            photon_dir = dr.gather(mi.Vector3f, self.volume_direction, index, mask)
+            power = dr.gather(mi.Spectrum, self.volume_power, index, mask)
+            weight = hg_eval(self.g, dr.dot(photon_dir, toward_camera)) * dr.exp(-self.sigma_t * t)
+            return power * weight
+
+        total = self.volume_grid.beam_query(origin, direction, length, visit, active)
+        return total * (self.albedo * self.volume_norm)
+
+    def surface(self, si, active):
+        """Reflected radiance at a surface point from the surface photon maps
+        (Lambertian part of the BSDF)."""
+        total = dr.zeros(mi.Spectrum, dr.width(si.p))
+        if not self.surface_maps:
+            return total
+        normal = si.n
+        camera_side = si.to_world(si.wi)
+        for grid, directions, normals, powers in self.surface_maps:
+            def visit(index, mask, grid=grid, directions=directions, normals=normals, powers=powers):
+                p = dr.gather(mi.Point3f, grid.positions, index, mask)
+                n_p = dr.gather(mi.Vector3f, normals, index, mask)
+                d_p = dr.gather(mi.Vector3f, directions, index, mask)
+                # Same surface, and the photon arrived on the side the camera sees.
+                near = (mask & (dr.squared_norm(p - si.p) <= self.surface_radius_sq) & (dr.dot(n_p, normal) > 0.9)
+                        & (dr.dot(d_p, normal) * dr.dot(camera_side, normal) < 0))
+                return dr.select(near, dr.gather(mi.Spectrum, powers, index, near), 0.0)
+
+            total += grid.point_query(si.p, visit, active)
+        reflectance = si.bsdf().eval_diffuse_reflectance(si, active)
+        return total * reflectance * (self.surface_norm / dr.pi)
+
+
+def _vector_array(values):
+    values = np.asarray(values, np.float32)
+    out = mi.Vector3f(*(mi.Float(np.ascontiguousarray(values[:, k])) + dr.opaque(mi.Float, 0) for k in range(3)))
+    dr.eval(out)
+    return out
+
+
+def _colour_array(values):
+    values = np.asarray(values, np.float32)
+    out = mi.Spectrum(*(mi.Float(np.ascontiguousarray(values[:, k])) + dr.opaque(mi.Float, 0) for k in range(3)))
+    dr.eval(out)
+    return out
+
+
+@dataclasses.dataclass
+class CameraPathState:
+    radiance: mi.Spectrum
+    throughput: mi.Spectrum
+
+
+def gather_camera_path(scene, medium, ray, inside, sampler, volume_estimate, surface_estimate,
+                       include_emission, follow_field, max_depth, active):
+    """March a camera ray without scattering, following specular surfaces.
+
+    ``volume_estimate(event, active)`` gives the in-scattered radiance of one
+    straight piece in the medium (transmittance from the piece's start on);
+    ``surface_estimate(si, active)`` the reflected radiance at a non-specular
+    surface, where the path ends. Shared by ``nlvrl_vpm`` and ``nlvrl_vrl``.
+    """
+    bsdf_context = mi.BSDFContext()
+    width = dr.width(ray.o)
+
+    def on_event(event, state, sampler):
+        camera_tr = state.throughput * dr.exp(-event.optical_depth)
+        in_medium = event.inside & (event.length > 0)
+        if volume_estimate is not None:
+            state.radiance += dr.select(in_medium, camera_tr * volume_estimate(event, in_medium), 0.0)
+        surface = event.kind == marcher.SURFACE
+        escape = event.kind == marcher.ESCAPE
+        si = event.si
+        camera_tr_end = camera_tr * dr.select(event.inside, dr.exp(-medium.sigma_t * event.length), 1.0) \
+            if medium is not None else camera_tr
+        if include_emission:
+            emitter = si.emitter(scene, surface | escape)
+            state.radiance += camera_tr_end * emitter.eval(si, surface | escape)
+        bsdf = si.bsdf()
+        specular = surface & ~mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+        diffuse = surface & ~specular
+        if surface_estimate is not None:
+            state.radiance += dr.select(diffuse, camera_tr_end * surface_estimate(si, diffuse), 0.0)
+        bs, weight = bsdf.sample(bsdf_context, si, sampler.next_1d(specular), sampler.next_2d(specular), specular)
+        state.throughput = dr.select(specular, state.throughput * weight, state.throughput)
+        keep = ~surface | (specular & (event.depth + 1 < max_depth) & dr.any(weight > 0))
+        return state, si.to_world(bs.wo), keep
+
+    state = CameraPathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width))
+    state, _ = marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, state,
+                             sample_scattering=False, follow_field=follow_field, active=active)
+    return dr.select(dr.isfinite(state.radiance), state.radiance, 0.0)
+
+
+def scene_radius(scene, value, units):
+    if units == "absolute":
+        return value
+    box = scene.bbox()
+    return value * float(dr.norm(box.max - box.min))
+
+
+class VolumetricPhotonMapping(mi.SamplingIntegrator):
+    __doc__ = __doc__
+
+    def __init__(self, props):
+        super().__init__(props)
+        self.volume_photons = read_count(props, "volume_photons", 100_000)
+        self.global_photons = read_count(props, "global_photons", 100_000)
+        self.caustic_photons = read_count(props, "caustic_photons", 10_000)
+        self.volume_radius = read_radius(props, "volume_radius", 0.005)
+        self.surface_radius = read_radius(props, "surface_radius", 0.01)
+        self.radius_units = read_choice(props, "radius_units", "relative", RADIUS_UNITS)
+        self.components = read_choice(props, "components", "all", COMPONENTS)
+        self.camera_rays = read_choice(props, "camera_rays", "curved", CAMERA_RAYS)
+        self.max_depth = read_depth(props, "max_depth", 32)
+        self.seed = int(props.get("seed", 0))
+        needs_volume = self.components in ("all", "volume", "single", "multiple")
+        needs_surface = self.components in ("all", "surface")
+        if needs_volume and self.volume_photons == 0:
+            raise ValueError(f"volume_photons: components={self.components!r} needs volume photons (> 0)")
+        if needs_surface and self.global_photons + self.caustic_photons == 0:
+            raise ValueError(f"global_photons/caustic_photons: components={self.components!r} needs surface photons")
+        self.record = {}
+        self._estimates = None
+
+    def prepare_photons(self, scene):
+        """Trace the photons and build the maps (also called by ``render``)."""
+        needs_volume = self.components in ("all", "volume", "single", "multiple")
+        needs_surface = self.components in ("all", "surface")
+        targets = PhotonTargets(volume=self.volume_photons if needs_volume else 0,
+                                global_surface=self.global_photons if needs_surface else 0,
+                                caustic_surface=self.caustic_photons if needs_surface else 0,
+                                max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
+        photons = trace_photons(scene, targets)
+        start = time.perf_counter()
+        direct = (photons.volume.flags & DIRECT) != 0
+        mask = {"single": direct, "multiple": ~direct}.get(self.components, np.ones_like(direct))
+        self._estimates = PhotonEstimates(
+            scene, photons, mask, scene_radius(scene, self.volume_radius, self.radius_units),
+            scene_radius(scene, self.surface_radius, self.radius_units), needs_surface)
+        build_s = time.perf_counter() - start
+        self.record = {"trace_s": photons.trace_s, "build_s": build_s, "map_bytes": self._estimates.nbytes,
+                       "emissions": photons.emissions, "photons": photons.volume.count,
+                       "volume_photons": photons.volume.count, "global_photons": photons.global_surface.count,
+                       "caustic_photons": photons.caustic_surface.count}
+        return photons
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        self.prepare_photons(scene)
+        start = time.perf_counter()
+        image = mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+        dr.eval(image)
+        dr.sync_thread()
+        self.record["render_s"] = time.perf_counter() - start
+        self.record["total_s"] = self.record["trace_s"] + self.record["build_s"] + self.record["render_s"]
+        return image
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        if self._estimates is None:
+            raise RuntimeError("nlvrl_vpm: call render() (or prepare_photons) before sampling")
+        nl_medium = scene_medium(scene)
+        estimates = self._estimates
+        inside = (medium == mi.MediumPtr(nl_medium)) if nl_medium is not None else dr.zeros(mi.Bool, dr.width(ray.o))
+        volume = None
+        if self.components in ("all", "volume", "single", "multiple"):
+            def volume(event, mask):
+                return estimates.beam(event.origin, event.direction, event.length, mask)
+        surface = estimates.surface if self.components in ("all", "surface") else None
+        radiance = gather_camera_path(scene, nl_medium, ray, inside, sampler, volume, surface,
+                                      self.components in ("all", "surface"), self.camera_rays == "curved",
+                                      self.max_depth, active)
+        return radiance, mi.Bool(active), []
+
+    def aov_names(self):
+        return []
+
+    def traverse(self, callback):
+        pass
+
+    def to_string(self):
+        return (f"VolumetricPhotonMapping[volume_photons={self.volume_photons}, components={self.components}, "
+                f"camera_rays={self.camera_rays}]")
+
+
+mi.register_integrator(PLUGIN_NAME, lambda props: VolumetricPhotonMapping(props))
