@@ -61,12 +61,18 @@ def _finite_float(props, key, default, minimum=None, maximum=None):
     return value
 
 
-def _array_property(value):
-    """A numpy array from a TensorXf property or a volume child."""
+def _array_property(props, key):
+    """A numpy array from a TensorXf property or a single-channel volume child."""
+    value = props[key]
     if isinstance(value, mi.Volume):
-        data = mi.traverse(value)["data"]
-        return np.array(data)[..., 0]
-    return np.array(value)
+        data = np.array(mi.traverse(value)["data"])
+        if data.ndim != 4 or data.shape[-1] != 1:
+            raise ValueError(f"{PLUGIN_NAME}: '{key}' must be a single-channel volume, got data of shape {data.shape}")
+        return data[..., 0]
+    try:
+        return np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{PLUGIN_NAME}: '{key}' must be a TensorXf or a volume, got {type(value).__name__}") from None
 
 
 def field_from_properties(props):
@@ -90,7 +96,14 @@ def field_from_properties(props):
     if ior_type == "layered":
         axis = props.get("ior_axis", "y")
         if "ior_values" in keys:
-            return LayeredField(_array_property(props["ior_values"]), lo, hi, axis)
+            conflicting = sorted(keys & {"ior_bottom", "ior_top", "ior_res"})
+            if conflicting:
+                raise ValueError(f"{PLUGIN_NAME}: give 'ior_values' or 'ior_bottom'/'ior_top'/'ior_res', "
+                                 f"not both (also got {', '.join(conflicting)})")
+            values = _array_property(props, "ior_values")
+            if sum(size > 1 for size in values.shape) > 1:
+                raise ValueError(f"{PLUGIN_NAME}: 'ior_values' must be 1-D (one index per layer), got shape {values.shape}")
+            return LayeredField(values, lo, hi, axis)
         for key in ("ior_bottom", "ior_top", "ior_res"):
             if key not in keys:
                 raise ValueError(f"{PLUGIN_NAME}: a layered field needs '{key}' (or 'ior_values')")
@@ -98,10 +111,10 @@ def field_from_properties(props):
     if ior_type == "grid":
         if "ior_grid" not in keys:
             raise ValueError(f"{PLUGIN_NAME}: a grid field needs 'ior_grid' (tensor [z, y, x] or gridvolume)")
-        return GridField(_array_property(props["ior_grid"]), lo, hi)
+        return GridField(_array_property(props, "ior_grid"), lo, hi)
     step = float(props.get("ior_step", 0.01 * float(np.linalg.norm(hi - lo))))
     if "ior_n2_grid" in keys:
-        return SmoothField(lo, hi, step, n2_grid=_array_property(props["ior_n2_grid"]))
+        return SmoothField(lo, hi, step, n2_grid=_array_property(props, "ior_n2_grid"))
     return SmoothField(lo, hi, step, n0=float(props.get("ior_n0", 1.0)),
                        origin=np.array(props.get("ior_origin", lo), float),
                        gradient_n2=np.array(props.get("ior_gradient_n2", [0.0, 0.0, 0.0]), float))
