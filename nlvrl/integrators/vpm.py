@@ -174,25 +174,43 @@ def _colour_array(values):
 class CameraPathState:
     radiance: mi.Spectrum
     throughput: mi.Spectrum
+    # The piece an atomic query picked (reservoir ∝ length) and its weight.
+    chosen_origin: mi.Point3f
+    chosen_direction: mi.Vector3f
+    chosen_length: mi.Float
+    chosen_weight: mi.Spectrum
+    medium_length: mi.Float
 
 
 def gather_camera_path(scene, medium, ray, inside, sampler, volume_estimate, surface_estimate,
-                       include_emission, follow_field, max_depth, active):
+                       include_emission, follow_field, max_depth, active, atomic_estimate=None):
     """March a camera ray without scattering, following specular surfaces.
 
     ``volume_estimate(event, active)`` gives the in-scattered radiance of one
     straight piece in the medium (transmittance from the piece's start on);
     ``surface_estimate(si, active)`` the reflected radiance at a non-specular
-    surface, where the path ends. Shared by ``nlvrl_vpm`` and ``nlvrl_vrl``.
+    surface, where the path ends. ``atomic_estimate(origin, direction, length,
+    active)``, if given, is evaluated once per path, on one piece picked with
+    probability ∝ its length (weighted reservoir sampling during the march, so
+    no path is stored) and scaled by the path's medium length over the piece's:
+    an unbiased one-query estimate of the sum over all pieces. Shared by
+    ``nlvrl_vpm`` and ``nlvrl_vrl``.
     """
     bsdf_context = mi.BSDFContext()
     width = dr.width(ray.o)
 
     def on_event(event, state, sampler):
         camera_tr = state.throughput * dr.exp(-event.optical_depth)
-        in_medium = event.inside & (event.length > 0)
+        in_medium = event.inside & (event.length > 0) & dr.isfinite(event.length)
         if volume_estimate is not None:
             state.radiance += dr.select(in_medium, camera_tr * volume_estimate(event, in_medium), 0.0)
+        if atomic_estimate is not None:
+            state.medium_length = dr.select(in_medium, state.medium_length + event.length, state.medium_length)
+            take = in_medium & (sampler.next_1d(in_medium) * state.medium_length < event.length)
+            state.chosen_origin = dr.select(take, event.origin, state.chosen_origin)
+            state.chosen_direction = dr.select(take, event.direction, state.chosen_direction)
+            state.chosen_length = dr.select(take, event.length, state.chosen_length)
+            state.chosen_weight = dr.select(take, camera_tr, state.chosen_weight)
         surface = event.kind == marcher.SURFACE
         escape = event.kind == marcher.ESCAPE
         si = event.si
@@ -211,10 +229,19 @@ def gather_camera_path(scene, medium, ray, inside, sampler, volume_estimate, sur
         keep = ~surface | (specular & (event.depth + 1 < max_depth) & dr.any(weight > 0))
         return state, si.to_world(bs.wo), keep
 
-    state = CameraPathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width))
+    state = CameraPathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width),
+                            chosen_origin=dr.zeros(mi.Point3f, width), chosen_direction=dr.zeros(mi.Vector3f, width),
+                            chosen_length=dr.zeros(mi.Float, width), chosen_weight=dr.zeros(mi.Spectrum, width),
+                            medium_length=dr.zeros(mi.Float, width))
     state, _ = marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, state,
                              sample_scattering=False, follow_field=follow_field, active=active)
-    return dr.select(dr.isfinite(state.radiance), state.radiance, 0.0)
+    radiance = state.radiance
+    if atomic_estimate is not None:
+        chosen = mi.Bool(active) & (state.chosen_length > 0)
+        scale = state.medium_length / dr.maximum(state.chosen_length, 1e-30)
+        radiance += dr.select(chosen, state.chosen_weight * scale * atomic_estimate(
+            state.chosen_origin, state.chosen_direction, state.chosen_length, chosen), 0.0)
+    return dr.select(dr.isfinite(radiance), radiance, 0.0)
 
 
 def scene_radius(scene, value, units):
