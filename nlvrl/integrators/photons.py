@@ -40,7 +40,7 @@ DIRECT, CAUSTIC, AFTER_MEDIUM = 1, 2, 4
 # Record layouts (float32 columns); every record ends with its emission's lane
 # in the batch, so a map can be cut at a whole number of emissions.
 FLOATS_PER_VOLUME_PHOTON = 9 + 1 + 1  # position, direction, power, flags, lane
-FLOATS_PER_SURFACE_PHOTON = 12 + 1    # position, direction, power, normal, lane
+FLOATS_PER_SURFACE_PHOTON = 13 + 1    # position, direction, power, normal, after_medium, lane
 FLOATS_PER_VRL = 10 + 1               # origin, direction, length, power, lane
 
 
@@ -97,6 +97,11 @@ class SurfacePhotons:
     direction: np.ndarray
     power: np.ndarray
     normal: np.ndarray
+    after_medium: np.ndarray  # (n,) bool: the previous vertex was a medium scattering
+
+    def subset(self, mask):
+        return SurfacePhotons(self.position[mask], self.direction[mask], self.power[mask], self.normal[mask],
+                              self.after_medium[mask])
 
     @property
     def count(self):
@@ -257,7 +262,7 @@ def trace_photons(scene, targets, progress=None):
 
     def surface(name):
         rows = stack(name, FLOATS_PER_SURFACE_PHOTON)
-        return SurfacePhotons(rows[:, 0:3], rows[:, 3:6], rows[:, 6:9] * scale(name), rows[:, 9:12])
+        return SurfacePhotons(rows[:, 0:3], rows[:, 3:6], rows[:, 6:9] * scale(name), rows[:, 9:12], rows[:, 12] > 0.5)
 
     vrl_rows = stack("vrls", FLOATS_PER_VRL)
     vrls = VirtualRayLights(vrl_rows[:, 0:3], vrl_rows[:, 3:6], vrl_rows[:, 6], vrl_rows[:, 7:10] * scale("vrls"))
@@ -324,7 +329,8 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
         specular_only = ~mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
         store_surface = surface & ~specular_only
         is_caustic = path.specular_seen & ~path.diffuse_seen & (path.medium_events == 0)
-        surface_record = _flatten(si.p, event.direction, path.power, si.n, lane)
+        surface_record = _flatten(si.p, event.direction, path.power, si.n,
+                                  dr.select(path.previous_medium, 1.0, 0.0), lane)
         if open_maps["caustic"]:
             buffers["caustic"].append(surface_record, store_surface & is_caustic)
         if open_maps["global"]:

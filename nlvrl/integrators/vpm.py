@@ -88,10 +88,13 @@ class PhotonEstimates:
 
     Shared by ``nlvrl_vpm`` and ``nlvrl_vrl`` (which takes single scattering
     and surface light from photons). ``volume_mask`` picks the volume photons
-    to gather (e.g. only the direct ones).
+    to gather (e.g. only the direct ones); ``surface_after_medium=False``
+    leaves out surface photons whose previous vertex was a medium scattering
+    (VRLs carry that light).
     """
 
-    def __init__(self, scene, photons, volume_mask, volume_radius, surface_radius, use_surface):
+    def __init__(self, scene, photons, volume_mask, volume_radius, surface_radius, use_surface,
+                 surface_after_medium=True):
         box = scene.bbox()
         lo, hi = np.array(box.min), np.array(box.max)
         medium = scene_medium(scene)
@@ -107,6 +110,8 @@ class PhotonEstimates:
         self.surface_maps = []
         if use_surface:
             for surface_photons in (photons.global_surface, photons.caustic_surface):
+                if not surface_after_medium:
+                    surface_photons = surface_photons.subset(~surface_photons.after_medium)
                 if surface_photons.count:
                     grid = PhotonGrid(surface_photons.position, surface_radius, lo, hi)
                     self.surface_maps.append((grid, _vector_array(surface_photons.direction),
