@@ -16,17 +16,19 @@ and the transmittances ≤ e^{−σt h},
 
     B_basic = σs² f_max² e^{−σt h} (2/h) atan(s / 2h) Σ Φ_i t_i.
 
-``tight`` (default) sharpens two factors, each provably:
+``tight`` (default) sharpens three factors, each provably:
 
 - transmittance: u + w = |x − U| + |U − V| ≥ |x − V| ≥ d_x, the distance from
   the piece's origin to the box, so e^{−σt (u + w)} ≤ e^{−σt max(h, d_x)};
+- VRL-side transmittance: ∫0^t_i e^{−σt v} dv = τ(t_i) = (1 − e^{−σt t_i})/σt
+  replaces t_i; τ is concave, so Σ Φ_i τ(t_i) ≤ Σ Φ τ(Σ Φ t / Σ Φ) (Jensen);
 - geometry: the same lemma with the roles of the two segments swapped gives
   ∫0^t_i dv / w² ≤ (2/h) atan(t_i / 2h) ≤ (2/h) atan(t_max / 2h) for every U,
   so the cluster's geometric factor is also at most s (2/h) atan(t_max / 2h) Σ Φ_i;
   the bound takes the smaller of the two (per colour channel), which is far
   smaller for short camera pieces (curved camera rays) and long VRLs.
 
-    B_tight = σs² f_max² e^{−σt max(h, d_x)} (2/h) min(atan(s/2h) Σ Φ_i t_i, s atan(t_max/2h) Σ Φ_i).
+    B_tight = σs² f_max² e^{−σt max(h, d_x)} (2/h) min(atan(s/2h) Σ Φ τ(Σ Φ t / Σ Φ), s atan(t_max/2h) Σ Φ).
 
 h → 0 gives +inf ("refine"); a cluster without intensity gets 0. The
 distance h is a certified lower bound of the exact segment–box distance
@@ -117,15 +119,35 @@ def _atan_factor(h, x):
     return 2 * dr.atan(x / (2 * h)) / h
 
 
-def geometric_bound(h, s, intensity, power, length_max, tight=True):
-    """Bound of Σ_i Φ_i ∫∫ dv du / w² for a cluster at distance ≥ h from a piece of length s (RGB).
+def effective_intensity(intensity, power, sigma_t):
+    """Bound of Σ_i Φ_i ∫0^t_i e^{−σt v} dv = Σ_i Φ_i τ(t_i), τ(t) = (1 − e^{−σt t}) / σt (RGB).
 
-    +inf where h = 0 (and the cluster has intensity), 0 for a cluster without intensity.
+    τ is concave, so by Jensen's inequality with weights Φ_i the sum is at most
+    Σ Φ · τ(Σ Φ t / Σ Φ), per channel: the VRL-side transmittance, from the
+    cluster's two sums alone.
+    """
+    if sigma_t == 0:
+        return intensity
+    y = sigma_t * intensity / dr.select(power > 0, power, 1)        # σt × the Φ-weighted mean length
+    # τ(t)/t = (1 − e^{−y})/y: its alternating series cut after a positive term where 1 − e^{−y}
+    # would cancel, and a few float32 ulps of headroom elsewhere.
+    series = (1 - y * (1 / 2 - y * (1 / 6 - y * (1 / 24 - y / 120)))) * (1 + 2.0 ** -20)
+    closed = (1 - dr.exp(-y)) / dr.select(y > 0, y, 1) * (1 + 2.0 ** -17)
+    return intensity * dr.minimum(dr.select(y < 0.05, series, closed), 1)
+
+
+def geometric_bound(h, s, intensity, power, length_max, sigma_t=0.0, tight=True):
+    """Bound of Σ_i Φ_i ∫∫ e^{−σt v} dv du / w² for a cluster at distance ≥ h from a piece of length s (RGB).
+
+    ``tight=False`` drops the VRL-side transmittance and the second geometric
+    term. +inf where h = 0 (and the cluster has intensity), 0 for a cluster without intensity.
     """
     h_pos = dr.select(h > 0, h, 1)
-    geo = intensity * _atan_factor(h_pos, s)
     if tight:
-        geo = dr.minimum(geo, power * (s * _atan_factor(h_pos, length_max)))
+        geo = dr.minimum(effective_intensity(intensity, power, sigma_t) * _atan_factor(h_pos, s),
+                         power * (s * _atan_factor(h_pos, length_max)))
+    else:
+        geo = intensity * _atan_factor(h_pos, s)
     geo = dr.select(h > 0, geo, dr.inf)
     return dr.select(intensity > 0, geo, 0)
 
@@ -144,4 +166,4 @@ def cluster_bound(query, bmin, bmax, power, intensity, length_max, sigma_s, sigm
     else:
         reach = h
     scale = sigma_s * sigma_s * hg_max(g) ** 2 * dr.exp(-sigma_t * reach)
-    return geometric_bound(h, query.length, intensity, power, length_max, tight) * scale
+    return geometric_bound(h, query.length, intensity, power, length_max, sigma_t, tight) * scale

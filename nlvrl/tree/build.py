@@ -21,9 +21,12 @@ over tree levels or merge rounds only):
   within a small window, and mutually-best pairs merge, every round at once.
   The merge cost is the Lightcuts cluster metric, intensity × (box diagonal)².
 
-``benchmarks`` (``python -m nlvrl.bench tree_build``) time both; ``'lbvh'`` is
-the default because it builds several times faster while its cuts are about
-as small (see the module ``nlvrl.bench.tree``).
+``'ploc'`` is the default, by measurement: its lightcuts are 15–20 % smaller
+(median cut of photon-path VRLs at ε = 0.02: 0.18 n against 0.23 n for 4096
+VRLs, ``tests/test_tree.py::test_cut_fraction_falls_with_vrl_count``), and
+every query pays for the cut, while the build is paid once and is cheap either
+way (16k VRLs: 0.10 s 'ploc', 0.03 s 'lbvh', against the thesis's 11.1 s;
+``python -m nlvrl.bench tree_build``).
 """
 import dataclasses
 
@@ -74,7 +77,7 @@ class LightTree:
     rep: np.ndarray
     depth: np.ndarray
     leaf_node: np.ndarray
-    method: str = "lbvh"
+    method: str
 
     @property
     def n_nodes(self):
@@ -105,7 +108,7 @@ class LightTree:
         return DeviceLightTree.from_tree(self)
 
 
-def build_tree(origin, direction, length, power, method="lbvh", seed=0):
+def build_tree(origin, direction, length, power, method="ploc", seed=0):
     """Build a :class:`LightTree` over n VRLs.
 
     ====================  ============  ====================================================
@@ -115,8 +118,8 @@ def build_tree(origin, direction, length, power, method="lbvh", seed=0):
     ``direction``         (n, 3)        unit propagation directions
     ``length``            (n,)          segment lengths t ≥ 0
     ``power``             (n, 3)        RGB flux Φ ≥ 0
-    ``method``            str           ``'lbvh'`` (Karras 2012, default) or ``'ploc'``
-                                        (agglomerative, Walter 2008 / Meister 2018)
+    ``method``            str           ``'ploc'`` (agglomerative, Walter 2008 / Meister
+                                        2018; default) or ``'lbvh'`` (Karras 2012)
     ``seed``              int           seed of the representative draw
     ====================  ============  ====================================================
 

@@ -39,7 +39,6 @@ DESIGN.md §5, the local-array pitfall). ``mode`` is passed to every loop:
 """
 import dataclasses
 import functools
-from typing import NamedTuple
 
 import drjit as dr
 import mitsuba as mi
@@ -116,31 +115,38 @@ class DeviceLightTree:
         return cluster_bound(query, *self.cluster(node, active), sigma_s, sigma_t, g, tight)
 
 
-class LightcutResult(NamedTuple):
-    """Per lane: the estimate, the number of nodes in the cut, the ``leaf_estimate`` calls made."""
+@dataclasses.dataclass(frozen=True)
+class LightcutResult:
+    """Per lane: the estimate, the number of nodes in the cut, the ``leaf_estimate`` calls made.
+
+    A dataclass, so ``dr.eval`` traverses it (it does not traverse NamedTuples),
+    that unpacks like the tuple ``(estimate, cut_size, leaf_evaluations)``.
+    """
     estimate: mi.Color3f
     cut_size: mi.UInt32
     leaf_evaluations: mi.UInt32
+
+    def __iter__(self):
+        return iter((self.estimate, self.cut_size, self.leaf_evaluations))
 
 
 # ---------------------------------------------------------------- per-lane max-heap in local memory
 
 @functools.lru_cache(maxsize=None)
-def _heap_entry_types(variant):
-    """Heap entry PyTrees of a variant: ``dr.alloc_local`` reads their field types."""
+def _local_types(variant):
+    """PyTrees kept in local memory, for a variant (``dr.alloc_local`` reads their field types)."""
     @dataclasses.dataclass
-    class CutNode:
+    class HeapEntry:
         key: mi.Float           # luminance of the node's bound, −1 for a leaf
-        node: mi.UInt32
+        item: mi.UInt32         # the node, or the slot that describes it
 
     @dataclasses.dataclass
-    class EstimatedNode:
-        key: mi.Float           # luminance of the node's bound, −1 for a leaf
+    class CutSlot:
         node: mi.UInt32
         estimate: mi.Color3f    # the node's share of the cut's estimate
         rep_value: mi.Color3f   # leaf_estimate of the node's representative
 
-    return CutNode, EstimatedNode
+    return HeapEntry, CutSlot
 
 
 def _heap_replace_top(heap, size, item, active, mode):
@@ -194,7 +200,7 @@ def _lanes(query):
 # ---------------------------------------------------------------- deterministic lightcuts
 
 def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, error_threshold=0.02,
-                           max_cut=256, active=True, mode="symbolic"):
+                           max_cut=1024, active=True, mode="symbolic"):
     """Lightcut estimate of the contribution of all VRLs to each lane's query.
 
     ==================  ==================  ===============================================
@@ -222,9 +228,10 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         raise ValueError(f"max_cut: expected an integer ≥ 1, got {max_cut!r}")
     width = _lanes(query)
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
-    _, EstimatedNode = _heap_entry_types(mi.variant())
+    HeapEntry, CutSlot = _local_types(mi.variant())
 
-    def entry(node, rep_value, mask):
+    def describe(node, rep_value, mask):
+        """(heap key, estimate) of a node whose representative contributes ``rep_value``."""
         _, _, leaf = tree.children(node, mask)
         bmin, bmax, power, intensity, length_max = tree.cluster(node, mask)
         bound = cluster_bound(query, bmin, bmax, power, intensity, length_max, sigma_s, sigma_t, g)
@@ -232,13 +239,17 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         rep_intensity = dr.gather(mi.Color3f, tree.intensity, rep_leaf, mask)
         ratio = dr.select(rep_intensity > 0, intensity / dr.select(rep_intensity > 0, rep_intensity, 1), 0)
         estimate = dr.select(leaf, rep_value, dr.minimum(rep_value * ratio, bound))
-        return EstimatedNode(dr.select(leaf, -1.0, luminance(bound)), mi.UInt32(node), estimate, rep_value)
+        return dr.select(leaf, -1.0, luminance(bound)), estimate
 
-    # Phase 1: the cut is the root, estimated by its representative.
+    # Phase 1: the cut is the root, estimated by its representative. The heap orders
+    # (key, slot) pairs; a slot describes its node and never moves, so sifting moves two words.
     root = dr.zeros(mi.UInt32, width)
-    heap = dr.alloc_local(EstimatedNode, int(max_cut))
-    first = entry(root, leaf_estimate(dr.gather(mi.UInt32, tree.rep, root, active), active), active)
-    heap[root] = first
+    heap = dr.alloc_local(HeapEntry, int(max_cut))
+    slots = dr.alloc_local(CutSlot, int(max_cut))
+    value = leaf_estimate(dr.gather(mi.UInt32, tree.rep, root, active), active)
+    key, estimate = describe(root, value, active)
+    heap[root] = HeapEntry(key, root)
+    slots[root] = CutSlot(root, estimate, value)
     size = dr.full(mi.UInt32, 1, width)
     evaluations = dr.full(mi.UInt32, 1, width)
 
@@ -246,34 +257,36 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         return active & (top_key > error_threshold * luminance(total)) & (size < max_cut)
 
     # Phase 2: split the node of largest bound until all bounds are small.
-    def body(heap, size, total, evaluations, split):
+    def body(heap, slots, size, total, evaluations, split):
         top = heap.read(root, split)
-        a, b, _ = tree.children(top.node, split)
-        a_shares = dr.gather(mi.UInt32, tree.rep, a, split) == dr.gather(mi.UInt32, tree.rep, top.node, split)
-        fresh = dr.select(a_shares, b, a)
-        value = leaf_estimate(dr.gather(mi.UInt32, tree.rep, fresh, split), split)
-        entry_a = entry(a, dr.select(a_shares, top.rep_value, value), split)
-        entry_b = entry(b, dr.select(a_shares, value, top.rep_value), split)
-        total = dr.select(split, total + entry_a.estimate + entry_b.estimate - top.estimate, total)
-        heap = _heap_replace_top(heap, size, entry_a, split, mode)
-        heap, size = _heap_push(heap, size, entry_b, split, mode)
+        parent = slots.read(top.item, split)
+        a, b, _ = tree.children(parent.node, split)
+        a_shares = dr.gather(mi.UInt32, tree.rep, a, split) == dr.gather(mi.UInt32, tree.rep, parent.node, split)
+        fresh = leaf_estimate(dr.gather(mi.UInt32, tree.rep, dr.select(a_shares, b, a), split), split)
+        value_a, value_b = dr.select(a_shares, parent.rep_value, fresh), dr.select(a_shares, fresh, parent.rep_value)
+        key_a, estimate_a = describe(a, value_a, split)
+        key_b, estimate_b = describe(b, value_b, split)
+        total = dr.select(split, total + estimate_a + estimate_b - parent.estimate, total)
+        slots.write(CutSlot(a, estimate_a, value_a), top.item, split)   # a takes its parent's slot
+        slots.write(CutSlot(b, estimate_b, value_b), size, split)       # b a new one
+        heap = _heap_replace_top(heap, size, HeapEntry(key_a, top.item), split, mode)
+        heap, size = _heap_push(heap, size, HeapEntry(key_b, mi.UInt32(size)), split, mode)
         evaluations = dr.select(split, evaluations + 1, evaluations)
         split = wants_split(heap.read(root, split).key, total, size) & split
-        return heap, size, total, evaluations, split
+        return heap, slots, size, total, evaluations, split
 
-    heap, size, _, evaluations, _ = dr.while_loop(
-        (heap, size, first.estimate, evaluations, wants_split(first.key, first.estimate, size)),
-        lambda heap, size, total, evaluations, split: split, body,
-        labels=("heap", "size", "total", "evaluations", "split"), mode=mode)
+    heap, slots, size, _, evaluations, _ = dr.while_loop(
+        (heap, slots, size, estimate, evaluations, wants_split(key, estimate, size)),
+        lambda heap, slots, size, total, evaluations, split: split, body,
+        labels=("heap", "slots", "size", "total", "evaluations", "split"), mode=mode)
 
     # Phase 3: sum the cut afresh (the running total only steered the loop).
-    def add(heap, slot, estimate):
-        more = slot < size
-        estimate += heap.read(dr.minimum(slot, max_cut - 1), more).estimate
-        return heap, slot + 1, estimate
+    def add(slots, slot, estimate):
+        estimate += slots.read(dr.minimum(slot, max_cut - 1), slot < size).estimate
+        return slots, slot + 1, estimate
 
-    _, _, estimate = dr.while_loop((heap, dr.zeros(mi.UInt32, width), dr.zeros(mi.Color3f, width)),
-                                   lambda heap, slot, estimate: slot < size, add, mode=mode)
+    _, _, estimate = dr.while_loop((slots, dr.zeros(mi.UInt32, width), dr.zeros(mi.Color3f, width)),
+                                   lambda slots, slot, estimate: slot < size, add, mode=mode)
     return LightcutResult(dr.select(active, estimate, 0), size, dr.select(active, evaluations, 0))
 
 
@@ -305,7 +318,8 @@ class TreeLightSampler:
         h = segment_box_distance(query.origin, query.direction, query.length, bmin, bmax)
         reach = dr.maximum(h, point_box_distance(query.origin, bmin, bmax))
         floor = 0.5 * dr.norm(bmax - bmin)
-        return luminance(geometric_bound(dr.maximum(h, floor), query.length, intensity, power, length_max)), reach
+        geo = geometric_bound(dr.maximum(h, floor), query.length, intensity, power, length_max, self.sigma_t)
+        return luminance(geo), reach
 
     def child_probability(self, query, a, b, active=True):
         """Probability of choosing child ``a`` over its sibling ``b`` (½ if neither has importance)."""
@@ -402,23 +416,23 @@ def lightcut_stochastic(tree, query, sigma_s, sigma_t, g, leaf_estimate, sampler
     descent = TreeLightSampler(tree, sigma_t, importance, mode)
     width = _lanes(query)
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
-    CutNode, _ = _heap_entry_types(mi.variant())
+    HeapEntry, _ = _local_types(mi.variant())
 
     def cut_node(node, mask):
         _, _, leaf = tree.children(node, mask)
         key = luminance(tree.bound(query, node, sigma_s, sigma_t, g, mask))
-        return CutNode(dr.select(leaf, -1.0, key), mi.UInt32(node))
+        return HeapEntry(dr.select(leaf, -1.0, key), mi.UInt32(node))
 
     # Phase 1: the cut, by largest bound first (independent of the random numbers).
     root = dr.zeros(mi.UInt32, width)
-    heap = dr.alloc_local(CutNode, int(max_leaves))
+    heap = dr.alloc_local(HeapEntry, int(max_leaves))
     first = cut_node(root, active)
     heap[root] = first
     size = dr.full(mi.UInt32, 1, width)
 
     def body(heap, size, split):
         top = heap.read(root, split)
-        a, b, _ = tree.children(top.node, split)
+        a, b, _ = tree.children(top.item, split)
         heap = _heap_replace_top(heap, size, cut_node(a, split), split, mode)
         heap, size = _heap_push(heap, size, cut_node(b, split), split, mode)
         return heap, size, split & (size < max_leaves) & (heap.read(root, split).key > 0)
@@ -430,7 +444,7 @@ def lightcut_stochastic(tree, query, sigma_s, sigma_t, g, leaf_estimate, sampler
     # Phase 2: one random leaf per cut node, weighted by 1 / its probability.
     def sample_one(heap, slot, estimate, sampler):
         more = active & (slot < size)
-        start = heap.read(dr.minimum(slot, max_leaves - 1), more).node
+        start = heap.read(dr.minimum(slot, max_leaves - 1), more).item
         leaf, pmf = descent.descend(query, start, sampler.next_1d(more), sampler, more)
         value = leaf_estimate(dr.gather(mi.UInt32, tree.vrl, leaf, more), more)
         estimate = dr.select(more, estimate + value / pmf, estimate)
