@@ -76,7 +76,7 @@ class NonlinearVolpath(mi.SamplingIntegrator):
         width = dr.width(ray.o)
         bsdf_context = mi.BSDFContext()
 
-        def on_event(event, state, sampler):
+        def interact(event, state, sampler):
             # Emission reached by this piece (surface emitters or the environment).
             path_length = event.depth + 1
             counts = path_length <= max_depth
@@ -108,6 +108,16 @@ class NonlinearVolpath(mi.SamplingIntegrator):
             alive_rr = sampler.next_1d(roulette) < survive
             state.throughput = dr.select(roulette, state.throughput / dr.maximum(survive, 1e-8), state.throughput)
             keep &= ~roulette | alive_rr
+            return state, next_dir, keep, sampler
+
+        def refract(event, state, sampler):
+            return state, mi.Vector3f(event.direction), dr.ones(mi.Bool, dr.width(event.kind)), sampler
+
+        def on_event(event, state, sampler):
+            # Index faces (most pieces of a curved path) need none of the work
+            # above. The sampler is returned so that its state leaves the branch.
+            state, next_dir, keep, sampler = dr.if_stmt((event, state, sampler), event.kind != marcher.FACE,
+                                                        interact, refract)
             return state, next_dir, keep
 
         inside = (medium == mi.MediumPtr(nl_medium)) if nl_medium is not None else dr.zeros(mi.Bool, width)
