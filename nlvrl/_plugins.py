@@ -18,6 +18,7 @@ PLUGIN_MODULES = (
     "nlvrl.emitters.laser",
     "nlvrl.integrators.volpath",
     "nlvrl.integrators.vpm",
+    "nlvrl.integrators.vrl",
 )
 
 

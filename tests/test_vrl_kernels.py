@@ -71,7 +71,7 @@ def camera_integrand(c, u, v):
     w = np.linalg.norm(diff, axis=1)
     ω = diff / w[:, None]
     f = hg_np(c["g"], ω @ c["ωl"]) * hg_np(c["g"], -(ω @ c["ωc"]))
-    return c["σs"] ** 2 * f * np.exp(-c["σt"] * (u + v + w)) / w ** 2
+    return c["σs"] ** 2 * f * np.exp(-c["σt"] * (u + w)) / w ** 2
 
 
 def reference_camera(c):
@@ -92,7 +92,7 @@ def reference_surface(c):
     diff = V - c["X"]
     w = np.linalg.norm(diff, axis=1)
     ωi = diff / w[:, None]
-    f = c["σs"] * hg_np(c["g"], -(ωi @ c["ωl"])) * np.exp(-c["σt"] * (v + w)) * np.abs(ωi @ c["n"]) / w ** 2
+    f = c["σs"] * hg_np(c["g"], -(ωi @ c["ωl"])) * np.exp(-c["σt"] * w) * np.abs(ωi @ c["n"]) / w ** 2
     return np.asarray(c["Φ"]) * (wv @ f)
 
 

@@ -8,15 +8,19 @@ ray: origin x, unit direction ωc (away from the camera), length s. In a
 homogeneous medium (σs, σt, Henyey–Greenstein g) the radiance one VRL sends
 towards the camera through x is
 
-    L = Φ ∫0^s ∫0^t σs² f(cos θv) f(cos θu) e^{−σt u} e^{−σt v} e^{−σt w} / w² dv du,
+    L = Φ ∫0^s ∫0^t σs² f(cos θv) f(cos θu) e^{−σt u} e^{−σt w} / w² dv du,
 
     U = x + u ωc,  V = y + v ωl,  w = |U − V|,  ω = (U − V)/w,
     cos θv = ωl·ω  (scattering at V),  cos θu = ω·(−ωc)  (scattering at U),
 
 with f = :func:`nlvrl.media.phase.hg_eval`. Transmittance before x and the
 visibility of V from U are the caller's. A surface point X with normal n gets
-the one-dimensional version Φ ∫0^t σs f(cos θv) e^{−σt v} e^{−σt w} |n·ωi| / w² dv
+the one-dimensional version Φ ∫0^t σs f(cos θv) e^{−σt w} |n·ωi| / w² dv
 (ωi = (V − X)/w, the caller multiplies by the BSDF).
+
+There is no transmittance e^{−σt v} along the VRL: nlvrl's VRLs are the pieces
+photon paths actually travelled, ending at sampled scattering points, so the
+transmittance along them is already in their (random) lengths.
 
 Sampling (Novák et al. 2012, §4)
 --------------------------------
@@ -260,7 +264,7 @@ def _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, mode, min_distance_c
     inv_w = dr.rsqrt(w2)
     ω = diff * inv_w
     f = hg_eval(g, dr.dot(ωl, ω)) * hg_eval(g, -dr.dot(ω, ωc))
-    weight = σs * σs * f * dr.exp(-σt * (u + v + w2 * inv_w)) * (inv_w * inv_w) * inv_pdf
+    weight = σs * σs * f * dr.exp(-σt * (u + w2 * inv_w)) * (inv_w * inv_w) * inv_pdf
     return weight, U, V
 
 
@@ -309,7 +313,7 @@ def _surface_pair(X, n, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp
     w2 = dr.maximum(dr.squared_norm(diff), _distance_floor2(t * t + dr.squared_norm(y - X), min_distance_clamp))
     inv_w = dr.rsqrt(w2)
     ωi = diff * inv_w
-    weight = (σs * hg_eval(g, -dr.dot(ωl, ωi)) * dr.exp(-σt * (v + w2 * inv_w)) * dr.abs(dr.dot(n, ωi))
+    weight = (σs * hg_eval(g, -dr.dot(ωl, ωi)) * dr.exp(-σt * (w2 * inv_w)) * dr.abs(dr.dot(n, ωi))
               * (inv_w * inv_w) * inv_pdf)
     return weight, ωi, V
 
@@ -318,7 +322,7 @@ def vrl_surface_estimate(X, n, y, ωl, t, Φ, σs, σt, g, sample_1d, mode="impo
                          active=True, min_distance_clamp=0.0):
     """One-sample estimate of the VRL light reaching a surface point X (normal n).
 
-    Estimates Φ ∫0^t σs f(cos θv) e^{−σt v} e^{−σt w} |n·ωi| / w² dv, the
+    Estimates Φ ∫0^t σs f(cos θv) e^{−σt w} |n·ωi| / w² dv, the
     incident-radiance weight; 'importance' samples v equiangularly about X on
     the VRL, 'uniform' uniformly. Other parameters as :func:`vrl_camera_estimate`.
 

@@ -1,0 +1,271 @@
+"""``nlvrl_vrl``: virtual ray lights along curved rays, brute force or by lightcuts.
+
+Parameters
+----------
+==================  ======  ==========  ================================================
+Name                Type    Default     Meaning
+==================  ======  ==========  ================================================
+vrl_count           int     16000       target number of VRLs from the photon pass
+min_vrl_length      float   0           merge curved pieces into chords at least this
+                                        long (scene units; the thesis used 50)
+sampling            string  importance  ``importance`` (Novák et al. 2012: v ∝ 1/distance
+                                        to the camera line, u equiangular) or ``uniform``
+query               string  segment     ``segment``: one query per straight camera piece
+                                        (the thesis's LC); ``atomic``: one query per camera
+                                        path on a piece picked ∝ length (its ALC)
+lightcut            string  none        ``none`` (sum over all VRLs), ``deterministic``
+                                        (lightcuts), ``stochastic`` (stochastic lightcuts)
+error_threshold     float   0.02        ``deterministic``: refine until every cluster bound
+                                        is below this × the estimate
+max_cut             int     256         ``deterministic``: most nodes in a cut
+max_leaves          int     1           ``stochastic``: leaf evaluations per query
+tree_method         string  ploc        light-tree build (:func:`nlvrl.tree.build_tree`)
+visibility          bool    true        test visibility between the camera point and the
+                                        VRL point (straight shadow ray)
+min_distance_clamp  float   0           clamp the VRL–camera distance from below (scene
+                                        units; 0 = off). Removes the w → 0 singularity at
+                                        the cost of bias
+components          string  all         as ``nlvrl_vpm``: all, volume, single, multiple,
+                                        surface
+camera_rays         string  curved      ``curved`` or ``linear`` camera rays
+volume_photons      int     100000      photons for the parts VRLs cannot carry: single
+                                        scattering (direct photons) and light reaching the
+                                        camera ray straight from a surface
+global_photons,     int     100000,     surface photon maps for surface light not coming
+caustic_photons             10000       from the medium (VRLs carry the rest)
+volume_radius,      float   0.005,      radii as ``nlvrl_vpm``
+surface_radius              0.01
+radius_units        string  relative    as ``nlvrl_vpm``
+max_depth           int     32          photon path length, camera specular bounces
+seed                int     0           seed of the photon pass and the light tree
+==================  ======  ==========  ================================================
+
+Every VRL estimate goes through the kernels of
+:mod:`nlvrl.integrators.vrl_kernels`. VRLs carry all light that scatters in
+the medium at least twice on its way to the camera (the light path's last
+scattering lies on a VRL); light reaching a camera ray straight from the
+emitter (single scattering) or from a surface is taken from photons, with the
+code of ``nlvrl_vpm`` (:class:`~nlvrl.integrators.vpm.PhotonEstimates`).
+Hence ``components='single'`` equals ``nlvrl_vpm``'s, and ``multiple`` is
+VRLs plus photons that arrived from a surface after an earlier scattering.
+Connections between VRL points and camera points are straight, as in the
+thesis: in a curved medium this is the method's approximation.
+
+After a render, ``integrator.record`` holds ``trace_s``, ``build_s`` (tree
+and maps), ``render_s``, ``total_s``, ``map_bytes``, ``tree_bytes``,
+``emissions``, ``vrls``, ``queries`` and, for lightcuts,
+``mean_cut_size`` and ``mean_leaf_evaluations``.
+
+Example::
+
+    mi.render(scene, integrator=mi.load_dict({'type': 'nlvrl_vrl', 'vrl_count': 16000,
+              'lightcut': 'deterministic', 'components': 'multiple', 'min_vrl_length': 50}))
+"""
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from nlvrl.integrators.photons import AFTER_MEDIUM, DIRECT, PhotonTargets, trace_photons
+from nlvrl.integrators.volpath import read_depth
+from nlvrl.integrators.vpm import (CAMERA_RAYS, COMPONENTS, RADIUS_UNITS, PhotonEstimates, gather_camera_path,
+                                   read_choice, read_count, read_radius, scene_radius)
+from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, vrl_camera_estimate,
+                                           vrl_camera_sum, vrl_surface_sum)
+from nlvrl.media.nonlinear import scene_medium
+from nlvrl.tree import Query, build_tree, lightcut_deterministic, lightcut_stochastic
+
+PLUGIN_NAME = "nlvrl_vrl"
+PLUGIN_KIND = "integrator"
+SAMPLING = ("importance", "uniform")
+QUERIES = ("segment", "atomic")
+LIGHTCUTS = ("none", "deterministic", "stochastic")
+
+
+class VirtualRayLights(mi.SamplingIntegrator):
+    __doc__ = __doc__
+
+    def __init__(self, props):
+        super().__init__(props)
+        self.vrl_count = read_count(props, "vrl_count", 16_000)
+        self.min_vrl_length = float(props.get("min_vrl_length", 0.0))
+        if not (np.isfinite(self.min_vrl_length) and self.min_vrl_length >= 0):
+            raise ValueError(f"min_vrl_length: must be finite and >= 0, got {self.min_vrl_length}")
+        self.sampling = read_choice(props, "sampling", "importance", SAMPLING)
+        self.query = read_choice(props, "query", "segment", QUERIES)
+        self.lightcut = read_choice(props, "lightcut", "none", LIGHTCUTS)
+        self.error_threshold = float(props.get("error_threshold", 0.02))
+        if not (np.isfinite(self.error_threshold) and self.error_threshold >= 0):
+            raise ValueError(f"error_threshold: must be finite and >= 0, got {self.error_threshold}")
+        self.max_cut = read_count(props, "max_cut", 256)
+        self.max_leaves = read_count(props, "max_leaves", 1)
+        if self.max_cut < 1 or self.max_leaves < 1:
+            raise ValueError(f"max_cut/max_leaves: must be >= 1, got {self.max_cut}/{self.max_leaves}")
+        self.tree_method = props.get("tree_method", "ploc")
+        self.visibility = bool(props.get("visibility", True))
+        self.min_distance_clamp = float(props.get("min_distance_clamp", 0.0))
+        if not (np.isfinite(self.min_distance_clamp) and self.min_distance_clamp >= 0):
+            raise ValueError(f"min_distance_clamp: must be finite and >= 0, got {self.min_distance_clamp}")
+        self.components = read_choice(props, "components", "all", COMPONENTS)
+        self.camera_rays = read_choice(props, "camera_rays", "curved", CAMERA_RAYS)
+        self.volume_photons = read_count(props, "volume_photons", 100_000)
+        self.global_photons = read_count(props, "global_photons", 100_000)
+        self.caustic_photons = read_count(props, "caustic_photons", 10_000)
+        self.volume_radius = read_radius(props, "volume_radius", 0.005)
+        self.surface_radius = read_radius(props, "surface_radius", 0.01)
+        self.radius_units = read_choice(props, "radius_units", "relative", RADIUS_UNITS)
+        self.max_depth = read_depth(props, "max_depth", 32)
+        self.seed = int(props.get("seed", 0))
+        if self.components != "single" and self.vrl_count == 0:
+            raise ValueError(f"vrl_count: components={self.components!r} needs VRLs (> 0)")
+        self.record = {}
+        self._prepared = None
+
+    # ------------------------------------------------------------------ pre-pass
+    def prepare(self, scene):
+        """Trace photons and VRLs, build the photon maps and the light tree."""
+        uses_vrls = self.components != "single"
+        uses_volume = self.components in ("all", "volume", "single", "multiple")
+        uses_surface = self.components in ("all", "surface")
+        targets = PhotonTargets(volume=self.volume_photons if uses_volume else 0,
+                                global_surface=self.global_photons if uses_surface else 0,
+                                caustic_surface=self.caustic_photons if uses_surface else 0,
+                                vrls=self.vrl_count if uses_vrls else 0, min_vrl_length=self.min_vrl_length,
+                                max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
+        photons = trace_photons(scene, targets)
+        start = time.perf_counter()
+        flags = photons.volume.flags
+        direct = (flags & DIRECT) != 0
+        from_surface = (flags & AFTER_MEDIUM) == 0  # reached the photon straight from a surface/emitter
+        volume_mask = {"single": direct, "multiple": from_surface & ~direct}.get(self.components, from_surface)
+        estimates = PhotonEstimates(scene, photons, volume_mask,
+                                    scene_radius(scene, self.volume_radius, self.radius_units),
+                                    scene_radius(scene, self.surface_radius, self.radius_units),
+                                    uses_surface, surface_after_medium=False)
+        vrls = tree = None
+        tree_bytes = 0
+        if uses_vrls and photons.vrls.count:
+            v = photons.vrls
+            vrls = VRLSet.from_numpy(v.origin, v.direction, v.length, v.power)
+            if self.lightcut != "none":
+                host_tree = build_tree(v.origin, v.direction, v.length, v.power, method=self.tree_method,
+                                       seed=self.seed)
+                tree = host_tree.upload()
+                tree_bytes = tree.nbytes
+        build_s = time.perf_counter() - start
+        self._prepared = (estimates, vrls, tree)
+        vrl_bytes = 4 * 10 * (vrls.count if vrls is not None else 0)
+        self.record = {"trace_s": photons.trace_s, "build_s": build_s,
+                       "map_bytes": estimates.nbytes + vrl_bytes + tree_bytes, "tree_bytes": tree_bytes,
+                       "emissions": photons.emissions, "vrls": vrls.count if vrls is not None else 0,
+                       "photons": photons.volume.count}
+        return photons
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        self.prepare(scene)
+        self._counters = [dr.zeros(mi.UInt32, 1) for _ in range(3)]  # queries, cut nodes, leaf evaluations
+        start = time.perf_counter()
+        image = mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+        dr.eval(image, self._counters)
+        dr.sync_thread()
+        self.record["render_s"] = time.perf_counter() - start
+        self.record["total_s"] = self.record["trace_s"] + self.record["build_s"] + self.record["render_s"]
+        queries, cut_nodes, leaves = (int(c[0]) for c in self._counters)
+        self.record["queries"] = queries
+        if self.lightcut != "none" and queries:
+            self.record["mean_cut_size"] = cut_nodes / queries
+            self.record["mean_leaf_evaluations"] = leaves / queries
+        self.record["pair_evaluations"] = leaves if self.lightcut != "none" else queries * self.record["vrls"]
+        return image
+
+    # ------------------------------------------------------------------ camera pass
+    def _vrl_query(self, scene, medium, vrls, tree, lane_seed, sampler, origin, direction, length, active):
+        """Radiance from all VRLs into one straight camera piece per lane."""
+        σs, σt, g = medium.sigma_s, medium.sigma_t, medium.g
+        visibility = None
+        if self.visibility:
+            def visibility(U, V, mask):
+                return ~scene.ray_test(mi.Ray3f(U, V - U, 1.0 - 1e-4, 0.0, []), mask)
+        queries, cut_nodes, leaves = self._counters
+        dr.scatter_inc(queries, mi.UInt32(0), active)
+        if tree is None:
+            return vrl_camera_sum(origin, direction, length, vrls, σs, σt, g, lane_seed, self.sampling,
+                                  visibility, active, self.min_distance_clamp)
+
+        def leaf_estimate(vrl_index, mask):
+            y, ωl, t, Φ = vrls.gather(vrl_index, mask)
+            estimate, U, V = vrl_camera_estimate(origin, direction, length, y, ωl, t, Φ, σs, σt, g,
+                                                 pair_samples(lane_seed, vrl_index), self.sampling, mask,
+                                                 self.min_distance_clamp)
+            if visibility is not None:
+                estimate = dr.select(visibility(U, V, mask & dr.any(estimate > 0)), estimate, 0.0)
+            return estimate
+
+        query = Query(mi.Point3f(origin), mi.Vector3f(direction), mi.Float(length))
+        if self.lightcut == "deterministic":
+            result = lightcut_deterministic(tree, query, σs, σt, g, leaf_estimate, self.error_threshold,
+                                            self.max_cut, active)
+        else:
+            result = lightcut_stochastic(tree, query, σs, σt, g, leaf_estimate, sampler, self.max_leaves,
+                                         active=active)
+        dr.scatter_add(cut_nodes, result.cut_size, mi.UInt32(0), active)
+        dr.scatter_add(leaves, result.leaf_evaluations, mi.UInt32(0), active)
+        return mi.Spectrum(result.estimate)
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        if self._prepared is None:
+            raise RuntimeError("nlvrl_vrl: call render() (or prepare) before sampling")
+        estimates, vrls, tree = self._prepared
+        nl_medium = scene_medium(scene)
+        width = dr.width(ray.o)
+        inside = (medium == mi.MediumPtr(nl_medium)) if nl_medium is not None else dr.zeros(mi.Bool, width)
+        lane_seed = lane_seeds(sampler, width)
+        uses_volume = self.components in ("all", "volume", "single", "multiple")
+        uses_surface = self.components in ("all", "surface")
+        has_vrls = vrls is not None and nl_medium is not None
+
+        def vrl_piece(origin, direction, length, mask):
+            return self._vrl_query(scene, nl_medium, vrls, tree, lane_seed, sampler, origin, direction, length, mask)
+
+        def volume(event, mask):
+            total = estimates.beam(event.origin, event.direction, event.length, mask)
+            if has_vrls and self.query == "segment" and self.components != "single":
+                total += vrl_piece(event.origin, event.direction, event.length, mask)
+            return total
+
+        surface = None
+        if uses_surface:
+            def surface(si, mask):
+                total = estimates.surface(si, mask)
+                if has_vrls:
+                    bsdf = si.bsdf()
+
+                    def response(ωi, V, pair_mask):
+                        value = bsdf.eval(mi.BSDFContext(), si, si.to_local(ωi), pair_mask)
+                        cos = dr.maximum(dr.abs(dr.dot(si.n, ωi)), 1e-8)
+                        visible = ~scene.ray_test(si.spawn_ray_to(V), pair_mask) if self.visibility else True
+                        return dr.select(visible, value / cos, 0.0)
+
+                    total += vrl_surface_sum(si.p, si.n, vrls, nl_medium.sigma_s, nl_medium.sigma_t, nl_medium.g,
+                                             lane_seed, self.sampling, response, mask, self.min_distance_clamp)
+                return total
+
+        atomic = vrl_piece if has_vrls and self.query == "atomic" and self.components != "single" else None
+        radiance = gather_camera_path(scene, nl_medium, ray, inside, sampler, volume if uses_volume else None,
+                                      surface, uses_surface, self.camera_rays == "curved", self.max_depth,
+                                      active, atomic_estimate=atomic)
+        return radiance, mi.Bool(active), []
+
+    def aov_names(self):
+        return []
+
+    def traverse(self, callback):
+        pass
+
+    def to_string(self):
+        return (f"VirtualRayLights[vrl_count={self.vrl_count}, sampling={self.sampling}, query={self.query}, "
+                f"lightcut={self.lightcut}, components={self.components}, camera_rays={self.camera_rays}]")
+
+
+mi.register_integrator(PLUGIN_NAME, lambda props: VirtualRayLights(props))
