@@ -7,7 +7,7 @@ setup:
 	@./scripts/setup.sh
 
 run: setup
-	$(PY) -m nlvrl render laser --out out/laser
+	$(PY) -m nlvrl.experiments laser
 
 test: setup
 	$(PY) -m pytest -q

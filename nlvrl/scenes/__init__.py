@@ -66,7 +66,7 @@ def _check_resolution(resolution):
 LASER_BOX = ((-400.0, -150.0, -400.0), (400.0, 150.0, 400.0))
 
 
-def laser(resolution=(256, 256), spp=1, nonlinear=True, medium=None, laser_power=1.0e4, wavelength=532.0):
+def laser(resolution=(256, 256), spp=1, nonlinear=True, medium=None, laser_power=2.0e6, wavelength=532.0):
     """The thesis's laser tank: index 1.0 (bottom) to 0.95 (top) in 640 layers.
 
     The laser enters through x = −400 at y ≈ 109 heading slightly down, bends
