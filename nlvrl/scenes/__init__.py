@@ -99,10 +99,16 @@ def sky_bitmap(width=512, height=256, seed=7):
     rng = np.random.default_rng(seed)
     phi = np.linspace(0, 2 * np.pi, width, endpoint=False)
     elevation = np.pi / 2 - (np.arange(height) + 0.5) / height * np.pi  # top row looks up
-    # Ridge height in radians: a few random harmonics, 0.5°–3° above the horizon.
+    # Ridge height in radians: a few random harmonics, 0.5°–3° above the horizon,
+    # and sharp peaks every 15° of azimuth (a mirage's inversion shows on them).
     ridge = np.full(width, 0.03)
     for k in range(1, 9):
         ridge += 0.012 / k * np.sin(k * phi + rng.uniform(0, 2 * np.pi))
+    ridge = np.clip(ridge, np.radians(0.5), np.radians(2.0))
+    for centre in np.arange(24) * 2 * np.pi / 24 + rng.uniform(0, 0.2, 24):
+        offset = np.angle(np.exp(1j * (phi - centre)))  # wrapped to [-π, π)
+        peak = rng.uniform(np.radians(2.2), np.radians(3.0)) - np.abs(offset) * rng.uniform(0.3, 0.8)
+        ridge = np.maximum(ridge, peak)
     el = elevation[:, None]
     sky = np.stack([0.25 + 0.35 * (1 - np.clip(el, 0, 1)), 0.45 + 0.3 * (1 - np.clip(el, 0, 1)),
                     np.full_like(el, 0.95)], -1) * np.ones((1, width, 1))
@@ -112,20 +118,59 @@ def sky_bitmap(width=512, height=256, seed=7):
     return mi.Bitmap(image.astype(np.float32))
 
 
-def mirage(resolution=(1024, 512), spp=16, nonlinear=True, medium=None, fog=False, sky_scale=1.0):
-    """The superior-mirage atmosphere: index 1.03 (bottom) to 1.0 (top), 2400 layers.
+MIRAGE_PROFILES = ("linear", "inferior")
+
+
+def inferior_mirage_profile(resolution=2400, layer_height=-3.0, thickness=1.0, contrast=0.003, box=MIRAGE_BOX):
+    """Per-layer indices of a hot layer under the mirage camera (numpy, bottom to top).
+
+    n(y) = 1 + contrast·(1 + tanh((y − layer_height)/thickness))/2: air of index
+    1 below ``layer_height``, 1 + contrast above, a smooth step ``thickness``
+    thick in between. Rays that look down at less than about
+    sqrt(2·contrast) rad (4.4° for 0.003) turn back up in the step, so the
+    sky and the ridge just above the horizon appear again, upside down, just
+    below it: an inferior mirage, the "wet road" of hot days.
+    """
+    (_, y_min, _), (_, y_max, _) = box
+    heights = y_min + (np.arange(resolution) + 0.5) * (y_max - y_min) / resolution
+    return 1.0 + contrast * 0.5 * (1.0 + np.tanh((heights - layer_height) / thickness))
+
+
+def mirage(resolution=(1024, 512), spp=16, nonlinear=True, medium=None, fog=False, sky_scale=1.0, profile="linear"):
+    """The mirage atmosphere over a procedural sky with a ridge 0.5°–3° above the horizon.
+
+    ``profile`` chooses the index in the 2400 layers:
+
+    - ``"linear"`` (the thesis's): 1.03 at the bottom to 1.0 at the top. Every
+      ray curves down with the same curvature (dn/dy is constant), so camera
+      elevations map to sky elevations monotonically: the horizon looms
+      (rises by about 3.4° across the 1000-unit box, more towards the image
+      sides, where rays travel further) but nothing is inverted.
+    - ``"inferior"``: :func:`inferior_mirage_profile`, a thin hot layer 3 units
+      below the camera. Rays looking down turn back up in it, and an inverted
+      copy of the sky and of the ridge appears below the horizon.
+
+    An index that falls with height (a temperature inversion, the superior
+    mirage) also turns rays back, but downwards: with a sky at infinity
+    those rays see the ground, so it cannot show an inverted ridge.
 
     ``fog=False`` gives a clear atmosphere (σt = 0: pure refraction); ``fog=True``
-    the thesis's thin fog (σt = 0.002, albedo 0.9).
+    the thesis's thin fog (σt = 0.002, albedo 0.9). The sky bitmap has
+    0.18° rows, fine enough to resolve the ridge.
     """
+    if profile not in MIRAGE_PROFILES:
+        raise ValueError(f"profile: unknown mirage profile {profile!r}; known: {', '.join(MIRAGE_PROFILES)}")
     box_min, box_max = MIRAGE_BOX
-    base = {"sigma_t": 0.002 if fog else 0.0, "albedo": 0.9,
-            "ior_bottom": 1.03, "ior_top": 1.0, "ior_res": 2400, "ior_axis": "y"}
+    base = {"sigma_t": 0.002 if fog else 0.0, "albedo": 0.9, "ior_axis": "y"}
+    if profile == "linear":
+        base.update({"ior_bottom": 1.03, "ior_top": 1.0, "ior_res": 2400})
+    else:
+        base["ior_values"] = mi.TensorXf(inferior_mirage_profile().astype(np.float32))
     return {
         "type": "scene",
         MEDIUM_ID: _medium(box_min, box_max, base, nonlinear, medium),
         "boundary": _boundary(box_min, box_max),
-        "sky": {"type": "envmap", "bitmap": sky_bitmap(), "scale": float(sky_scale)},
+        "sky": {"type": "envmap", "bitmap": sky_bitmap(2048, 1024), "scale": float(sky_scale)},
         "sensor": _sensor([0, 0.01, -500.1], [0, 0.01, 0], [0, 1, 0], 40.0, resolution, spp),
     }
 
