@@ -83,6 +83,13 @@ QUERIES = ("segment", "atomic")
 LIGHTCUTS = ("none", "deterministic", "stochastic")
 
 
+def segment_visibility(scene):
+    """``visible(A, B, active) -> Bool``: no surface between the points (straight shadow ray)."""
+    def visible(a, b, active):
+        return ~scene.ray_test(mi.Ray3f(a, b - a, 1.0 - 1e-4, 0.0, []), active)
+    return visible
+
+
 class VirtualRayLights(mi.SamplingIntegrator):
     __doc__ = __doc__
 
@@ -183,10 +190,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
     def _vrl_query(self, scene, medium, vrls, tree, lane_seed, sampler, origin, direction, length, active):
         """Radiance from all VRLs into one straight camera piece per lane."""
         σs, σt, g = medium.sigma_s, medium.sigma_t, medium.g
-        visibility = None
-        if self.visibility:
-            def visibility(U, V, mask):
-                return ~scene.ray_test(mi.Ray3f(U, V - U, 1.0 - 1e-4, 0.0, []), mask)
+        visibility = segment_visibility(scene) if self.visibility else None
         queries, cut_nodes, leaves = self._counters
         dr.scatter_inc(queries, mi.UInt32(0), active)
         if tree is None:
@@ -239,16 +243,20 @@ class VirtualRayLights(mi.SamplingIntegrator):
             def surface(si, mask):
                 total = estimates.surface(si, mask)
                 if has_vrls:
-                    bsdf = si.bsdf()
+                    # The Lambertian part of the BSDF, as the photon estimate uses.
+                    response = None
+                    if self.visibility:
+                        visible = segment_visibility(scene)
+                        # Shadow rays start just off the surface on V's side (si.spawn_ray_to
+                        # inside this nested loop makes Dr.Jit 1.5 emit invalid LLVM IR).
+                        offset = si.n * (1e-4 * scene_radius(scene, 1.0, "relative"))
 
-                    def response(ωi, V, pair_mask):
-                        value = bsdf.eval(mi.BSDFContext(), si, si.to_local(ωi), pair_mask)
-                        cos = dr.maximum(dr.abs(dr.dot(si.n, ωi)), 1e-8)
-                        visible = ~scene.ray_test(si.spawn_ray_to(V), pair_mask) if self.visibility else True
-                        return dr.select(visible, value / cos, 0.0)
-
-                    total += vrl_surface_sum(si.p, si.n, vrls, nl_medium.sigma_s, nl_medium.sigma_t, nl_medium.g,
-                                             lane_seed, self.sampling, response, mask, self.min_distance_clamp)
+                        def response(ωi, V, pair_mask):
+                            origin = si.p + dr.select(dr.dot(V - si.p, si.n) > 0, offset, -offset)
+                            return dr.select(visible(origin, V, pair_mask), mi.Spectrum(1.0), mi.Spectrum(0.0))
+                    incident = vrl_surface_sum(si.p, si.n, vrls, nl_medium.sigma_s, nl_medium.sigma_t, nl_medium.g,
+                                               lane_seed, self.sampling, response, mask, self.min_distance_clamp)
+                    total += incident * si.bsdf().eval_diffuse_reflectance(si, mask) / dr.pi
                 return total
 
         atomic = vrl_piece if has_vrls and self.query == "atomic" and self.components != "single" else None
