@@ -22,6 +22,12 @@ number of emissions it took to fill it. Paths are analog: scattering
 survives with probability equal to the albedo, surfaces by their reflectance,
 so stored powers stay near the emitted power. Everything is vectorised over
 photons in batches; no Python code runs per photon.
+
+Every emission draws its random numbers from its own stream, keyed by
+(``seed``, emission number), so a photon path does not depend on how the
+emissions were batched: with one seed, a map holds the same records whichever
+other maps are traced along (``nlvrl_vpm``'s ``volume`` and ``surface``
+components add up to ``all`` exactly).
 """
 import dataclasses
 import os
@@ -68,6 +74,8 @@ class PhotonTargets:
             raise ValueError(f"min_vrl_length: must be finite and >= 0, got {self.min_vrl_length}")
         if self.max_depth < 1:
             raise ValueError(f"max_depth: must be >= 1, got {self.max_depth}")
+        if int(self.seed) != self.seed or not 0 <= self.seed < 2**32:
+            raise ValueError(f"seed: must be an integer in [0, 2^32), got {self.seed}")
 
     def estimated_bytes(self):
         """Host + device bytes the stored records will take (float32)."""
@@ -172,6 +180,28 @@ class _Buffer:
         return np.array(self.data)[: count * self.stride].reshape(count, self.stride)
 
 
+@dataclasses.dataclass
+class _EmissionSampler:
+    """Per-emission random streams with the interface the marcher uses
+    (``next_1d``/``next_2d``); a PyTree, so it can join loop state."""
+    rng: mi.PCG32
+
+    @staticmethod
+    def seeded(seed, first_emission, count):
+        # Opaque offsets: every batch reuses one compiled kernel.
+        emission = dr.arange(mi.UInt32, count) + dr.opaque(mi.UInt32, first_emission)
+        v0, v1 = mi.sample_tea_32(dr.opaque(mi.UInt32, seed) + dr.zeros(mi.UInt32, count), emission)
+        rng = mi.PCG32(count)
+        rng.seed((mi.UInt64(v0) << 32) | mi.UInt64(v1), mi.UInt64(emission))
+        return _EmissionSampler(rng)
+
+    def next_1d(self, active=True):
+        return mi.Float(self.rng.next_float32(mi.Bool(active)))
+
+    def next_2d(self, active=True):
+        return mi.Point2f(self.next_1d(active), self.next_1d(active))
+
+
 def _flatten(*vectors):
     out = []
     for v in vectors:
@@ -197,6 +227,9 @@ def trace_photons(scene, targets, progress=None):
         raise MemoryError(f"photon targets need about {needed / 2**30:.1f} GiB, more than "
                           f"{targets.memory_fraction:.0%} of this machine's {available / 2**30:.1f} GiB; reduce the counts")
     medium = scene_medium(scene)
+    if medium is None and (targets.volume or targets.vrls):
+        raise ValueError("scene: volume photons and VRLs need an nlvrl_nonlinear medium, and this scene has "
+                         "none; set those counts to 0")
     albedo = medium.albedo if medium is not None else 0.0
     g = medium.g if medium is not None else 0.0
     medium_ptr = mi.MediumPtr(medium) if medium is not None else None
@@ -205,7 +238,7 @@ def trace_photons(scene, targets, progress=None):
     stored = {name: [] for name in wanted}
     counts = {name: 0 for name in wanted}
     emissions_per_map = {name: 0 for name in wanted}
-    emissions, batch_index, batch_size = 0, 0, 1 << 10
+    emissions, batch_size = 0, 1 << 10
     start = time.perf_counter()
 
     while any(counts[n] < wanted[n] for n in wanted):
@@ -222,11 +255,10 @@ def trace_photons(scene, targets, progress=None):
                                max(1 << 14, 3 * batch_size * counts[n] / emissions if emissions else batch_size * 64)))
                     if open_maps[n] else 0 for n in wanted}
         records = _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity,
-                               batch_size, targets.seed * 7919 + batch_index)
+                               batch_size, emissions)
         if records is None:  # a buffer overflowed: same seed, smaller batch
             batch_size = max(batch_size // 2, 64)
             continue
-        batch_index += 1
         emissions += batch_size
         for name, rows in records.items():
             if open_maps[name]:
@@ -273,13 +305,13 @@ def trace_photons(scene, targets, progress=None):
                             emissions_per_map, time.perf_counter() - start, nbytes)
 
 
-def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity, batch_size, seed):
-    """Trace one batch of photons; returns numpy records per map, or None on overflow."""
+def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity, batch_size, first_emission):
+    """Trace emissions ``first_emission`` … ``+ batch_size``; returns numpy
+    records per map, or None on overflow."""
     strides = {"volume": FLOATS_PER_VOLUME_PHOTON, "global": FLOATS_PER_SURFACE_PHOTON,
                "caustic": FLOATS_PER_SURFACE_PHOTON, "vrls": FLOATS_PER_VRL}
     buffers = {name: _Buffer(capacity[name], stride) for name, stride in strides.items()}
-    sampler = mi.load_dict({"type": "independent"})
-    sampler.seed(seed, batch_size)
+    sampler = _EmissionSampler.seeded(targets.seed, first_emission, batch_size)
     ray, weight, _ = scene.sample_emitter_ray(0.0, sampler.next_1d(), sampler.next_2d(), sampler.next_2d(), True)
     if medium is not None:
         inside = _starts_inside(scene, medium_ptr, ray)
@@ -288,7 +320,8 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     lane = mi.Float(dr.arange(mi.UInt32, batch_size))
     min_vrl_length = float(targets.min_vrl_length)
     max_depth = int(targets.max_depth)
-    bsdf_context = mi.BSDFContext()
+    # Photons carry flux: adjoint BSDFs (no 1/η² radiance scaling at refraction).
+    bsdf_context = mi.BSDFContext(mi.TransportMode.Importance)
 
     def on_event(event, path, sampler):
         kind = event.kind
