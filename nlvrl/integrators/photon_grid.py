@@ -69,20 +69,27 @@ class PhotonGrid:
         self.entries = _owned(mi.UInt32, owners[order].astype(np.uint32))
         self.positions = mi.Point3f(*(_owned(mi.Float, positions[:, k].astype(np.float32)) for k in range(3)))
         self.nbytes = 4 * (n_cells + 1 + len(order) + 3 * self.count)
+        # The grid's shape as opaque values: queries on grids of any radius or
+        # extent share one compiled kernel.
+        self._lo = mi.Point3f(*(dr.opaque(mi.Float, float(v)) for v in self.bbox_min))
+        self._hi = mi.Point3f(*(dr.opaque(mi.Float, float(v)) for v in self.bbox_max))
+        self._size = dr.opaque(mi.Float, self.cell_size)
+        self._res = mi.Vector3i(*(dr.opaque(mi.Int32, int(v)) for v in self.resolution))
+        self._radius_sq = dr.opaque(mi.Float, self.radius * self.radius)
+        self._max_visits = dr.opaque(mi.UInt32, int(self.resolution.sum()) + 3)
 
     def _linear_np(self, ijk):
         nx, ny, _ = self.resolution
         return (ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0]
 
     def _linear(self, cell):
-        nx, ny, _ = (int(v) for v in self.resolution)
-        return mi.UInt32((cell[2] * ny + cell[1]) * nx + cell[0])
+        return mi.UInt32((cell[2] * self._res[1] + cell[1]) * self._res[0] + cell[0])
 
     def _cell_of(self, p):
         cell = mi.Vector3i(0)
         for a in range(3):
-            k = mi.Int32(dr.floor((p[a] - float(self.bbox_min[a])) / self.cell_size))
-            cell[a] = dr.clip(k, 0, int(self.resolution[a]) - 1)
+            k = mi.Int32(dr.floor((p[a] - self._lo[a]) / self._size))
+            cell[a] = dr.clip(k, 0, self._res[a] - 1)
         return cell
 
     def _for_each_in_cell(self, linear_cell, visit, total, active):
@@ -112,14 +119,13 @@ class PhotonGrid:
         width = dr.width(origin)
         if self.count == 0:
             return dr.zeros(mi.Spectrum, width)
-        box = mi.BoundingBox3f(mi.Point3f(*(float(v) for v in self.bbox_min)),
-                               mi.Point3f(*(float(v) for v in self.bbox_max)))
+        box = mi.BoundingBox3f(self._lo, self._hi)
         hit, t_enter, t_exit = box.ray_intersect(mi.Ray3f(origin, direction))
         t_start = dr.maximum(t_enter, 0.0)
         t_end = dr.minimum(t_exit, length)
         active = mi.Bool(active) & hit & (t_start < t_end)
-        radius_sq = self.radius * self.radius
-        size = self.cell_size
+        radius_sq = self._radius_sq
+        size = self._size
         start_point = origin + direction * t_start
         step, t_delta = mi.Vector3i(0), mi.Vector3f(dr.inf)
         walk = _Walk(cell=self._cell_of(start_point), t_next=mi.Vector3f(dr.inf), t=mi.Float(t_start),
@@ -127,10 +133,10 @@ class PhotonGrid:
         for a in range(3):
             positive = direction[a] > 0
             step[a] = dr.select(positive, 1, dr.select(direction[a] < 0, -1, 0))
-            boundary = float(self.bbox_min[a]) + mi.Float(walk.cell[a] + dr.select(positive, 1, 0)) * size
+            boundary = self._lo[a] + mi.Float(walk.cell[a] + dr.select(positive, 1, 0)) * size
             walk.t_next[a] = dr.select(direction[a] != 0, (boundary - origin[a]) / direction[a], dr.inf)
             t_delta[a] = dr.select(direction[a] != 0, size / dr.abs(direction[a]), dr.inf)
-        max_visits = int(self.resolution.sum()) + 3
+        max_visits = self._max_visits
 
         def body(walk):
             linear = self._linear(walk.cell)
@@ -157,7 +163,7 @@ class PhotonGrid:
             return (walk,)
 
         def cond(walk):
-            inside = dr.all((walk.cell >= 0) & (walk.cell < mi.Vector3i(*(int(v) for v in self.resolution))))
+            inside = dr.all((walk.cell >= 0) & (walk.cell < self._res))
             return active & inside & (walk.t < t_end) & (walk.visits < max_visits)
 
         (walk,) = dr.while_loop((walk,), cond, body)

@@ -136,7 +136,8 @@ class PhotonEstimates:
             return power * weight
 
         total = self.volume_grid.beam_query(origin, direction, length, visit, active)
-        return total * (self.albedo * self.volume_norm)
+        # Opaque: renders with other radii reuse the compiled kernel.
+        return total * dr.opaque(mi.Float, self.albedo * self.volume_norm)
 
     def surface(self, si, active):
         """Reflected radiance at a surface point from the surface photon maps
@@ -146,19 +147,20 @@ class PhotonEstimates:
             return total
         normal = si.n
         camera_side = si.to_world(si.wi)
+        radius_sq = dr.opaque(mi.Float, self.surface_radius_sq)
         for grid, directions, normals, powers in self.surface_maps:
             def visit(index, mask, grid=grid, directions=directions, normals=normals, powers=powers):
                 p = dr.gather(mi.Point3f, grid.positions, index, mask)
                 n_p = dr.gather(mi.Vector3f, normals, index, mask)
                 d_p = dr.gather(mi.Vector3f, directions, index, mask)
                 # Same surface, and the photon arrived on the side the camera sees.
-                near = (mask & (dr.squared_norm(p - si.p) <= self.surface_radius_sq) & (dr.dot(n_p, normal) > 0.9)
+                near = (mask & (dr.squared_norm(p - si.p) <= radius_sq) & (dr.dot(n_p, normal) > 0.9)
                         & (dr.dot(d_p, normal) * dr.dot(camera_side, normal) < 0))
                 return dr.select(near, dr.gather(mi.Spectrum, powers, index, near), 0.0)
 
             total += grid.point_query(si.p, visit, active)
         reflectance = si.bsdf().eval_diffuse_reflectance(si, active)
-        return total * reflectance * (self.surface_norm / dr.pi)
+        return total * reflectance * dr.opaque(mi.Float, self.surface_norm / dr.pi)
 
 
 def _vector_array(values):
