@@ -1,0 +1,283 @@
+"""The shared photon pass against analytic expectations.
+
+Scenes with known answers, each tested by a z-test with the estimator's own
+variance (binomial, geometric or exponential per emission), |z| < 4 (two-sided
+p ≈ 6e-5 per check; the seeds are fixed, so the tests are deterministic):
+
+- a laser through a constant-index slab of optical depth σt·L: each emission
+  makes one first-scattering (``direct``) photon with probability
+  1 − e^{−σt L}, placed along the beam by the truncated exponential law (KS
+  test), and one first VRL whose length is min(free flight, L), of mean
+  (1 − e^{−σt L})/σt = ∫0^L e^{−σt v} dv;
+- a laser inside an optically thick medium (40 mean free paths to any wall,
+  so escape is negligible): every emission makes exactly one direct photon,
+  a geometric number of collisions with mean 1/(1 − α) (albedo survival), and
+  VRL track length of mean 1/(σt (1 − α)) (a geometric sum of exponential
+  flights is exponential);
+- a laser inside a closed two-sided diffuse sphere (reflectance ρ, no medium)
+  aimed at a mirror: one caustic photon per emission, at the analytic point
+  where the reflected beam meets the sphere, and ρ/(1 − ρ) global photons per
+  emission on average.
+
+Also: the flag split of volume photons, disjoint global and caustic maps,
+maps independent of batching and of the other maps traced, and refusals of
+bad targets and scenes.
+"""
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+import nlvrl  # noqa: F401  (variant and LLVM set-up before mitsuba)
+import mitsuba as mi
+
+from nlvrl import scenes
+from nlvrl.integrators.photons import AFTER_MEDIUM, CAUSTIC, DIRECT, PhotonTargets, trace_photons
+
+Z_MAX = 4.0
+T = mi.ScalarTransform4f
+
+
+def medium_box(sigma_t, albedo, laser_origin, laser_direction=(1.0, 0.0, 0.0)):
+    """A cube [-1, 1]³ of constant-index medium and a white laser of power 1."""
+    return mi.load_dict({
+        "type": "scene",
+        "medium": {"type": "nlvrl_nonlinear", "sigma_t": sigma_t, "albedo": albedo, "ior_type": "constant"},
+        "boundary": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "medium"}},
+        "laser": {"type": "nlvrl_laser", "origin": list(laser_origin), "direction": list(laser_direction),
+                  "power": 1.0, "color": [1.0, 1.0, 1.0]},
+    })
+
+
+def z_score(observed_mean, expected_mean, variance_per_emission, emissions):
+    return (observed_mean - expected_mean) / math.sqrt(variance_per_emission / emissions)
+
+
+# ---------------------------------------------------------------------------
+# A laser through a slab: first scattering and first VRLs
+# ---------------------------------------------------------------------------
+
+SLAB_SIGMA_T, SLAB_ALBEDO, SLAB_LENGTH = 1.0, 0.5, 2.0
+
+
+@pytest.fixture(scope="module")
+def slab():
+    scene = medium_box(SLAB_SIGMA_T, SLAB_ALBEDO, (-3.0, 0.0, 0.0))
+    return trace_photons(scene, PhotonTargets(volume=20_000, vrls=20_000, seed=1))
+
+
+def test_direct_photons_per_emission_match_the_beam_attenuation(slab):
+    volume, emissions = slab.volume, slab.emissions_per_map["volume"]
+    direct = (volume.flags & DIRECT) != 0
+    p = 1.0 - math.exp(-SLAB_SIGMA_T * SLAB_LENGTH)
+    z = z_score(direct.sum() / emissions, p, p * (1 - p), emissions)
+    assert abs(z) < Z_MAX, f"direct photons per emission {direct.sum() / emissions:.4f}, expected {p:.4f} (z = {z:.2f})"
+    # Analog paths: every photon carries the emitted power over the emissions,
+    # so the direct map's power is Φ × (direct photons per emission).
+    np.testing.assert_allclose(volume.power[direct].sum(0, dtype=np.float64), direct.sum() / emissions, rtol=1e-5)
+    np.testing.assert_allclose(volume.power, 1.0 / emissions, rtol=1e-5)
+
+
+def test_direct_photons_lie_on_the_beam_with_exponential_depths(slab):
+    volume = slab.volume
+    direct = (volume.flags & DIRECT) != 0
+    position, direction = volume.position[direct], volume.direction[direct]
+    assert np.abs(position[:, 1:]).max() < 1e-5
+    np.testing.assert_allclose(direction, np.tile([1.0, 0.0, 0.0], (len(direction), 1)), atol=1e-6)
+    depth = position[:, 0] + 1.0
+    norm = 1.0 - math.exp(-SLAB_SIGMA_T * SLAB_LENGTH)
+    result = stats.kstest(depth, lambda s: (1.0 - np.exp(-SLAB_SIGMA_T * np.clip(s, 0, SLAB_LENGTH))) / norm)
+    assert result.pvalue > 1e-3, f"first-scattering depths are not truncated-exponential: {result}"
+
+
+def test_volume_flags_split_direct_from_the_rest(slab):
+    flags = slab.volume.flags
+    direct = (flags & DIRECT) != 0
+    after_medium = (flags & AFTER_MEDIUM) != 0
+    # No surfaces: every photon is either the first collision or follows one.
+    assert not np.any(direct & after_medium)
+    assert np.all(direct | after_medium)
+    assert not np.any(flags & CAUSTIC)
+    assert direct.sum() + (~direct).sum() == slab.volume.count >= 20_000
+
+
+def test_first_vrls_carry_the_transmittance_in_their_length(slab):
+    vrls, emissions = slab.vrls, slab.emissions_per_map["vrls"]
+    first = ((np.abs(vrls.origin[:, 0] + 1.0) < 1e-3) & (np.abs(vrls.origin[:, 1:]).max(1) < 1e-5)
+             & (vrls.direction[:, 0] > 1 - 1e-6))
+    # The beam always enters the slab: one first VRL per emission.
+    assert first.sum() == emissions
+    σt, L = SLAB_SIGMA_T, SLAB_LENGTH
+    mean = (1.0 - math.exp(-σt * L)) / σt
+    second_moment = 2.0 / σt**2 * (1.0 - math.exp(-σt * L) * (1.0 + σt * L))
+    observed = float((vrls.length[first] * vrls.power[first, 1]).sum(dtype=np.float64))  # Σ length × power per emission
+    z = z_score(observed, mean, second_moment - mean**2, emissions)
+    assert abs(z) < Z_MAX, f"first-VRL length × power {observed:.4f} per emission, expected {mean:.4f} (z = {z:.2f})"
+    assert vrls.length[first].max() <= L
+
+
+# ---------------------------------------------------------------------------
+# A laser inside an optically thick medium: collision counts and track length
+# ---------------------------------------------------------------------------
+
+THICK_SIGMA_T, THICK_ALBEDO = 40.0, 0.6
+
+
+@pytest.fixture(scope="module")
+def thick():
+    scene = medium_box(THICK_SIGMA_T, THICK_ALBEDO, (0.0, 0.0, 0.0))
+    return trace_photons(scene, PhotonTargets(volume=20_000, vrls=20_000, seed=2))
+
+
+def test_every_emission_scatters_once_directly_then_survives_by_the_albedo(thick):
+    volume, emissions = thick.volume, thick.emissions_per_map["volume"]
+    direct = (volume.flags & DIRECT) != 0
+    assert direct.sum() == emissions
+    assert np.all(direct | ((volume.flags & AFTER_MEDIUM) != 0))
+    α = THICK_ALBEDO
+    # Collisions per emission: geometric on {1, 2, …} with mean 1/(1 − α), variance α/(1 − α)².
+    z = z_score(volume.count / emissions, 1 / (1 - α), α / (1 - α) ** 2, emissions)
+    assert abs(z) < Z_MAX, f"{volume.count / emissions:.4f} collisions per emission, expected {1 / (1 - α):.4f}"
+    np.testing.assert_allclose(volume.power.sum(0, dtype=np.float64), volume.count / emissions, rtol=1e-5)
+
+
+def test_vrl_track_length_per_emission_is_one_over_sigma_a(thick):
+    vrls, emissions = thick.vrls, thick.emissions_per_map["vrls"]
+    mean = 1.0 / (THICK_SIGMA_T * (1 - THICK_ALBEDO))
+    observed = float((vrls.length * vrls.power[:, 0]).sum(dtype=np.float64))
+    z = z_score(observed, mean, mean**2, emissions)
+    assert abs(z) < Z_MAX, f"VRL length × power {observed:.5f} per emission, expected {mean:.5f} (z = {z:.2f})"
+    # Each VRL is one free flight ending in a collision, so they pair with the collisions.
+    assert abs(vrls.count / emissions - 1 / (1 - THICK_ALBEDO)) < 0.05
+
+
+# ---------------------------------------------------------------------------
+# Surface maps in a closed diffuse sphere with a mirror
+# ---------------------------------------------------------------------------
+
+SPHERE_REFLECTANCE = 0.5
+LASER_ORIGIN, LASER_DIRECTION = np.array([-0.3, 0.0, 0.0]), np.array([0.6, -0.8, 0.0])
+MIRROR_Y = -0.5
+
+
+def mirror_in_sphere():
+    t_mirror = (MIRROR_Y - LASER_ORIGIN[1]) / LASER_DIRECTION[1]
+    mirror_point = LASER_ORIGIN + t_mirror * LASER_DIRECTION
+    scene = mi.load_dict({
+        "type": "scene",
+        "sphere": {"type": "sphere", "radius": 1.0,
+                   "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance":
+                                                         {"type": "rgb", "value": SPHERE_REFLECTANCE}}}},
+        "mirror": {"type": "rectangle", "bsdf": {"type": "twosided", "bsdf": {"type": "conductor", "material": "none"}},
+                   "to_world": T().translate(mirror_point.tolist()).rotate([1, 0, 0], -90).scale(0.1)},
+        "laser": {"type": "nlvrl_laser", "origin": LASER_ORIGIN.tolist(), "direction": LASER_DIRECTION.tolist(),
+                  "power": 1.0, "color": [1.0, 1.0, 1.0]},
+    })
+    # Where the reflected beam meets the unit sphere: the only caustic point.
+    reflected = LASER_DIRECTION * np.array([1.0, -1.0, 1.0])
+    b = mirror_point @ reflected
+    t_hit = -b + math.sqrt(b * b - (mirror_point @ mirror_point - 1.0))
+    return scene, mirror_point + t_hit * reflected, reflected
+
+
+@pytest.fixture(scope="module")
+def mirror_sphere():
+    scene, caustic_point, reflected = mirror_in_sphere()
+    return trace_photons(scene, PhotonTargets(global_surface=20_000, caustic_surface=2_000, seed=3)), caustic_point, reflected
+
+
+def test_caustic_map_holds_the_mirrored_beam_only(mirror_sphere):
+    photons, caustic_point, reflected = mirror_sphere
+    caustic, emissions = photons.caustic_surface, photons.emissions_per_map["caustic"]
+    assert caustic.count == emissions
+    np.testing.assert_allclose(caustic.position, np.tile(caustic_point, (caustic.count, 1)), atol=1e-4)
+    np.testing.assert_allclose(caustic.direction, np.tile(reflected, (caustic.count, 1)), atol=1e-5)
+    np.testing.assert_allclose(caustic.power, 1.0 / emissions, rtol=1e-5)
+
+
+def test_global_map_counts_the_diffuse_bounces_after_the_first(mirror_sphere):
+    photons, caustic_point, _ = mirror_sphere
+    global_map, emissions = photons.global_surface, photons.emissions_per_map["global"]
+    ρ = SPHERE_REFLECTANCE
+    # Later diffuse hits per emission: K with P(K ≥ k) = ρ^k, mean ρ/(1 − ρ), variance ρ/(1 − ρ)².
+    z = z_score(global_map.count / emissions, ρ / (1 - ρ), ρ / (1 - ρ) ** 2, emissions)
+    assert abs(z) < Z_MAX, f"{global_map.count / emissions:.4f} global photons per emission, expected {ρ / (1 - ρ)}"
+    # Disjoint maps: no global photon sits at the caustic point.
+    assert np.linalg.norm(global_map.position - caustic_point, axis=1).min() > 1e-4
+    np.testing.assert_allclose(np.linalg.norm(global_map.position, axis=1), 1.0, atol=1e-4)
+    np.testing.assert_allclose(global_map.power, 1.0 / emissions, rtol=1e-5)
+
+
+# ---------------------------------------------------------------------------
+# Maps of whole emissions, independent of what else is traced
+# ---------------------------------------------------------------------------
+
+def sorted_rows(*columns):
+    rows = np.round(np.hstack([np.asarray(c, np.float64).reshape(len(c), -1) for c in columns]), 5)
+    return rows[np.lexsort(rows.T[::-1])]
+
+
+def test_maps_do_not_depend_on_the_other_maps_traced():
+    scene = mi.load_dict(scenes.cornell(nonlinear=False, resolution=(8, 8), spp=1, sphere=False))
+    both = trace_photons(scene, PhotonTargets(volume=3000, global_surface=6000, seed=5))
+    volume_only = trace_photons(scene, PhotonTargets(volume=3000, seed=5))
+    global_only = trace_photons(scene, PhotonTargets(global_surface=6000, seed=5))
+    assert both.emissions_per_map["volume"] == volume_only.emissions_per_map["volume"]
+    assert both.emissions_per_map["global"] == global_only.emissions_per_map["global"]
+    v1, v2 = both.volume, volume_only.volume
+    np.testing.assert_array_equal(sorted_rows(v1.position, v1.direction, v1.power, v1.flags),
+                                  sorted_rows(v2.position, v2.direction, v2.power, v2.flags))
+    g1, g2 = both.global_surface, global_only.global_surface
+    np.testing.assert_array_equal(sorted_rows(g1.position, g1.power), sorted_rows(g2.position, g2.power))
+    other_seed = trace_photons(scene, PhotonTargets(volume=3000, seed=6))
+    assert not np.array_equal(np.sort(other_seed.volume.position[:, 0]), np.sort(v2.position[:, 0]))
+
+
+def test_flags_in_the_cornell_box_with_a_glass_sphere():
+    scene = mi.load_dict(scenes.cornell(nonlinear=False, resolution=(8, 8), spp=1))
+    volume = trace_photons(scene, PhotonTargets(volume=5000, seed=7)).volume
+    flags = volume.flags
+    direct, caustic, after_medium = ((flags & f) != 0 for f in (DIRECT, CAUSTIC, AFTER_MEDIUM))
+    assert not np.any(direct & after_medium)
+    assert np.all(direct[caustic])  # caustic volume photons are first medium collisions
+    assert 0 < direct.sum() < volume.count and after_medium.sum() > 0
+    assert np.all(np.isfinite(volume.position)) and np.all(volume.power >= 0)
+
+
+# ---------------------------------------------------------------------------
+# Refusals
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(volume=-1), "volume"),
+    (dict(volume=1.5), "volume"),
+    (dict(global_surface=-10), "global_surface"),
+    (dict(), "all counts are zero"),
+    (dict(volume=10, max_depth=0), "max_depth"),
+    (dict(volume=10, min_vrl_length=-1.0), "min_vrl_length"),
+    (dict(volume=10, seed=-1), "seed"),
+])
+def test_bad_targets_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        PhotonTargets(**kwargs)
+
+
+def test_targets_beyond_memory_are_refused_with_the_estimate():
+    targets = PhotonTargets(volume=10**12)
+    assert targets.estimated_bytes() == 2 * 4 * 11 * 10**12
+    scene = medium_box(1.0, 0.5, (-3.0, 0.0, 0.0))
+    with pytest.raises(MemoryError, match=r"need about [0-9.]+ GiB"):
+        trace_photons(scene, targets)
+
+
+def test_scene_without_emitters_is_refused():
+    scene = mi.load_dict({"type": "scene", "box": {"type": "cube"}})
+    with pytest.raises(ValueError, match="emitter"):
+        trace_photons(scene, PhotonTargets(global_surface=10))
+
+
+def test_volume_photons_without_a_medium_are_refused():
+    scene, _, _ = mirror_in_sphere()
+    with pytest.raises(ValueError, match="medium"):
+        trace_photons(scene, PhotonTargets(volume=10))
