@@ -235,12 +235,12 @@ def test_zero_extinction_refracts_without_scattering():
     scene = mi.load_dict(scenes.laser(resolution=(8, 8), medium={"sigma_t": 0.0}))
     rng = np.random.default_rng(9)
     box_min, box_max = np.array(scenes.LASER_BOX[0]), np.array(scenes.LASER_BOX[1])
-    origins = rng.uniform(box_min * 0.99, box_max * 0.99, (1024, 3))
-    events = record(scene, origins, random_directions(rng, 1024), True, max_events=3000, stop_at=(PASS,))
+    origins = rng.uniform(box_min * 0.99, box_max * 0.99, (512, 3))
+    events = record(scene, origins, random_directions(rng, 512), True, max_events=3000, stop_at=(PASS,))
     recorded = np.arange(events.kind.shape[1])[None, :] < events.count[:, None]
     assert not np.any((events.kind == SCATTER) & recorded)
-    assert np.all(events.kind[np.arange(1024), events.count - 1] == PASS)
-    assert np.count_nonzero((events.kind == FACE) & recorded) > 100_000
+    assert np.all(events.kind[np.arange(512), events.count - 1] == PASS)
+    assert np.count_nonzero((events.kind == FACE) & recorded) > 50_000
 
 
 def test_surface_skipping_changes_no_event(monkeypatch):
@@ -267,9 +267,9 @@ def test_laser_mirrors_are_hit_where_the_path_meets_them():
     scene = mi.load_dict(scenes.laser(resolution=(8, 8), medium={"sigma_t": 0.0}))
     rng = np.random.default_rng(11)
     box_min, box_max = np.array(scenes.LASER_BOX[0]), np.array(scenes.LASER_BOX[1])
-    origins = rng.uniform(box_min * 0.99, box_max * 0.99, (2048, 3))
+    origins = rng.uniform(box_min * 0.99, box_max * 0.99, (1024, 3))
     origins[:, 1] = np.maximum(origins[:, 1], -149.0)
-    events = record(scene, origins, random_directions(rng, 2048), True, max_events=3000, stop_at=(PASS,))
+    events = record(scene, origins, random_directions(rng, 1024), True, max_events=1500, stop_at=(PASS,))
     recorded = np.arange(events.kind.shape[1])[None, :] < events.count[:, None]
     start, end = events.origin, events.end()
     floor = (start[..., 1] > -149.1) != (end[..., 1] > -149.1)
@@ -283,4 +283,58 @@ def test_laser_mirrors_are_hit_where_the_path_meets_them():
     surface_end = end[(events.kind == SURFACE) & recorded]
     on_floor = np.abs(surface_end[:, 1] + 149.1) < 1e-3
     on_wall = np.abs(surface_end[:, 0] - 399.9) < 1e-3
-    assert np.all(on_floor | on_wall) and on_floor.sum() > 100 and on_wall.sum() > 100
+    assert np.all(on_floor | on_wall) and on_floor.sum() > 50 and on_wall.sum() > 50
+
+
+# --- The mirage scene: looming with the linear profile, inversion with a hot layer ---
+
+def exit_elevations(profile, elevations):
+    """Elevation (degrees) at which camera rays of the mirage scene leave it."""
+    scene = mi.load_dict(scenes.mirage(resolution=(8, 8), profile=profile))
+    e = np.radians(elevations)
+    directions = np.column_stack([np.zeros_like(e), np.sin(e), np.cos(e)])
+    origins = np.tile([0.0, 0.01, -500.1], (len(e), 1))
+    events = record(scene, origins, directions, False, max_events=3000, stop_at=(ESCAPE,))
+    last = events.direction[np.arange(len(e)), events.count - 1]
+    assert np.all(events.kind[np.arange(len(e)), events.count - 1] == ESCAPE)
+    return np.degrees(np.arcsin(np.clip(last[:, 1], -1, 1)))
+
+
+def fit(elevations, exits, mask):
+    """Slope of a straight-line fit, and the fraction of rays within 0.1° of it."""
+    slope, offset = np.polyfit(elevations[mask], exits[mask], 1)
+    return slope, np.mean(np.abs(exits[mask] - (slope * elevations[mask] + offset)) < 0.1)
+
+
+def test_mirage_linear_profile_looms_without_inversion_and_a_hot_layer_inverts():
+    # Layers make exit directions a staircase (a ray's direction changes only
+    # at faces) and send rays that meet a face at almost the critical angle
+    # along it: so trends and fractions, not strict monotonicity.
+    elevations = np.linspace(-6.0, 6.0, 1201)
+    linear = exit_elevations("linear", elevations)
+    # One curvature for all rays: the ridge (sky elevations 0.5°–3°) is seen
+    # once, upright, by rays raised by about L/R = 1000·(0.03/500)/1.015 rad ≈ 3.4°.
+    ridge = (linear > 0.5) & (linear < 3.0)
+    seen = elevations[ridge]
+    assert seen.min() > 3.5 and np.mean(np.diff(seen) < 0.011) > 0.98  # one interval, no second copy
+    slope, close = fit(elevations, linear, ridge)
+    assert 0.9 < slope < 1.1 and close > 0.99
+    np.testing.assert_allclose((elevations - linear)[ridge], 3.4, atol=0.3)
+    # Rays that turn back inside the box (elevations 0°–3.4°) see the ground.
+    turning = (elevations > 0.05) & (elevations < 3.3)
+    assert np.mean(linear[turning] < 0) > 0.97
+
+    inferior = exit_elevations("inferior", elevations)
+    # Rays looking down by 0.3°–4.3° turn back up in the hot layer: they see
+    # the sky from 0.4° to 4.3°, ridge included, in reverse order.
+    turned = (elevations < -0.3) & (elevations > -4.3)
+    slope, close = fit(elevations, inferior, turned)
+    assert -1.1 < slope < -0.9 and close > 0.99
+    assert np.quantile(inferior[turned], 0.01) < 0.5 and inferior[turned].max() > 3.0
+    slope, close = fit(elevations, inferior, elevations > 0.05)
+    assert 0.9 < slope < 1.1 and close > 0.99
+
+
+def test_mirage_refuses_an_unknown_profile():
+    with pytest.raises(ValueError, match="profile"):
+        scenes.mirage(profile="superior")

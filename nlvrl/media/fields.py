@@ -101,15 +101,20 @@ class ConstantField(IndexField):
 def _refract_axis(d, axis, n1, n2):
     """Snell's law at a face whose normal is coordinate ``axis``.
 
-    The tangential part of n·d is conserved; when it cannot be (|t'| > 1) the
-    normal component flips instead: total internal reflection.
+    The tangential part of n·d is conserved; when it cannot be the normal
+    component flips instead: total internal reflection. The squared normal
+    component after the face, times n2², is n2² − n1²·sin²θ1 =
+    (n2 − n1)(n2 + n1) + (n1·cos θ1)²: written so, it has no cancellation at
+    grazing angles (1 − sin²θ2 would round to multiples of 6e-8, i.e. normal
+    components of at least 2.4e-4, and to 0). Where it is 0 the refracted
+    ray would run along the face and never leave its layer: it reflects too.
     """
-    eta = n1 / n2
     normal_component = d[axis]
-    tangential_sq = dr.maximum(1.0 - normal_component * normal_component, 0.0)
-    refracted_tangential_sq = eta * eta * tangential_sq
-    tir = refracted_tangential_sq > 1.0
-    refracted_normal = dr.copysign(dr.safe_sqrt(1.0 - refracted_tangential_sq), normal_component)
+    n1_normal = n1 * normal_component
+    n2_normal_sq = dr.fma(n2 - n1, n2 + n1, n1_normal * n1_normal)
+    tir = n2_normal_sq <= 0.0
+    refracted_normal = dr.copysign(dr.sqrt(dr.maximum(n2_normal_sq, 0.0)) / n2, normal_component)
+    eta = n1 / n2
     out = mi.Vector3f(d)
     for a in range(3):
         if a == axis:
