@@ -53,19 +53,22 @@ def _dist_to_segment(p, y, wl, t):
     return np.linalg.norm(rel - v[..., None] * wl, axis=-1)
 
 
-def _near_pairs(x, wc, s, y, wl, t, ss, st, g, nu, nv):
+def _near_pairs(x, wc, s, y, wl, t, ss, st, g, nu, nv, panels):
     """Quadrature that resolves near-singular pairs.
 
     Outer (u): panels split where the geometry changes (closest approach of the lines, the
     feet of the VRL's end points), each half panel graded as u = b ± a·sinh(τ) towards its
     break b at the scale a = distance from U(b) to the VRL, Gauss–Legendre in τ.
     Inner (v): v = v0 + r·sinh(ψ) about the foot v0 of U on the VRL line (r its distance),
-    which turns dv/w² into dψ/(r cosh ψ) and keeps e^{−σt (v + w)} smooth; Gauss–Legendre in ψ.
+    which turns dv/w² into dψ/(r cosh ψ) and keeps e^{−σt (v + w)} smooth; Gauss–Legendre on equal ψ panels.
     """
     P = x.shape[0]
     ux, uw = np.polynomial.legendre.leggauss(nu)
     ux, uw = 0.5 * (ux + 1), 0.5 * uw
+    # ψ spans ±ln(2 length / r): equal panels keep Gauss–Legendre clear of sech's poles at ±iπ/2.
     gx, gw = np.polynomial.legendre.leggauss(nv)
+    gx = ((np.arange(panels)[:, None] * 2 + 1 + gx) / panels - 1).ravel()
+    gw = np.tile(gw / panels, panels)
     b = np.einsum("ij,ij->i", wc, wl)
     w0 = x - y
     den = 1 - b * b
@@ -117,7 +120,7 @@ def _far_pairs(x, wc, s, y, wl, t, ss, st, g, n):
     return ss * ss * s * t * np.einsum("pab,a,b->p", F, gw, gw)
 
 
-def vrl_contribution(x, wc, s, y, wl, t, sigma_s, sigma_t, g, nu=12, nv=24, chunk=256):
+def vrl_contribution(x, wc, s, y, wl, t, sigma_s, sigma_t, g, nu=12, nv=12, panels=4, chunk=256):
     """L_i / Φ_i = ∫0^s ∫0^t σs² f(cos θ_v) f(cos θ_u) e^{−σt (u + v + w)} / w² dv du per row, float64.
 
     cos θ_v = ω_l · (U − V)/w (light leaving the VRL towards U), cos θ_u = −ω_c · (U − V)/w
@@ -129,7 +132,7 @@ def vrl_contribution(x, wc, s, y, wl, t, sigma_s, sigma_t, g, nu=12, nv=24, chun
     # the graded scheme where they nearly touch.
     gap = segment_distance(x, wc, s, y, wl, t) / np.maximum(s, t)
     tiers = ((gap >= 1, _far_pairs, dict(n=10)), ((gap >= 0.2) & (gap < 1), _far_pairs, dict(n=24)),
-             (gap < 0.2, _near_pairs, dict(nu=nu, nv=nv)))
+             (gap < 0.2, _near_pairs, dict(nu=nu, nv=nv, panels=panels)))
     for mask, fn, kw in tiers:
         idx = np.flatnonzero(mask)
         for k in range(0, idx.size, chunk):
@@ -148,9 +151,17 @@ def random_unit(rng, n):
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
+def owned(dtype, array):
+    """A Dr.Jit array that owns a float32 copy of ``array`` ((n,) or (n, 3)): arrays that alias numpy
+    memory defeat the kernel cache (DESIGN.md §5), which made every call here compile afresh."""
+    a = np.asarray(array, np.float32)
+    value = (dtype(*a.T) if a.ndim == 2 else dtype(a)) + dr.opaque(dtype, 0)
+    dr.eval(value)
+    return value
+
+
 def dr_query(x, wc, s):
-    x, wc, s = (np.asarray(a, np.float32) for a in (x, wc, s))
-    return Query(mi.Point3f(*x.T), mi.Vector3f(*wc.T), mi.Float(s))
+    return Query(owned(mi.Point3f, x), owned(mi.Vector3f, wc), owned(mi.Float, s))
 
 
 def membership(tree):
@@ -385,14 +396,15 @@ def _bound_cases(rng, trials):
 _MEDIA = [(0.02, 0.0), (1.0, 0.0), (0.3, 0.7)]
 
 
-@pytest.mark.parametrize("sigma_t, g, trials", [(*m, 68) for m in _MEDIA]
+@pytest.mark.parametrize("sigma_t, g, trials", [(*m, 120) for m in _MEDIA]
                          + [pytest.param(*m, 400, marks=pytest.mark.slow) for m in _MEDIA])
 def test_bound_is_above_brute_force(sigma_t, g, trials):
     """Both bounds ≥ the exact contribution (numpy quadrature) of every cluster of 16-VRL trees for
-    16 camera pieces each: trials × 31 clusters × 16 pieces, 3 × 34k ≈ 10⁵ (query, cluster) pairs over
-    the three media in the quick run, 2·10⁵ per medium in the slow one. The quadrature's error is
-    ~10⁻⁶ for isotropic media and ≤ 10⁻³ for g = 0.7 (see test_oracle_matches_scipy), below the
-    smallest slack found in each medium."""
+    16 camera pieces each: trials × 31 clusters × 16 pieces, 60k (query, cluster) pairs per medium,
+    1.8·10⁵ in all, in the quick run, 2·10⁵ per medium in the slow one. The quadrature's error is
+    ≤ 10⁻⁵ for isotropic media and ≤ 10⁻³ for g = 0.7 (test_oracle_matches_scipy, and the
+    product rule of the middle tier), below the smallest slack found: 1.5·10⁻⁴ (σt = 0.02, tiny VRLs
+    centred across the piece, where the bound is nearly exact), 0.5 % (σt = 1), ×2 (g = 0.7)."""
     rng = np.random.default_rng(int(100 * sigma_t + 10 * g) + trials)
     sigma_s = 0.8
     ratios = {}   # (kind, tight) → bound/exact over (query, cluster, channel) with exact > 0
@@ -406,8 +418,9 @@ def test_bound_is_above_brute_force(sigma_t, g, trials):
         exact = np.einsum("qv,vc,kv->qkc", K, phi, membership(tree))
         qi, ki = np.repeat(np.arange(q), k), np.tile(np.arange(k), q)
         query = dr_query(x[qi], wc[qi], s[qi])
-        cluster = (mi.Point3f(*tree.bbox_min[ki].T), mi.Point3f(*tree.bbox_max[ki].T),
-                   mi.Color3f(*tree.power[ki].T), mi.Color3f(*tree.intensity[ki].T), mi.Float(tree.length_max[ki]))
+        cluster = (owned(mi.Point3f, tree.bbox_min[ki]), owned(mi.Point3f, tree.bbox_max[ki]),
+                   owned(mi.Color3f, tree.power[ki]), owned(mi.Color3f, tree.intensity[ki]),
+                   owned(mi.Float, tree.length_max[ki]))
         pairs += q * k
         bounds = {}
         for tight in (True, False):
@@ -457,7 +470,7 @@ def test_oracle_matches_scipy():
 def _table_estimate(table):
     """A deterministic leaf_estimate: the exact values K[q, i]·Φ_i, gathered per lane."""
     q, n, _ = table.shape
-    flat = mi.Float(table.astype(np.float32).ravel())
+    flat = owned(mi.Float, table.ravel())
     lane = dr.arange(mi.UInt32, q)
 
     def leaf_estimate(vrl, active):
@@ -509,7 +522,7 @@ def test_deterministic_lightcut_meets_its_error_promise(scene, method, eps):
 
 def gauss_estimate(vrls, query, sigma_s, sigma_t, g, nodes=3):
     """A cheap deterministic leaf estimate in Dr.Jit: tensor Gauss–Legendre over (u, v)."""
-    o, d, t, phi = (mi.Float(np.asarray(a, np.float32).ravel()) for a in vrls)
+    o, d, t, phi = (owned(mi.Float, np.ravel(a)) for a in vrls)
     gx, gw = np.polynomial.legendre.leggauss(nodes)
     gx, gw = 0.5 * (gx + 1), 0.5 * gw
 
@@ -561,12 +574,39 @@ def test_lightcut_modes_agree_and_inactive_lanes_are_zero(scene):
     np.testing.assert_allclose(runs[0].estimate.numpy(), runs[1].estimate.numpy(), rtol=1e-6)
     assert np.array_equal(runs[0].cut_size.numpy(), runs[1].cut_size.numpy())
     assert np.all(runs[0].estimate.numpy()[:, ::5] == 0) and np.all(runs[0].leaf_evaluations.numpy()[::5] == 0)
+    assert np.all(runs[0].cut_size.numpy()[::5] == 0)
     small = lightcut_deterministic(tree, dr_query(x, wc, s), *scene["medium"], leaf, max_cut=8)
     assert np.all(small.cut_size.numpy() <= 8)
     with pytest.raises(ValueError, match="max_cut"):
         lightcut_deterministic(tree, dr_query(x, wc, s), *scene["medium"], leaf, max_cut=0)
     with pytest.raises(ValueError, match="mode"):
         lightcut_deterministic(tree, dr_query(x, wc, s), *scene["medium"], leaf, mode="scalar")
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_tiny_trees_are_exact(n):
+    """With 1–3 VRLs the deterministic cut ends at the leaves (ε = 0) and sums them exactly; a
+    stochastic estimate with max_leaves ≥ n does too; pmf(sample) holds at the root-leaf tree."""
+    rng = np.random.default_rng(n)
+    o, d, t, phi = random_vrls(rng, n)
+    tree = build_tree(o, d, t, phi).upload()
+    x, wc, s = random_vrls(rng, 8)[:3]
+    table = rng.random((8, n, 3))
+    leaf = _table_estimate(table)
+    query = dr_query(x, wc, s)
+    exact = table.sum(axis=1)
+    cut = lightcut_deterministic(tree, query, 0.5, 0.5, 0.0, leaf, error_threshold=0.0)
+    np.testing.assert_allclose(cut.estimate.numpy().T, exact, rtol=1e-5)
+    assert np.all(cut.cut_size.numpy() == n) and np.all(cut.leaf_evaluations.numpy() == n)
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(0, 8)
+    stochastic = lightcut_stochastic(tree, query, 0.5, 0.5, 0.0, leaf, sampler, max_leaves=4)
+    np.testing.assert_allclose(stochastic.estimate.numpy().T, exact, rtol=1e-5)
+    lights = TreeLightSampler(tree, 0.5)
+    vrl, p = lights.sample(query, mi.Float(rng.random(8)))
+    np.testing.assert_allclose(lights.pmf(query, vrl).numpy(), p.numpy(), rtol=1e-6)
+    if n == 1:
+        assert np.all(p.numpy() == 1) and np.all(vrl.numpy() == 0)
 
 
 @pytest.mark.parametrize("importance", ["bound", "intensity"])

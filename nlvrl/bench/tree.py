@@ -107,7 +107,10 @@ def tree_cut():
     direction = np.vstack([ndc, np.ones(ndc.shape[1])])
     direction /= np.linalg.norm(direction, axis=0)
     origin = np.array([0.5, 0.5, 0.0])[:, None] + 0.0 * direction
-    query = Query(mi.Point3f(origin), mi.Vector3f(direction), mi.Float(1.0 / direction[2]))
+    # Owned copies: arrays aliasing numpy memory defeat the kernel cache (DESIGN.md §5).
+    query = Query(*(dtype(value) + dr.opaque(dtype, 0) for dtype, value in
+                    ((mi.Point3f, origin), (mi.Vector3f, direction), (mi.Float, 1.0 / direction[2]))))
+    dr.eval(query)
     seeds = lane_seeds(7, dr.width(query.origin))
 
     def leaf_estimate(vrl, active):

@@ -287,7 +287,8 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
 
     _, _, estimate = dr.while_loop((slots, dr.zeros(mi.UInt32, width), dr.zeros(mi.Color3f, width)),
                                    lambda slots, slot, estimate: slot < size, add, mode=mode)
-    return LightcutResult(dr.select(active, estimate, 0), size, dr.select(active, evaluations, 0))
+    return LightcutResult(dr.select(active, estimate, 0), dr.select(active, size, 0),
+                          dr.select(active, evaluations, 0))
 
 
 # ---------------------------------------------------------------- stochastic lightcuts
@@ -454,4 +455,5 @@ def lightcut_stochastic(tree, query, sigma_s, sigma_t, g, leaf_estimate, sampler
         (heap, dr.zeros(mi.UInt32, width), dr.zeros(mi.Color3f, width), sampler),
         lambda heap, slot, estimate, sampler: active & (slot < size), sample_one,
         labels=("heap", "slot", "estimate", "sampler"), mode=mode)
-    return LightcutResult(estimate, size, dr.select(active, size, 0))
+    size = dr.select(active, size, 0)
+    return LightcutResult(estimate, size, size)
