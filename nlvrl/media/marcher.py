@@ -4,8 +4,9 @@
 ray is straight until it hits a surface. Inside, the refractive-index field
 (:mod:`nlvrl.media.fields`) says how far the ray goes straight and how it bends
 afterwards (Snell's law or total internal reflection at cell faces, or a step
-of the ray equation); each straight piece is intersected with the scene, and
-free-flight distances are sampled along the curved path by carrying the
+of the ray equation); each straight piece that may meet a surface is
+intersected with the scene (see :func:`surface_boxes`: most pieces of a finely
+layered medium provably meet none and cost no scene query), and free-flight distances are sampled along the curved path by carrying the
 remaining optical depth from piece to piece (the exponential is memoryless, so
 this is the same as sampling along the whole path).
 
@@ -96,19 +97,20 @@ def surface_boxes(scene, max_boxes=MAX_SURFACE_BOXES):
         faces = np.array(params["faces"], np.int64).reshape(-1, 3)
         triangles = vertices[faces]
         lo, hi = triangles.min(axis=1), triangles.max(axis=1)
-        flat_tolerance = 1e-6 * max(float(np.abs(vertices).max(initial=0.0)), 1.0)
-        flat_axis = np.where(hi - lo <= flat_tolerance, 1, 0).argmax(axis=1)
-        is_flat = np.take_along_axis(hi - lo, flat_axis[:, None], 1)[:, 0] <= flat_tolerance
-        groups = {}
-        for i in range(len(triangles)):
-            key = (int(flat_axis[i]), float(lo[i, flat_axis[i]])) if is_flat[i] else None
-            groups.setdefault(key, []).append(i)
-            if len(groups) > max_boxes:
-                return None
-        for members in groups.values():
-            boxes.append((lo[members].min(axis=0), hi[members].max(axis=0)))
-        if len(boxes) > max_boxes:
+        tolerance = 1e-6 * max(float(np.abs(vertices).max(initial=0.0)), 1.0)
+        flat = hi - lo <= tolerance
+        # Group key: the flat axis and the plane's coordinate, or -1 for the rest.
+        axis = np.where(flat.any(axis=1), flat.argmax(axis=1), -1)
+        plane = np.where(axis >= 0, np.round(np.take_along_axis(lo, np.maximum(axis, 0)[:, None], 1)[:, 0]
+                                             / tolerance), 0)
+        keys, group = np.unique(np.stack([axis, plane], axis=1), axis=0, return_inverse=True)
+        if len(boxes) + len(keys) > max_boxes:
             return None
+        group_lo = np.full((len(keys), 3), np.inf)
+        group_hi = np.full((len(keys), 3), -np.inf)
+        np.minimum.at(group_lo, group.ravel(), lo)
+        np.maximum.at(group_hi, group.ravel(), hi)
+        boxes.extend(zip(group_lo, group_hi))
     return np.array(boxes).reshape(-1, 2, 3)
 
 
