@@ -514,8 +514,9 @@ def test_deterministic_lightcut_meets_its_error_promise(scene, method, eps):
     stopped = cut < 256
     assert np.all(err[stopped] <= cut[stopped] * eps * estimate[stopped] * (1 + 1e-4) + 1e-6 * truth[stopped])
     relative = err / truth
-    print(f"\n{method} ε={eps}: relative error median {np.median(relative):.2e}, 90% {np.quantile(relative, 0.9):.2e}, "
-          f"max {relative.max():.2e}; cut size median {np.median(cut):.0f} of {len(t)}, max {cut.max()}")
+    print(f"\n{method} ε={eps}: relative error median {np.median(relative):.2e}, "
+          f"90% {np.quantile(relative, 0.9):.2e}, max {relative.max():.2e}; "
+          f"cut size median {np.median(cut):.0f} of {len(t)}, max {cut.max()}")
     assert np.quantile(relative, 0.9) < eps and np.median(relative) < eps / 4
     assert np.array_equal(result.leaf_evaluations.numpy(), cut)
 
@@ -536,8 +537,8 @@ def gauss_estimate(vrls, query, sigma_s, sigma_t, g, nodes=3):
                 v = length * float(gx[b])
                 D = query.origin + u * query.direction - y - v * wl
                 w = dr.norm(D)
-                total += float(gw[a] * gw[b]) * (hg_eval(g, dr.dot(wl, D) / w) * hg_eval(g, -dr.dot(query.direction, D) / w)
-                                                  * dr.exp(-sigma_t * (u + v + w)) / dr.squared_norm(D))
+                phase = hg_eval(g, dr.dot(wl, D) / w) * hg_eval(g, -dr.dot(query.direction, D) / w)
+                total += float(gw[a] * gw[b]) * phase * dr.exp(-sigma_t * (u + v + w)) / dr.squared_norm(D)
         return dr.gather(mi.Color3f, phi, vrl, active) * (total * sigma_s ** 2 * query.length * length)
     return leaf_estimate
 
@@ -645,7 +646,8 @@ def _stochastic_samples(scene, max_leaves, importance, spp, queries=slice(0, 48)
 @pytest.mark.parametrize("max_leaves", [1, 4])
 def test_stochastic_lightcut_is_unbiased(scene, max_leaves):
     """Z-test per query: the mean of 2048 independent estimates against the brute-force sum, |Z| below
-    the two-sided Šidák threshold for 48 queries at α = 10⁻³ (≈ 4.3). Leaf evaluations = cut size ≤ max_leaves."""
+    the two-sided Šidák threshold for 48 queries at α = 10⁻³ (≈ 4.3). Leaf evaluations = cut size
+    ≤ max_leaves."""
     spp = 2048
     samples, truth, result = _stochastic_samples(scene, max_leaves, "bound", spp)
     mean, sd = samples.mean(axis=1), samples.std(axis=1, ddof=1)

@@ -66,8 +66,9 @@ def tree_build():
                          THESIS_BUILD_S.get(n, 0.0), extra)
             per_nlogn[n, method] = cpu / (n * math.log2(n))
             if n > COUNTS[0]:
-                yield Figure(f"tree_build {method} {n} time/(n log2 n)", per_nlogn[n, method] / per_nlogn[COUNTS[0], method],
-                             "× the 1k figure", f"{method} {COUNTS[0]} build, CPU s/(n log2 n)", 1.0,
+                yield Figure(f"tree_build {method} {n} time/(n log2 n)",
+                             per_nlogn[n, method] / per_nlogn[COUNTS[0], method], "× the 1k figure",
+                             f"{method} {COUNTS[0]} build, CPU s/(n log2 n)", 1.0,
                              dict(extra, thesis_same_ratio=_thesis_scaling(n)))
         tree = build_tree(*vrls)
         yield Figure(f"tree_bytes per VRL {n}", tree.nbytes / n, "B/VRL",
@@ -129,8 +130,9 @@ def tree_cut():
             dr.eval(result[0])
         timing, cpu = _timed(cut, repeats=3)
         sizes = result[0].cut_size.numpy()
-        extra = dict(method=method, vrls=CUT_VRLS, pieces=dr.width(query.origin), cut_p90=float(np.quantile(sizes, 0.9)),
-                     cut_at_max=float(np.mean(sizes >= 4096)), compile_s=timing.compile_s, cpu_s=cpu)
+        extra = dict(method=method, vrls=CUT_VRLS, pieces=dr.width(query.origin),
+                     cut_p90=float(np.quantile(sizes, 0.9)), cut_at_max=float(np.mean(sizes >= 4096)),
+                     compile_s=timing.compile_s, cpu_s=cpu)
         yield Figure(f"tree_cut {method} median cut size", float(np.median(sizes)), "nodes",
                      "brute force: every VRL", CUT_VRLS, extra)
         yield Figure(f"tree_cut {method} lightcut time", timing.median_s, "s",

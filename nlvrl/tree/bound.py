@@ -9,10 +9,13 @@ homogeneous medium (σs, σt, Henyey–Greenstein g) is
 U = x + u ω_c, V = y_i + v ω_i, w = |U − V| (visibility ignored). Let h be
 the distance between the camera piece and the cluster's box. Two bounds:
 
-``basic`` (DESIGN.md §3, after Vibert et al. 2019): every point of the
-cluster is at least h away from the piece, so ∫ du / w² ≤ (2/h) atan(s / 2h)
-(the centred perpendicular configuration is the worst one); with f ≤ f_max
-and the transmittances ≤ e^{−σt h},
+``basic`` (DESIGN.md §3, after Vibert et al. 2019): every point V of the
+cluster is at least h away from the piece, so ∫0^s du / w² ≤ (2/h) atan(s / 2h),
+the value for V at distance h opposite the piece's middle. (Proof by
+rearrangement: for such V the set {u : w(u) < ρ} is an interval of length at
+most 2√(ρ² − h²), also when V's foot lies beyond the piece's end, so 1/w² is
+dominated in distribution by the centred case.) With f ≤ f_max and the
+transmittances ≤ e^{−σt h},
 
     B_basic = σs² f_max² e^{−σt h} (2/h) atan(s / 2h) Σ Φ_i t_i.
 
@@ -28,11 +31,13 @@ and the transmittances ≤ e^{−σt h},
   the bound takes the smaller of the two (per colour channel), which is far
   smaller for short camera pieces (curved camera rays) and long VRLs.
 
-    B_tight = σs² f_max² e^{−σt max(h, d_x)} (2/h) min(atan(s/2h) Σ Φ τ(Σ Φ t / Σ Φ), s atan(t_max/2h) Σ Φ).
+    B_tight = σs² f_max² e^{−σt max(h, d_x)} (2/h)
+              · min(atan(s/2h) Σ Φ τ(Σ Φ t / Σ Φ), s atan(t_max/2h) Σ Φ).
 
 h → 0 gives +inf ("refine"); a cluster without intensity gets 0. The
-distance h is a certified lower bound of the exact segment–box distance
-(:func:`segment_box_distance`): the bound never falls below the truth.
+distance h is the exact segment–box distance lowered by a float32 rounding
+margin (:func:`segment_box_distance`; tested never to exceed the float64
+distance), so rounding cannot lift the bound's distance above the truth.
 The camera-side transmittance from the sensor to the piece's start is the
 caller's factor.
 
@@ -89,9 +94,9 @@ def segment_box_distance(origin, direction, length, bmin, bmax):
         p = origin + u * direction
         return dr.dot(direction, p - dr.clip(p, bmin, bmax))
 
-    zero = dr.zeros(Float, dr.width(length))
+    zero = dr.zeros(Float, max(dr.width(a) for a in (origin, direction, length, bmin, bmax)))
     g0, gs = slope(zero), slope(length)
-    u_lo, g_lo, u_hi, g_hi = zero, g0, Float(length), gs
+    u_lo, g_lo, u_hi, g_hi = zero, g0, length + zero, gs
     safe_d = dr.select(direction == 0, 1, direction)
     for corner in (bmin, bmax):
         breaks = dr.select(direction == 0, 0, (corner - origin) / safe_d)
@@ -137,7 +142,7 @@ def effective_intensity(intensity, power, sigma_t):
 
 
 def geometric_bound(h, s, intensity, power, length_max, sigma_t=0.0, tight=True):
-    """Bound of Σ_i Φ_i ∫∫ e^{−σt v} dv du / w² for a cluster at distance ≥ h from a piece of length s (RGB).
+    """Bound (RGB) of Σ_i Φ_i ∫∫ e^{−σt v} dv du / w², cluster at distance ≥ h from a piece of length s.
 
     ``tight=False`` drops the VRL-side transmittance and the second geometric
     term. +inf where h = 0 (and the cluster has intensity), 0 for a cluster without intensity.

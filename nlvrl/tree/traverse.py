@@ -44,7 +44,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .bound import Query, cluster_bound, geometric_bound, luminance, point_box_distance, segment_box_distance
+from .bound import cluster_bound, geometric_bound, luminance, point_box_distance, segment_box_distance
 
 IMPORTANCE = ("bound", "intensity")
 MODES = ("symbolic", "evaluated")
