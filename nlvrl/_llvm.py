@@ -25,8 +25,17 @@ def llvm_major_version(path):
     return int(match.group(1)) if match else None
 
 
-def find_libllvm(dirs=LIBRARY_DIRS):
-    """Path of the newest libLLVM with major version >= 16 in ``dirs``, or None."""
+def search_dirs():
+    """The folders searched: ``NLVRL_LLVM_DIRS`` (colon-separated) replaces the defaults,
+    e.g. to check the set-up's behaviour on a machine without a usable LLVM."""
+    override = os.environ.get("NLVRL_LLVM_DIRS")
+    return tuple(d for d in override.split(":") if d) if override is not None else LIBRARY_DIRS
+
+
+def find_libllvm(dirs=None):
+    """Path of the newest libLLVM with major version >= 16 in ``dirs`` (default
+    :func:`search_dirs`), or None."""
+    dirs = search_dirs() if dirs is None else dirs
     best = None
     for folder in dirs:
         for path in glob.glob(os.path.join(folder, "libLLVM*.so*")) + glob.glob(os.path.join(folder, "libLLVM*.dylib")):
@@ -61,7 +70,7 @@ def ensure_llvm_path():
     found = find_libllvm()
     if found is None:
         raise ImportError(
-            f"nlvrl: no libLLVM >= {MIN_LLVM_MAJOR} found in {', '.join(LIBRARY_DIRS)}; Dr.Jit's LLVM "
+            f"nlvrl: no libLLVM >= {MIN_LLVM_MAJOR} found in {', '.join(search_dirs())}; Dr.Jit's LLVM "
             f"backend needs one. Install it: {INSTALL_HINT}, or set DRJIT_LIBLLVM_PATH to its file. "
             "(With NLVRL_VARIANT=cuda_ad_rgb on a GPU machine no LLVM is needed.)")
     os.environ["DRJIT_LIBLLVM_PATH"] = found
