@@ -49,7 +49,7 @@ class MarchEvent:
     length: mi.Float            # its length (inf for ESCAPE)
     inside: mi.Bool             # whether the piece lies in the medium
     optical_depth: mi.Float     # σt × medium length travelled before the piece
-    si: mi.SurfaceInteraction3f  # the surface ending the piece (SURFACE, PASS)
+    si: mi.SurfaceInteraction3f  # the surface ending the piece (SURFACE, PASS); invalid otherwise
     depth: mi.UInt32            # SCATTER and SURFACE events before this piece
     ior: mi.Float               # refractive index along the piece (1 outside)
 
@@ -173,10 +173,12 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
     mode : None, 'symbolic' or 'evaluated'
         Dr.Jit loop mode; 'evaluated' helps debugging.
 
-    Inside the medium, a piece is intersected with the scene only when it
-    may leave the ball around the last intersected point that
-    :func:`surface_boxes` proves free of surfaces; the others end in FACE or
-    SCATTER events without a scene query (an invalid ``si``).
+    Inside the medium a piece is intersected with the scene only when it may
+    meet a surface: not while the path stays within a ball, around an
+    earlier point, that holds none of the boxes of :func:`surface_boxes`, nor
+    when the piece's bounding box meets none of them. The events are exactly
+    those of intersecting every piece (tested); FACE and SCATTER events carry
+    an invalid ``si``, ESCAPE events the miss of a real query.
 
     Returns ``(user_state, state)`` with the final :class:`MarchState`.
     """
