@@ -252,8 +252,8 @@ def marcher_benchmarks():
     # Constant-index Cornell box: nlvrl_volpath against Mitsuba's volpath.
     spp = 16
     scene = mi.load_dict(scenes.cornell(resolution=(64, 64), spp=spp, nonlinear=False))
-    ours = _render_time(scene, mi.load_dict({"type": "nlvrl_volpath"}), spp)
-    theirs = _render_time(scene, mi.load_dict({"type": "volpath"}), spp)
+    ours = _render_time(scene, mi.load_dict({"type": "nlvrl_volpath", "max_depth": 64}), spp)
+    theirs = _render_time(scene, mi.load_dict({"type": "volpath", "max_depth": 64}), spp)
     yield Figure("volpath.constant_vs_mitsuba", ours.median_s, "s", "Mitsuba volpath, same scene and spp (same run)",
                  theirs.median_s, {"resolution": [64, 64], "spp": spp, "compile_s": ours.compile_s})
 
