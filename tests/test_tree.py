@@ -304,13 +304,23 @@ def test_representatives_follow_intensity():
     assert np.array_equal(same[0].rep, same[1].rep)
 
 
-def test_upload_owns_its_memory():
+def test_upload_owns_its_memory_and_keeps_every_field():
     rng = np.random.default_rng(2)
     tree = build_tree(*random_vrls(rng, 10))
     device = tree.upload()
-    before = device.intensity.numpy().copy()
+    nodes = dr.arange(mi.UInt32, tree.n_nodes)
+    before = [a.numpy().copy() for a in device.cluster(nodes)]
+    for got, want in zip(before, (tree.bbox_min, tree.bbox_max, tree.power, tree.intensity, tree.length_max)):
+        np.testing.assert_array_equal(got.T, want)
+    np.testing.assert_array_equal(device.rep_intensity(nodes).numpy().T, tree.intensity[tree.leaf_node[tree.rep]])
+    left, right, leaf = device.children(nodes)
+    np.testing.assert_array_equal(leaf.numpy(), tree.is_leaf)
+    np.testing.assert_array_equal(np.where(tree.is_leaf, -1, left.numpy().astype(np.int64)), tree.left)
+    np.testing.assert_array_equal(np.where(tree.is_leaf, -1, right.numpy().astype(np.int64)), tree.right)
+    np.testing.assert_array_equal(device.parent(nodes).numpy(), np.maximum(tree.parent, 0))
+    np.testing.assert_array_equal(device.rep(nodes).numpy(), tree.rep)
     tree.intensity[...] = -1.0   # the frozen dataclass still holds mutable arrays
-    assert np.array_equal(device.intensity.numpy(), before)
+    np.testing.assert_array_equal(device.cluster(nodes)[3].numpy(), before[3])
     assert device.n_nodes == tree.n_nodes and device.max_depth == tree.max_depth
 
 

@@ -57,58 +57,75 @@ def _owned(dtype, array):
     return value
 
 
+_RECORD = 16   # floats per node record: one 64-byte cache line
+_LINKS = 4     # ints per node: left, right, parent, representative
+
+
 @dataclasses.dataclass(frozen=True)
 class DeviceLightTree:
     """A :class:`~nlvrl.tree.build.LightTree` as Dr.Jit arrays (from ``LightTree.upload()``).
 
-    Vector quantities are flat arrays with three entries per node, read with
-    :meth:`cluster`.
+    A traversal step reads a node's box, sums and links together, so they are
+    interleaved per node (array of structures) rather than kept as the build's
+    separate arrays: ``records`` holds 16 floats per node (box min and max,
+    Σ Φ, Σ Φt, longest length, and Φt of the representative), ``links`` 4 ints
+    (left, right, parent: −1 where absent; the representative VRL). Per VRL:
+    ``leaf_node``; per node: ``vrl`` (a leaf's VRL, 0 for internal nodes).
     """
-    left: mi.Int32
-    right: mi.Int32
-    parent: mi.Int32
+    records: mi.Float
+    links: mi.Int32
     vrl: mi.UInt32
-    rep: mi.UInt32
     leaf_node: mi.UInt32
-    bbox_min: mi.Float
-    bbox_max: mi.Float
-    power: mi.Float
-    intensity: mi.Float
-    length_max: mi.Float
     n_nodes: int
     n_vrls: int
     max_depth: int
 
     @classmethod
     def from_tree(cls, tree):
-        return cls(
-            left=_owned(mi.Int32, tree.left), right=_owned(mi.Int32, tree.right),
-            parent=_owned(mi.Int32, tree.parent),
-            vrl=_owned(mi.UInt32, np.maximum(tree.vrl, 0)), rep=_owned(mi.UInt32, tree.rep),
-            leaf_node=_owned(mi.UInt32, tree.leaf_node),
-            bbox_min=_owned(mi.Float, tree.bbox_min), bbox_max=_owned(mi.Float, tree.bbox_max),
-            power=_owned(mi.Float, tree.power), intensity=_owned(mi.Float, tree.intensity),
-            length_max=_owned(mi.Float, tree.length_max),
-            n_nodes=tree.n_nodes, n_vrls=tree.n_vrls, max_depth=tree.max_depth)
+        records = np.zeros((tree.n_nodes, _RECORD), np.float32)
+        rep_intensity = tree.intensity[tree.leaf_node[tree.rep]]
+        records[:, :13] = np.hstack([tree.bbox_min, tree.bbox_max, tree.power, tree.intensity,
+                                     tree.length_max[:, None]])
+        records[:, 13:16] = rep_intensity
+        links = np.stack([tree.left, tree.right, tree.parent, tree.rep], axis=1)
+        return cls(records=_owned(mi.Float, records), links=_owned(mi.Int32, links),
+                   vrl=_owned(mi.UInt32, np.maximum(tree.vrl, 0)), leaf_node=_owned(mi.UInt32, tree.leaf_node),
+                   n_nodes=tree.n_nodes, n_vrls=tree.n_vrls, max_depth=tree.max_depth)
 
     @property
     def nbytes(self):
-        return 4 * sum(dr.width(getattr(self, f.name)) for f in dataclasses.fields(self)
-                       if dr.is_array_v(getattr(self, f.name)))
+        return 4 * (dr.width(self.records) + dr.width(self.links) + dr.width(self.vrl) + dr.width(self.leaf_node))
+
+    def _link(self, node, k, active):
+        return dr.gather(mi.Int32, self.links, node * _LINKS + k, active)
 
     def children(self, node, active=True):
         """(left, right, is_leaf) of ``node``; children are meaningless for leaves."""
-        left = dr.gather(mi.Int32, self.left, node, active)
-        right = dr.gather(mi.Int32, self.right, node, active)
+        left, right = self._link(node, 0, active), self._link(node, 1, active)
         return mi.UInt32(dr.maximum(left, 0)), mi.UInt32(dr.maximum(right, 0)), left < 0
+
+    def parent(self, node, active=True):
+        """Parent of ``node`` (0 for the root, whose own index is 0)."""
+        return mi.UInt32(dr.maximum(self._link(node, 2, active), 0))
+
+    def rep(self, node, active=True):
+        """Representative VRL of ``node``."""
+        return mi.UInt32(self._link(node, 3, active))
+
+    def _record(self, dtype, node, offset, active):
+        if dtype is mi.Float:
+            return dr.gather(mi.Float, self.records, node * _RECORD + offset, active)
+        return dtype(*(dr.gather(mi.Float, self.records, node * _RECORD + offset + k, active) for k in range(3)))
 
     def cluster(self, node, active=True):
         """(bbox_min, bbox_max, Σ Φ, Σ Φt, longest length) of ``node``."""
-        return (dr.gather(mi.Point3f, self.bbox_min, node, active),
-                dr.gather(mi.Point3f, self.bbox_max, node, active),
-                dr.gather(mi.Color3f, self.power, node, active),
-                dr.gather(mi.Color3f, self.intensity, node, active),
-                dr.gather(mi.Float, self.length_max, node, active))
+        return (self._record(mi.Point3f, node, 0, active), self._record(mi.Point3f, node, 3, active),
+                self._record(mi.Color3f, node, 6, active), self._record(mi.Color3f, node, 9, active),
+                self._record(mi.Float, node, 12, active))
+
+    def rep_intensity(self, node, active=True):
+        """Φ t of the representative of ``node`` (RGB)."""
+        return self._record(mi.Color3f, node, 13, active)
 
     def bound(self, query, node, sigma_s, sigma_t, g, active=True, tight=True):
         """:func:`~nlvrl.tree.bound.cluster_bound` of ``node`` for ``query`` (RGB)."""
@@ -235,8 +252,7 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         _, _, leaf = tree.children(node, mask)
         bmin, bmax, power, intensity, length_max = tree.cluster(node, mask)
         bound = cluster_bound(query, bmin, bmax, power, intensity, length_max, sigma_s, sigma_t, g)
-        rep_leaf = dr.gather(mi.UInt32, tree.leaf_node, dr.gather(mi.UInt32, tree.rep, node, mask), mask)
-        rep_intensity = dr.gather(mi.Color3f, tree.intensity, rep_leaf, mask)
+        rep_intensity = tree.rep_intensity(node, mask)
         ratio = dr.select(rep_intensity > 0, intensity / dr.select(rep_intensity > 0, rep_intensity, 1), 0)
         estimate = dr.select(leaf, rep_value, dr.minimum(rep_value * ratio, bound))
         return dr.select(leaf, -1.0, luminance(bound)), estimate
@@ -246,7 +262,7 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     root = dr.zeros(mi.UInt32, width)
     heap = dr.alloc_local(HeapEntry, int(max_cut))
     slots = dr.alloc_local(CutSlot, int(max_cut))
-    value = leaf_estimate(dr.gather(mi.UInt32, tree.rep, root, active), active)
+    value = leaf_estimate(tree.rep(root, active), active)
     key, estimate = describe(root, value, active)
     heap[root] = HeapEntry(key, root)
     slots[root] = CutSlot(root, estimate, value)
@@ -261,8 +277,9 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         top = heap.read(root, split)
         parent = slots.read(top.item, split)
         a, b, _ = tree.children(parent.node, split)
-        a_shares = dr.gather(mi.UInt32, tree.rep, a, split) == dr.gather(mi.UInt32, tree.rep, parent.node, split)
-        fresh = leaf_estimate(dr.gather(mi.UInt32, tree.rep, dr.select(a_shares, b, a), split), split)
+        rep_a, rep_b = tree.rep(a, split), tree.rep(b, split)
+        a_shares = rep_a == tree.rep(parent.node, split)
+        fresh = leaf_estimate(dr.select(a_shares, rep_b, rep_a), split)
         value_a, value_b = dr.select(a_shares, parent.rep_value, fresh), dr.select(a_shares, fresh, parent.rep_value)
         key_a, estimate_a = describe(a, value_a, split)
         key_b, estimate_b = describe(b, value_b, split)
@@ -375,7 +392,7 @@ class TreeLightSampler:
         node = dr.gather(mi.UInt32, tree.leaf_node, mi.UInt32(vrl_index), active)
 
         def body(node, pmf, climbing):
-            parent = mi.UInt32(dr.maximum(dr.gather(mi.Int32, tree.parent, node, climbing), 0))
+            parent = tree.parent(node, climbing)
             a, b, _ = tree.children(parent, climbing)
             p_a = self.child_probability(query, a, b, climbing)
             pmf = dr.select(climbing, pmf * dr.select(node == a, p_a, 1 - p_a), pmf)
