@@ -245,7 +245,7 @@ def test_fields_refuse_bad_input_naming_the_parameter(build, name):
         build()
 
 
-def test_layered_field_with_one_cell_per_value_matches_dr_gather_at_cells():
+def test_layered_index_at_returns_the_value_of_the_cell():
     values = np.linspace(1.0, 1.5, 16)
     field = LayeredField(values, [0, 0, 0], [1, 16, 1])
     points = mi.Point3f(0.5, dr.arange(mi.Float, 16) + 0.5, 0.5)
