@@ -16,12 +16,12 @@ from nlvrl.media import marcher
 
 # --- Constant index: straight rays -------------------------------------------
 
-@pytest.mark.parametrize("medium", [
-    {"ior_type": "constant", "ior": 1.33},
-    {"ior_values": [1.2] * 7},                            # a layered field with one value
-    {"ior_grid": mi.TensorXf(np.full((4, 4, 5), 1.4, np.float32))},  # a grid with one value
+@pytest.mark.parametrize("medium, ior", [
+    ({"ior_type": "constant", "ior": 1.33}, 1.33),
+    ({"ior_values": [1.2] * 7}, 1.2),                                        # a layered field with one value
+    ({"ior_grid": mi.TensorXf(np.full((4, 4, 5), 1.4, np.float32))}, 1.4),  # a grid with one value
 ])
-def test_constant_index_rays_are_straight(medium):
+def test_constant_index_rays_are_straight(medium, ior):
     rng = np.random.default_rng(3)
     scene = box_scene({"sigma_t": 0.0, **medium}, (-1, -2, -1), (3, 2, 1))
     origins = rng.uniform([-0.99, -1.99, -0.99], [2.99, 1.99, 0.99], (2048, 3))
@@ -31,6 +31,7 @@ def test_constant_index_rays_are_straight(medium):
     # One piece to the boundary (PASS), then the escape: no other event.
     assert np.all(events.count == 2)
     assert np.all(events.kind[:, 0] == PASS) and np.all(events.kind[:, 1] == ESCAPE)
+    np.testing.assert_array_equal(events.ior[:, :2], np.tile(np.float32([ior, 1.0]), (len(origins), 1)))
     np.testing.assert_allclose(events.direction[:, 0], directions, atol=1e-6)
     np.testing.assert_allclose(events.direction[:, 1], directions, atol=1e-6)
     exit_t = ray_box_exit(origins, directions, (-1, -2, -1), (3, 2, 1))

@@ -188,7 +188,6 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
     medium_ptr = mi.MediumPtr(medium) if medium is not None else None
     scatter_here = bool(sample_scattering) and sigma_t > 0.0
     curved = field is not None and not field.is_constant and bool(follow_field)
-    constant_ior = field.ior if field is not None and field.is_constant and hasattr(field, "ior") else 1.0
     boxes = surface_boxes(scene) if medium is not None else None
     if boxes is not None:
         scene_box = scene.bbox()
@@ -239,7 +238,8 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
         else:
             piece = None
             piece_dir, t_field = s.d, dr.full(mi.Float, dr.inf, lanes)
-            ior = dr.select(s.inside, constant_ior, 1.0)
+            # One piece per surface here: the index lookup costs little.
+            ior = dr.select(s.inside, field.index_at(s.p), 1.0) if field is not None else dr.ones(mi.Float, lanes)
 
         # Free flight along the piece.
         if scatter_here:
