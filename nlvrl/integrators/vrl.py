@@ -61,6 +61,7 @@ Example::
     mi.render(scene, integrator=mi.load_dict({'type': 'nlvrl_vrl', 'vrl_count': 16000,
               'lightcut': 'deterministic', 'components': 'multiple', 'min_vrl_length': 50}))
 """
+import dataclasses
 import time
 
 import drjit as dr
@@ -81,6 +82,21 @@ PLUGIN_KIND = "integrator"
 SAMPLING = ("importance", "uniform")
 QUERIES = ("segment", "atomic")
 LIGHTCUTS = ("none", "deterministic", "stochastic")
+
+
+def canonical_order(vrls):
+    """The VRLs sorted by all their fields.
+
+    The photon pass stores records through atomic counters, so their order
+    changes from run to run while the set does not. A VRL's index picks its
+    pair random numbers (:func:`~nlvrl.integrators.vrl_kernels.pair_samples`)
+    and its place in the light tree: sorting makes a render a function of the
+    seeds alone, and lets renders that differ only in ``lightcut``/``query``
+    use the same numbers per pair.
+    """
+    order = np.lexsort((*vrls.power.T, vrls.length, *vrls.direction.T, *vrls.origin.T))
+    return dataclasses.replace(vrls, origin=vrls.origin[order], direction=vrls.direction[order],
+                               length=vrls.length[order], power=vrls.power[order])
 
 
 def segment_visibility(scene):
@@ -153,7 +169,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         vrls = tree = None
         tree_bytes = 0
         if uses_vrls and photons.vrls.count:
-            v = photons.vrls
+            v = canonical_order(photons.vrls)
             vrls = VRLSet.from_numpy(v.origin, v.direction, v.length, v.power)
             if self.lightcut != "none":
                 host_tree = build_tree(v.origin, v.direction, v.length, v.power, method=self.tree_method,
@@ -243,17 +259,21 @@ class VirtualRayLights(mi.SamplingIntegrator):
             def surface(si, mask):
                 total = estimates.surface(si, mask)
                 if has_vrls:
-                    # The Lambertian part of the BSDF, as the photon estimate uses.
-                    response = None
-                    if self.visibility:
-                        visible = segment_visibility(scene)
-                        # Shadow rays start just off the surface on V's side (si.spawn_ray_to
-                        # inside this nested loop makes Dr.Jit 1.5 emit invalid LLVM IR).
-                        offset = si.n * (1e-4 * scene_radius(scene, 1.0, "relative"))
+                    # The Lambertian part of the BSDF, as the photon estimate uses. Only VRL
+                    # points on the side of the surface that the camera sees light it (the
+                    # kernel's |n·ωi| is two-sided, the BSDF is not).
+                    camera_side = dr.dot(si.to_world(si.wi), si.n)
+                    visible = segment_visibility(scene) if self.visibility else None
+                    # Shadow rays start just off the surface on V's side (si.spawn_ray_to
+                    # inside this nested loop makes Dr.Jit 1.5 emit invalid LLVM IR).
+                    offset = si.n * (1e-4 * scene_radius(scene, 1.0, "relative"))
 
-                        def response(ωi, V, pair_mask):
-                            origin = si.p + dr.select(dr.dot(V - si.p, si.n) > 0, offset, -offset)
-                            return dr.select(visible(origin, V, pair_mask), mi.Spectrum(1.0), mi.Spectrum(0.0))
+                    def response(ωi, V, pair_mask):
+                        facing = dr.dot(ωi, si.n) * camera_side > 0
+                        if visible is not None:
+                            origin = si.p + dr.select(dr.dot(ωi, si.n) > 0, offset, -offset)
+                            facing &= visible(origin, V, pair_mask & facing)
+                        return dr.select(facing, mi.Spectrum(1.0), mi.Spectrum(0.0))
                     incident = vrl_surface_sum(si.p, si.n, vrls, nl_medium.sigma_s, nl_medium.sigma_t, nl_medium.g,
                                                lane_seed, self.sampling, response, mask, self.min_distance_clamp)
                     total += incident * si.bsdf().eval_diffuse_reflectance(si, mask) / dr.pi
