@@ -103,7 +103,7 @@ def _near_pairs(x, wc, s, y, wl, t, ss, st, g, nu, nv, panels):
     cwn = np.einsum("pmk,pk->pm", perp / r[:, :, None], wc)
     cos_v = -th
     cos_u = -(cwn[:, :, None] / ch - b[:, None, None] * th)
-    f = hg(g, cos_v) * hg(g, cos_u) * np.exp(-st * (u[:, :, None] + v + r[:, :, None] * ch)) / ch
+    f = hg(g, cos_v) * hg(g, cos_u) * np.exp(-st * (u[:, :, None] + r[:, :, None] * ch)) / ch
     return ss * ss * (((f * dpsi).sum(2) / r) * du).sum(1)
 
 
@@ -116,12 +116,13 @@ def _far_pairs(x, wc, s, y, wl, t, ss, st, g, n):
     w = np.linalg.norm(D, axis=-1)
     cos_v = np.einsum("pabk,pk->pab", D, wl) / w
     cos_u = -np.einsum("pabk,pk->pab", D, wc) / w
-    F = hg(g, cos_v) * hg(g, cos_u) * np.exp(-st * (u + v + w)) / w ** 2
+    F = hg(g, cos_v) * hg(g, cos_u) * np.exp(-st * (u + w)) / w ** 2
     return ss * ss * s * t * np.einsum("pab,a,b->p", F, gw, gw)
 
 
 def vrl_contribution(x, wc, s, y, wl, t, sigma_s, sigma_t, g, nu=12, nv=12, panels=4, chunk=256):
-    """L_i / Φ_i = ∫0^s ∫0^t σs² f(cos θ_v) f(cos θ_u) e^{−σt (u + v + w)} / w² dv du per row, float64.
+    """L_i / Φ_i = ∫0^s ∫0^t σs² f(cos θ_v) f(cos θ_u) e^{−σt (u + w)} / w² dv du per row, float64
+    (no transmittance along the VRL: its sampled length holds it).
 
     cos θ_v = ω_l · (U − V)/w (light leaving the VRL towards U), cos θ_u = −ω_c · (U − V)/w
     (light turning towards the camera), f the HG phase of nlvrl.media.phase.
@@ -470,7 +471,7 @@ def test_oracle_matches_scipy():
             def integrand(v, u):
                 D = x + u * wc - y - v * wl
                 w = np.linalg.norm(D)
-                return 0.64 * hg(g, wl @ D / w) * hg(g, -wc @ D / w) * np.exp(-0.5 * (u + v + w)) / w ** 2
+                return 0.64 * hg(g, wl @ D / w) * hg(g, -wc @ D / w) * np.exp(-0.5 * (u + w)) / w ** 2
             reference = dblquad(integrand, 0, s, 0, t, epsabs=0, epsrel=1e-9)[0]
             assert value == pytest.approx(reference, rel=1e-4)
 

@@ -4,9 +4,10 @@ The contribution of VRL i (origin y_i, direction ω_i, length t_i, flux Φ_i)
 to a straight camera piece (origin x, direction ω_c, length s) in a
 homogeneous medium (σs, σt, Henyey–Greenstein g) is
 
-    L_i = Φ_i ∫0^s ∫0^t_i σs² f(cos θ_v) f(cos θ_u) e^{−σt u} e^{−σt v} e^{−σt w} / w² dv du,
+    L_i = Φ_i ∫0^s ∫0^t_i σs² f(cos θ_v) f(cos θ_u) e^{−σt u} e^{−σt w} / w² dv du,
 
-U = x + u ω_c, V = y_i + v ω_i, w = |U − V| (visibility ignored). Let h be
+U = x + u ω_c, V = y_i + v ω_i, w = |U − V| (visibility ignored; there is
+no transmittance along the VRL, whose sampled length already holds it). Let h be
 the distance between the camera piece and the cluster's box. Two bounds:
 
 ``basic`` (DESIGN.md §3, after Vibert et al. 2019): every point V of the
@@ -19,12 +20,10 @@ transmittances ≤ e^{−σt h},
 
     B_basic = σs² f_max² e^{−σt h} (2/h) atan(s / 2h) Σ Φ_i t_i.
 
-``tight`` (default) sharpens three factors, each provably:
+``tight`` (default) sharpens two factors, each provably:
 
 - transmittance: u + w = |x − U| + |U − V| ≥ |x − V| ≥ d_x, the distance from
   the piece's origin to the box, so e^{−σt (u + w)} ≤ e^{−σt max(h, d_x)};
-- VRL-side transmittance: ∫0^t_i e^{−σt v} dv = τ(t_i) = (1 − e^{−σt t_i})/σt
-  replaces t_i; τ is concave, so Σ Φ_i τ(t_i) ≤ Σ Φ τ(Σ Φ t / Σ Φ) (Jensen);
 - geometry: the same lemma with the roles of the two segments swapped gives
   ∫0^t_i dv / w² ≤ (2/h) atan(t_i / 2h) ≤ (2/h) atan(t_max / 2h) for every U,
   so the cluster's geometric factor is also at most s (2/h) atan(t_max / 2h) Σ Φ_i;
@@ -32,7 +31,7 @@ transmittances ≤ e^{−σt h},
   smaller for short camera pieces (curved camera rays) and long VRLs.
 
     B_tight = σs² f_max² e^{−σt max(h, d_x)} (2/h)
-              · min(atan(s/2h) Σ Φ τ(Σ Φ t / Σ Φ), s atan(t_max/2h) Σ Φ).
+              · min(atan(s/2h) Σ Φ t, s atan(t_max/2h) Σ Φ).
 
 h → 0 gives +inf ("refine"); a cluster without intensity gets 0. The
 distance h is the exact segment–box distance lowered by a float32 rounding
@@ -124,32 +123,14 @@ def _atan_factor(h, x):
     return 2 * dr.atan(x / (2 * h)) / h
 
 
-def effective_intensity(intensity, power, sigma_t):
-    """Bound of Σ_i Φ_i ∫0^t_i e^{−σt v} dv = Σ_i Φ_i τ(t_i), τ(t) = (1 − e^{−σt t}) / σt (RGB).
+def geometric_bound(h, s, intensity, power, length_max, tight=True):
+    """Bound (RGB) of Σ_i Φ_i ∫∫ dv du / w², cluster at distance ≥ h from a piece of length s.
 
-    τ is concave, so by Jensen's inequality with weights Φ_i the sum is at most
-    Σ Φ · τ(Σ Φ t / Σ Φ), per channel: the VRL-side transmittance, from the
-    cluster's two sums alone.
-    """
-    if sigma_t == 0:
-        return intensity
-    y = sigma_t * intensity / dr.select(power > 0, power, 1)        # σt × the Φ-weighted mean length
-    # τ(t)/t = (1 − e^{−y})/y: its alternating series cut after a positive term where 1 − e^{−y}
-    # would cancel, and a few float32 ulps of headroom elsewhere.
-    series = (1 - y * (1 / 2 - y * (1 / 6 - y * (1 / 24 - y / 120)))) * (1 + 2.0 ** -20)
-    closed = (1 - dr.exp(-y)) / dr.select(y > 0, y, 1) * (1 + 2.0 ** -17)
-    return intensity * dr.minimum(dr.select(y < 0.05, series, closed), 1)
-
-
-def geometric_bound(h, s, intensity, power, length_max, sigma_t=0.0, tight=True):
-    """Bound (RGB) of Σ_i Φ_i ∫∫ e^{−σt v} dv du / w², cluster at distance ≥ h from a piece of length s.
-
-    ``tight=False`` drops the VRL-side transmittance and the second geometric
-    term. +inf where h = 0 (and the cluster has intensity), 0 for a cluster without intensity.
+    ``tight=False`` drops the second geometric term. +inf where h = 0 (and the cluster has intensity), 0 for a cluster without intensity.
     """
     h_pos = dr.select(h > 0, h, 1)
     if tight:
-        geo = dr.minimum(effective_intensity(intensity, power, sigma_t) * _atan_factor(h_pos, s),
+        geo = dr.minimum(intensity * _atan_factor(h_pos, s),
                          power * (s * _atan_factor(h_pos, length_max)))
     else:
         geo = intensity * _atan_factor(h_pos, s)
@@ -171,4 +152,4 @@ def cluster_bound(query, bmin, bmax, power, intensity, length_max, sigma_s, sigm
     else:
         reach = h
     scale = sigma_s * sigma_s * hg_max(g) ** 2 * dr.exp(-sigma_t * reach)
-    return geometric_bound(h, query.length, intensity, power, length_max, sigma_t, tight) * scale
+    return geometric_bound(h, query.length, intensity, power, length_max, tight) * scale

@@ -336,7 +336,7 @@ class TreeLightSampler:
         h = segment_box_distance(query.origin, query.direction, query.length, bmin, bmax)
         reach = dr.maximum(h, point_box_distance(query.origin, bmin, bmax))
         floor = 0.5 * dr.norm(bmax - bmin)
-        geo = geometric_bound(dr.maximum(h, floor), query.length, intensity, power, length_max, self.sigma_t)
+        geo = geometric_bound(dr.maximum(h, floor), query.length, intensity, power, length_max)
         return luminance(geo), reach
 
     def child_probability(self, query, a, b, active=True):
