@@ -99,6 +99,18 @@ def canonical_order(vrls):
                                length=vrls.length[order], power=vrls.power[order])
 
 
+SURFACE_QUERY = -1.0  # query_seed key of a path's surface query (optical depths are >= 0)
+
+
+def query_seed(lane_seed, key):
+    """Pair-number seed of one VRL query of a camera path: the path's seed mixed with
+    the bits of ``key``, a value that differs between the path's queries (the optical
+    depth before a piece grows along the path). With one seed per path, the pieces of
+    a curved path would draw the same numbers for each VRL, so their estimates would
+    be nearly equal and the sum over pieces would average no noise away."""
+    return lane_seed ^ (dr.reinterpret_array(mi.UInt32, mi.Float(key)) * 0x9E3779B9)
+
+
 def segment_visibility(scene):
     """``visible(A, B, active) -> Bool``: no surface between the points (straight shadow ray)."""
     def visible(a, b, active):
@@ -178,6 +190,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
                 tree_bytes = tree.nbytes
         build_s = time.perf_counter() - start
         self._prepared = (estimates, vrls, tree)
+        self._counters = [dr.zeros(mi.UInt32, 1) for _ in range(3)]  # queries, cut nodes, leaf evaluations
         vrl_bytes = 4 * 10 * (vrls.count if vrls is not None else 0)
         self.record = {"trace_s": photons.trace_s, "build_s": build_s,
                        "map_bytes": estimates.nbytes + vrl_bytes + tree_bytes, "tree_bytes": tree_bytes,
@@ -187,7 +200,6 @@ class VirtualRayLights(mi.SamplingIntegrator):
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self.prepare(scene)
-        self._counters = [dr.zeros(mi.UInt32, 1) for _ in range(3)]  # queries, cut nodes, leaf evaluations
         start = time.perf_counter()
         image = mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
         dr.eval(image, self._counters)
@@ -245,13 +257,14 @@ class VirtualRayLights(mi.SamplingIntegrator):
         uses_surface = self.components in ("all", "surface")
         has_vrls = vrls is not None and nl_medium is not None
 
-        def vrl_piece(origin, direction, length, mask):
-            return self._vrl_query(scene, nl_medium, vrls, tree, lane_seed, sampler, origin, direction, length, mask)
+        def vrl_piece(origin, direction, length, mask, seed=lane_seed):
+            return self._vrl_query(scene, nl_medium, vrls, tree, seed, sampler, origin, direction, length, mask)
 
         def volume(event, mask):
             total = estimates.beam(event.origin, event.direction, event.length, mask)
             if has_vrls and self.query == "segment" and self.components != "single":
-                total += vrl_piece(event.origin, event.direction, event.length, mask)
+                total += vrl_piece(event.origin, event.direction, event.length, mask,
+                                   query_seed(lane_seed, event.optical_depth))
             return total
 
         surface = None
@@ -275,7 +288,8 @@ class VirtualRayLights(mi.SamplingIntegrator):
                             facing &= visible(origin, V, pair_mask & facing)
                         return dr.select(facing, mi.Spectrum(1.0), mi.Spectrum(0.0))
                     incident = vrl_surface_sum(si.p, si.n, vrls, nl_medium.sigma_s, nl_medium.sigma_t, nl_medium.g,
-                                               lane_seed, self.sampling, response, mask, self.min_distance_clamp)
+                                               query_seed(lane_seed, SURFACE_QUERY), self.sampling, response, mask,
+                                               self.min_distance_clamp)
                     total += incident * si.bsdf().eval_diffuse_reflectance(si, mask) / dr.pi
                 return total
 
