@@ -22,7 +22,7 @@ import numpy as np
 
 from nlvrl.experiments import charts, load_experiment, runner, scenes_cornell, scenes_laser, stability
 from nlvrl.experiments.__main__ import main
-from nlvrl.experiments.config import VOLPATH, Experiment, Reference, geometric
+from nlvrl.experiments.config import REFERENCE_SEED_OFFSET, VOLPATH, Experiment, Reference, geometric
 
 FAKE = "test_experiments_fake"
 REAL_RENDER_POINT = runner.render_point
@@ -151,7 +151,7 @@ def test_cornell_quick_writes_charts_summary_and_provenance(cornell_quick):
     assert set(references) == {"curved"}
     provenance = references["curved"]
     assert provenance["plugin"] == "nlvrl_volpath" and provenance["spp"] == 256
-    assert provenance["seed"] == 1_000_003 and provenance["wall_s"] > 0
+    assert provenance["seed"] == REFERENCE_SEED_OFFSET and provenance["wall_s"] > 0
     assert (cornell_quick / provenance["exr"]).is_file()
     config = json.loads((cornell_quick / "config.json").read_text())
     assert config["preset"] == "quick"
@@ -301,7 +301,7 @@ def test_point_keys_are_stable_and_cover_what_makes_the_image():
     assert one.key() != two.key()
     relabelled = dataclasses.replace(experiment, methods=(dataclasses.replace(VOLPATH, label="PT"),))
     assert relabelled.points()[0].key() == one.key()
-    assert experiment.reference_for(experiment.references[0], "linear").seed == 1_000_003
+    assert experiment.reference_for(experiment.references[0], "linear").seed == REFERENCE_SEED_OFFSET
     assert one.key() == experiment.points()[0].key()  # deterministic
 
 

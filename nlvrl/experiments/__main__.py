@@ -11,7 +11,7 @@ import pathlib
 import sys
 
 import nlvrl  # noqa: F401  (variant, LLVM path and plugins before anything else)
-from nlvrl.experiments import PRESET_NAMES, SCENE_EXPERIMENTS, charts, load_experiment, runner, stability
+from nlvrl.experiments import SCENE_EXPERIMENTS, charts, load_experiment, runner, stability
 
 TARGETS = (*SCENE_EXPERIMENTS, "all", "stability")
 
@@ -89,7 +89,7 @@ def build_parser():
                         help=f"stability only: run these studies ({', '.join(stability.STUDY_NAMES)})")
     parser.add_argument("--seed", type=non_negative_int, metavar="S",
                         help="seed of every point (default: the preset's, 0); references use "
-                             "S + 1000003. A different seed is a different configuration")
+                             "S + 1009. A different seed is a different configuration")
     parser.add_argument("--list", action="store_true",
                         help="print the methods and points of the preset and exit without rendering")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -160,6 +160,8 @@ def main(argv=None):
         parser.error(f"unknown target {args.target!r}; known: {', '.join(TARGETS)}, or an experiment .py file")
     if args.studies and args.target not in ("stability", "all"):
         parser.error("--studies applies to the stability target only")
+    if args.methods and args.target == "stability":
+        parser.error("--methods selects scene methods; choose stability studies with --studies")
     if args.target == "all":
         base = args.out or pathlib.Path("results")
         jobs = [(t, base / t) for t in (*SCENE_EXPERIMENTS, "stability")]

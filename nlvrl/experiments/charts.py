@@ -298,7 +298,8 @@ def equal_time_points(rows):
 TABLE_ROWS = (
     ("Photons/VRLs", lambda r: _fmt(r["count"]) if r["count"] is not None else "—"),
     ("spp", lambda r: _fmt(r["spp"])),
-    ("Volume map size (MiB)", lambda r: _mib(r.get("map_bytes"))),
+    ("Map size (MiB)", lambda r: _mib(r.get("map_bytes"))),
+    ("Light tree size (MiB)", lambda r: _mib(r.get("tree_bytes"))),
     ("Total emissions", lambda r: _fmt(r.get("emissions"))),
     ("Pre time (s)", lambda r: _fmt(r.get("trace_s", math.nan) + r.get("build_s", math.nan))),
     ("Pre trace time (s)", lambda r: _fmt(r.get("trace_s"))),
@@ -307,6 +308,7 @@ TABLE_ROWS = (
     ("Total time (s)", lambda r: _fmt(r["total_s"]) + ("" if r.get("total_source") == "record" else " (wall)")),
     ("Queries", lambda r: _fmt(r.get("queries"))),
     ("Mean cut size", lambda r: _fmt(r.get("mean_cut_size"))),
+    ("Mean leaf evaluations", lambda r: _fmt(r.get("mean_leaf_evaluations"))),
     ("RMSE", lambda r: _fmt(r["rmse"])),
     ("Relative MSE", lambda r: _fmt(r["relative_mse"])),
     ("Mean relative bias", lambda r: _fmt(r["mean_relative_bias"], 2)),
@@ -353,7 +355,13 @@ def summary_markdown(results):
         lines += [f"- {mode} camera rays: {runner.describe_reference(p)}" for mode, p in
                   sorted(results.references.items())]
     else:
-        lines.append("- none made yet")
+        lines.append("- none made yet; the candidates, best first (the first whose integrator is "
+                     "registered is used):")
+        for candidate in experiment["references"]:
+            method = candidate["method"]
+            reason = results.unavailable.get(method["name"])
+            lines.append(f"  - {method['label']} ({method['integrator']['type']}, {candidate['spp']} spp)"
+                         + (f": {reason}" if reason else "") + (f" — {candidate['note']}" if candidate["note"] else ""))
     if results.unavailable:
         lines += ["", "## Not run", ""]
         lines += [f"- `{name}`: {reason}" for name, reason in sorted(results.unavailable.items())]

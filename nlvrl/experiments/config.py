@@ -29,7 +29,8 @@ from typing import Mapping, Optional
 CAMERA_RAYS = ("linear", "curved")
 
 # The seed offset of references: their noise must be independent of the points'.
-REFERENCE_SEED_OFFSET = 1_000_003
+# Small: the photon pass multiplies seeds (seed · 7919 must fit 32 bits).
+REFERENCE_SEED_OFFSET = 1009
 
 
 def canonical_json(value):
@@ -95,7 +96,9 @@ class Reference:
     spp: int
     """Samples per pixel."""
     count: Optional[int] = None
-    """The method's count; None: the largest count the experiment sweeps for it."""
+    """The method's count; None: ``count_factor`` × the largest count the experiment sweeps for it."""
+    count_factor: int = 1
+    """See ``count``: a reference should be more converged than every point."""
     per_camera_rays: Mapping = dataclasses.field(default_factory=dict)
     """Extra integrator properties per camera-ray model, e.g. ``{'curved': {'query': 'atomic'}}``."""
     note: str = ""
@@ -224,7 +227,7 @@ class Experiment:
             swept = self.counts.get(method.count_param)
             if not swept:
                 raise ValueError(f"experiment {self.name!r}: reference {method.name!r} needs a count")
-            count = max(swept)
+            count = candidate.count_factor * max(swept)
         return self.point(method, mode, count, candidate.spp, seed=self.seed + REFERENCE_SEED_OFFSET,
                           extra=candidate.per_camera_rays.get(mode), role="reference")
 

@@ -22,13 +22,14 @@ Rows are flat JSON objects; numbers an integrator did not report are
 ``finished_at``, the point's fields (``experiment``, ``scene``, ``method``,
 ``label``, ``series``, ``plugin``, ``camera_rays``, ``count_param``,
 ``count``, ``spp``, ``seed``, ``resolution``, ``integrator``,
-``scene_overrides``), metrics (``rmse``, ``relative_mse``,
+``scene_overrides``, ``role``), metrics (``rmse``, ``relative_mse``,
 ``mean_relative_bias``, ``error_top1_share``), timings in seconds
 (``trace_s``, ``build_s``, ``render_s`` and ``total_s`` as the integrator
 reports them, ``wall_s`` measured around ``mi.render``, ``load_s`` for scene
 and integrator set-up; ``total_s`` falls back to ``wall_s`` and
-``total_source`` says which), counts (``map_bytes``, ``emissions``,
-``photons``, ``vrls``, ``queries``, ``mean_cut_size``), ``image_mean`` per
+``total_source`` says which), counts and memory (``map_bytes``,
+``tree_bytes``, ``emissions``, ``photons``, ``vrls``, ``queries``,
+``mean_cut_size``, ``mean_leaf_evaluations``), ``image_mean`` per
 channel, ``reference`` (the reference point's key), ``exr``/``png`` (paths
 relative to the folder) and ``record`` (the integrator's whole record).
 """
@@ -48,7 +49,7 @@ from typing import Mapping
 import drjit as dr
 import mitsuba as mi
 import numpy as np
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 import nlvrl
 from nlvrl import io, metrics, scenes
@@ -61,10 +62,10 @@ REFERENCES_FILE = "references.json"
 FORMAT_VERSION = 1
 
 # What an integrator's ``record`` may hold; missing keys become null/NaN.
-RECORD_FIELDS = ("trace_s", "build_s", "render_s", "total_s", "map_bytes", "emissions",
-                 "photons", "vrls", "queries", "mean_cut_size")
+RECORD_FIELDS = ("trace_s", "build_s", "render_s", "total_s", "map_bytes", "tree_bytes", "emissions",
+                 "photons", "vrls", "queries", "mean_cut_size", "mean_leaf_evaluations")
 NUMERIC_FIELDS = RECORD_FIELDS + ("rmse", "relative_mse", "mean_relative_bias", "error_top1_share",
-                                  "wall_s", "load_s", "count")
+                                  "wall_s", "load_s")
 
 
 class ExperimentError(RuntimeError):

@@ -42,15 +42,18 @@ FULL = Experiment(
     spp_study=SppStudy(methods=("vrl_salc1", "vrl_salc10"), count=32_000, spp_values=geometric(1, 128)),
 )
 
+# Caustic photons must hit the small glass sphere first: here about 650 emissions
+# each (1000 caustic photons: 0.65M emissions, ~10 s). The smaller presets trace
+# none, so VPM and VRL miss the sphere's caustic that the reference has.
 DEFAULT = replace(
     FULL,
     resolution=(64, 64),
     references=tuple(replace(r, spp=1024) for r in FULL.references),
     plugin_params={**FULL.plugin_params,
                    "nlvrl_vpm": {**FULL.plugin_params["nlvrl_vpm"], "global_photons": 100_000,
-                                 "caustic_photons": 10_000},
+                                 "caustic_photons": 0},
                    "nlvrl_vrl": {**FULL.plugin_params["nlvrl_vrl"], "volume_photons": 20_000,
-                                 "global_photons": 100_000, "caustic_photons": 10_000}},
+                                 "global_photons": 100_000, "caustic_photons": 0}},
     counts={"vrl_count": geometric(1000, 16_000), "volume_photons": geometric(10_000, 640_000, 4)},
     spp_values=geometric(1, 256, 4),
     spp_study=replace(FULL.spp_study, count=4000, spp_values=geometric(1, 16)),
@@ -61,10 +64,9 @@ QUICK = replace(
     resolution=(32, 32),
     references=tuple(replace(r, spp=256) for r in DEFAULT.references),
     plugin_params={**DEFAULT.plugin_params,
-                   "nlvrl_vpm": {**DEFAULT.plugin_params["nlvrl_vpm"], "global_photons": 10_000,
-                                 "caustic_photons": 1000},
+                   "nlvrl_vpm": {**DEFAULT.plugin_params["nlvrl_vpm"], "global_photons": 10_000},
                    "nlvrl_vrl": {**DEFAULT.plugin_params["nlvrl_vrl"], "volume_photons": 5000,
-                                 "global_photons": 10_000, "caustic_photons": 1000}},
+                                 "global_photons": 10_000}},
     counts={"vrl_count": (1000, 4000), "volume_photons": (10_000, 40_000)},
     spp_values=(1, 4, 16),
     spp_study=replace(DEFAULT.spp_study, count=1000, spp_values=(1, 4)),

@@ -5,11 +5,14 @@ green laser bent downwards by an index falling from 1.0 (bottom) to 0.95
 As in the thesis only medium-to-medium transport is compared
 (``components='multiple'``). The laser is a delta emitter no path can hit,
 so ``nlvrl_volpath`` cannot make the reference: it is the most converged VRL
-render (brute force, the largest VRL count, more spp; atomic queries for
-curved camera rays, one query per straight piece would be far slower) or,
-while nlvrl_vrl is missing, the most converged VPM render. One reference is
+render (brute force at 4× the largest VRL count, since the VRL set's own
+noise does not fall with spp; atomic queries for curved camera rays, where
+one query per straight piece would be far slower) or, while nlvrl_vrl is
+missing, the most converged VPM render. One reference is
 made per camera-ray model, so linear-ray points (Table 1) are scored against
-a linear-ray reference.
+a linear-ray reference. Brute-force VRL runs with linear camera rays only:
+with curved ones it is one query per straight piece (hundreds per ray in
+640 layers) against every VRL, which is what lightcuts and ALC are for.
 
 Radii are the thesis's fractions of the scene's bounding-box size.
 """
@@ -27,17 +30,21 @@ FULL = Experiment(
     methods=(VPM, replace(VRL_BRUTE, camera_rays=("linear",)), VRL_LC, vrl_slc(1), vrl_slc(10), VRL_ALC,
              vrl_salc(1), vrl_salc(10)),
     references=(
-        Reference(VRL_BRUTE, spp=16, per_camera_rays={"curved": {"query": "atomic"}},
-                  note="the most converged VRL render (brute force, the largest VRL count), as the "
+        Reference(VRL_BRUTE, spp=4, count_factor=4, per_camera_rays={"curved": {"query": "atomic"}},
+                  note="the most converged VRL render (brute force, 4× the largest VRL count), as the "
                        "thesis did: the laser is a delta emitter that nlvrl_volpath cannot hit"),
-        Reference(VPM, spp=16,
-                  note="the most converged VPM render (the largest photon count): nlvrl_vrl is not "
+        Reference(VPM, spp=4, count_factor=2,
+                  note="the most converged VPM render (2× the largest photon count): nlvrl_vrl is not "
                        "available and the laser is a delta emitter that nlvrl_volpath cannot hit"),
     ),
+    # Mirrors are specular: no surface photon maps. VRLs still take light that
+    # reached the medium from a surface after a scattering from volume photons.
     plugin_params={
-        "nlvrl_vpm": {"components": "multiple", "volume_radius": 0.005},
+        "nlvrl_vpm": {"components": "multiple", "volume_radius": 0.005, "global_photons": 0,
+                      "caustic_photons": 0},
         "nlvrl_vrl": {"components": "multiple", "error_threshold": 0.02, "min_vrl_length": 50.0,
-                      "volume_radius": 0.005},
+                      "volume_radius": 0.005, "volume_photons": 100_000, "global_photons": 0,
+                      "caustic_photons": 0},
     },
     counts={"vrl_count": geometric(1000, 128_000), "volume_photons": geometric(1000, 8_000_000)},
     spp=1,
@@ -47,7 +54,8 @@ FULL = Experiment(
 DEFAULT = replace(
     FULL,
     resolution=(96, 96),
-    references=tuple(replace(r, spp=8) for r in FULL.references),
+    plugin_params={**FULL.plugin_params,
+                   "nlvrl_vrl": {**FULL.plugin_params["nlvrl_vrl"], "volume_photons": 20_000}},
     counts={"vrl_count": geometric(1000, 16_000), "volume_photons": geometric(4000, 1_024_000, 4)},
     spp_study=replace(FULL.spp_study, count=4000, spp_values=geometric(1, 16)),
 )
@@ -55,7 +63,8 @@ DEFAULT = replace(
 QUICK = replace(
     DEFAULT,
     resolution=(32, 32),
-    references=tuple(replace(r, spp=4) for r in DEFAULT.references),
+    plugin_params={**DEFAULT.plugin_params,
+                   "nlvrl_vrl": {**DEFAULT.plugin_params["nlvrl_vrl"], "volume_photons": 5000}},
     counts={"vrl_count": (1000, 4000), "volume_photons": (10_000, 40_000)},
     spp_study=replace(DEFAULT.spp_study, count=1000, spp_values=(1, 4)),
 )

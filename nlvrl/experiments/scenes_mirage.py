@@ -28,11 +28,12 @@ FULL = Experiment(
              vrl_salc(1), vrl_salc(10)),
     references=(Reference(VOLPATH, spp=1024,
                           note="nlvrl_volpath, unbiased here: the sky can be hit"),),
+    # No surfaces but the sky: no surface photon maps.
     plugin_params={
         "nlvrl_volpath": {"max_depth": MAX_DEPTH},
-        "nlvrl_vpm": {"components": "all", "volume_radius": 0.01, "surface_radius": 0.1,
+        "nlvrl_vpm": {"components": "all", "volume_radius": 0.01, "global_photons": 0, "caustic_photons": 0,
                       "max_depth": MAX_DEPTH},
-        "nlvrl_vrl": {"components": "all", "volume_radius": 0.01, "surface_radius": 0.1,
+        "nlvrl_vrl": {"components": "all", "volume_radius": 0.01, "global_photons": 0, "caustic_photons": 0,
                       "volume_photons": 1_000_000, "max_depth": MAX_DEPTH, "error_threshold": 0.02,
                       "min_vrl_length": 50.0},
     },

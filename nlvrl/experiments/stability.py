@@ -28,8 +28,8 @@ collects the findings; ``charts/<study>.png|svg`` the charts.
 what the curved-rays notebook plots.
 """
 import dataclasses
-import math
 import pathlib
+import shutil
 import sys
 import time
 import uuid
@@ -40,12 +40,11 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 from matplotlib.figure import Figure
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from nlvrl import io
 from nlvrl.experiments import charts, runner, scenes_laser
-from nlvrl.experiments.config import (VOLPATH, VPM, VRL_BRUTE, VRL_LC, Experiment, Method, Reference,
-                                      canonical_json, vrl_slc)
+from nlvrl.experiments.config import VOLPATH, VRL_BRUTE, VRL_LC, Experiment, Method, Reference, vrl_slc
 from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium
 
@@ -225,8 +224,9 @@ def laser_studies(base, vrl_counts, photon_counts, slc_count, leaves=(1, 2, 4, 1
     """
     linear = ("linear",)
     radius = base.plugin_params["nlvrl_vpm"]["volume_radius"]
-    # One reference shared by the three (same key): brute force at the singularity study's largest count.
-    references = tuple(replace(r, count=max(vrl_counts) if r.method.plugin == "nlvrl_vrl" else max(photon_counts))
+    # One reference shared by the three (same key): the laser's candidates at fixed counts.
+    references = tuple(replace(r, count=r.count_factor * max(vrl_counts if r.method.plugin == "nlvrl_vrl"
+                                                              else photon_counts))
                        for r in base.references)
     common = dict(references=references, spp_study=None)
     return (
@@ -291,11 +291,8 @@ def run_tir(study, out, *, preset, resume, overwrite, argv=(), progress=True, lo
         return report
     run_id = uuid.uuid4().hex[:12]
     cache = runner.SceneCache()
-    jobs = []
-    for tir_scene in study.scenes:
-        ref_point = study.experiment(tir_scene, study.reference_ior_res).reference_for(
-            study.experiment(tir_scene, study.reference_ior_res).references[0], "curved")
-        jobs += [(tir_scene, r, study.experiment(tir_scene, r).points()[0], ref_point) for r in study.ior_res]
+    jobs = [(tir_scene, r, study.experiment(tir_scene, r).points()[0], reference_point(study, tir_scene))
+            for tir_scene in study.scenes for r in study.ior_res]
     done = {(row["key"], row["reference"]) for row in runner.read_jsonl(folder.results)}
     todo = [job for job in jobs if (job[2].key(), job[3].key()) not in done]
     report.skipped_done = len(jobs) - len(todo)
@@ -303,28 +300,39 @@ def run_tir(study, out, *, preset, resume, overwrite, argv=(), progress=True, lo
     for tir_scene, ior_res, point, ref_point in tqdm(todo, desc="tir_lines", unit="render", disable=not progress,
                                                     file=sys.stderr, dynamic_ncols=True):
         if ref_point.key() not in references:
-            note = ref_point.label + f", {study.reference_ior_res} layers"
-            image, provenance = runner.ensure_reference(folder, ref_point, note, cache, log)
-            references[ref_point.key()] = (image, provenance)
-            report.references[tir_scene.scene] = provenance
+            note = f"{ref_point.label}, {study.reference_ior_res} index layers"
+            references[ref_point.key()] = runner.ensure_reference(folder, ref_point, note, cache, log)
+            report.references[tir_scene.scene] = references[ref_point.key()][1]
         reference, _ = references[ref_point.key()]
-        result = runner.render_point(point, cache)
-        start = time.perf_counter()
-        scene = cache.get(point)
-        rays, inside = pixel_rays(scene)
-        tir = count_tir(scene, rays.o, rays.d, inside)
-        march_s = time.perf_counter() - start
-        row = {**runner.point_fields(point), **runner.score(result.image, reference),
-               **runner.timing_fields(result), "run_id": run_id, "finished_at": runner.now(),
-               "reference": ref_point.key(), "ior_res": int(ior_res), "tir_fraction": float(np.mean(tir > 0)),
+        try:
+            result = runner.render_point(point, cache)
+            start = time.perf_counter()
+            scene = cache.get(point)
+            rays, inside = pixel_rays(scene)
+            tir = count_tir(scene, rays.o, rays.d, inside)
+            march_s = time.perf_counter() - start
+            scores = runner.score(result.image, reference)
+        except Exception as error:  # one failed point must not stop the study
+            report.failed[point.key()] = f"{tir_scene.scene} ior_res={ior_res}: {error}"
+            log(f"tir_lines: FAILED {report.failed[point.key()]}")
+            continue
+        row = {**runner.point_fields(point), **scores, **runner.timing_fields(result), "run_id": run_id,
+               "finished_at": runner.now(), "reference": ref_point.key(), "ior_res": int(ior_res),
+               "tir_fraction": float(np.mean(tir > 0)),
                "tir_per_affected_ray": float(tir[tir > 0].mean()) if np.any(tir > 0) else 0.0,
                "march_s": march_s, "exr": f"renders/{point.stem}.exr", "png": f"renders/{point.stem}.png"}
         io.save_render(folder.subfolder("renders") / point.stem, result.image, runner.json_ready(row))
         folder.append_row(row)
         report.rendered.append(point.key())
     folder.append_run({"run_id": run_id, "argv": list(argv), "preset": preset, "rendered": len(report.rendered),
-                       "already_done": report.skipped_done, "finished_at": runner.now()})
+                       "already_done": report.skipped_done, "failed": report.failed, "finished_at": runner.now()})
     return report
+
+
+def reference_point(study, tir_scene):
+    """The TIR study's reference point of ``tir_scene`` (the finest grid)."""
+    experiment = study.experiment(tir_scene, study.reference_ior_res)
+    return experiment.reference_for(experiment.references[0], "curved")
 
 
 def tir_chart(rows):
@@ -346,7 +354,8 @@ def tir_chart(rows):
             ax.set_xscale("log")
             ax.legend(fontsize=8)
         ax.grid(True, which="both", alpha=0.3)
-    axes[1].set_yscale("log") if rows and min(r["rmse"] for r in rows) > 0 else None
+    if rows and min(r["rmse"] for r in rows) > 0:
+        axes[1].set_yscale("log")
     figure.suptitle("tir_lines: index-grid resolution against artificial TIR lines")
     return figure
 
@@ -372,8 +381,9 @@ def study_chart(study, results):
     axes = np.atleast_1d(figure.subplots(1, len(study.metrics)))
     rows = results.rows
     if study.x == "max_leaves":
-        rows = [{**r, "max_leaves": r["integrator"].get("max_leaves")} for r in rows]
-        baselines = [r for r in rows if r["max_leaves"] is None]
+        # All SLC points form one line over max_leaves; LC and brute force are levels to compare with.
+        rows = [{**r, "max_leaves": r["integrator"].get("max_leaves"), "series": "VRL SLC"} for r in rows]
+        baselines = [{**r, "series": r["label"]} for r in rows if r["max_leaves"] is None]
         rows = [r for r in rows if r["max_leaves"] is not None]
     else:
         baselines = []
@@ -442,29 +452,30 @@ def main(args, out, argv=()):
         raise runner.UnknownNameError(f"unknown stud(y/ies) {', '.join(unknown)}; known: {', '.join(STUDY_NAMES)}")
     out = pathlib.Path(out)
     log = (lambda message: tqdm.write(message, file=sys.stderr))
-    if args.overwrite:
-        for name in (FINDINGS_FILE, "charts", "reference"):
-            entry = out / name
-            if entry.is_dir():
-                runner.shutil.rmtree(entry)
-            elif entry.exists():
-                entry.unlink()
     if args.list:
         print(f"stability ({args.preset}): {', '.join(names)}")
         for study in preset.studies:
             if study.name in names:
                 print(f"  {study.name}: methods {', '.join(m.name for m in study.experiment.methods)}")
         return 0
+    if args.overwrite:
+        for name in (FINDINGS_FILE, "charts", "reference"):
+            entry = out / name
+            if entry.is_dir():
+                shutil.rmtree(entry)
+            elif entry.exists():
+                entry.unlink()
     findings, status = {}, 0
     chart_dir = out / "charts"
     if "tir_lines" in names:
         tir = preset.tir if args.seed is None else replace(preset.tir, seed=args.seed)
         report = run_tir(tir, out / "tir_lines", preset=args.preset, resume=args.resume,
                          overwrite=args.overwrite, argv=argv, progress=not args.no_progress, log=log)
-        rows = runner.current_rows(out / "tir_lines", {p["key"] for p in report.references.values()} or None)
+        rows = runner.current_rows(out / "tir_lines", {reference_point(tir, s).key() for s in tir.scenes})
         charts.save_figure(tir_chart(rows), chart_dir / "tir_lines")
         findings["tir_lines"] = (tir_finding(rows, tir) if not report.unavailable
                                  else f"skipped: {'; '.join(report.unavailable.values())}")
+        status = max(status, 1 if report.failed else 0)
     for study in preset.studies:
         if study.name not in names:
             continue
