@@ -17,7 +17,9 @@ lightcut            string  none        ``none`` (sum over all VRLs), ``determin
                                         (lightcuts), ``stochastic`` (stochastic lightcuts)
 error_threshold     float   0.02        ``deterministic``: refine until every cluster bound
                                         is below this × the estimate
-max_cut             int     256         ``deterministic``: most nodes in a cut
+max_cut             int     256         ``deterministic``: most nodes in a cut; a cut
+                                        stopped here is not held to ``error_threshold``
+                                        (``record['cut_limit_fraction']`` says how often)
 max_leaves          int     1           ``stochastic``: leaf evaluations per query
 tree_method         string  ploc        light-tree build (:func:`nlvrl.tree.build_tree`)
 visibility          bool    true        test visibility between the camera point and the
@@ -54,7 +56,9 @@ thesis: in a curved medium this is the method's approximation.
 After a render, ``integrator.record`` holds ``trace_s``, ``build_s`` (tree
 and maps), ``render_s``, ``total_s``, ``map_bytes``, ``tree_bytes``,
 ``emissions``, ``vrls``, ``queries`` and, for lightcuts,
-``mean_cut_size`` and ``mean_leaf_evaluations``.
+``mean_cut_size`` and ``mean_leaf_evaluations``, and for deterministic
+lightcuts ``cut_limit_fraction``, the fraction of queries whose cut reached
+``max_cut``.
 
 Example::
 
@@ -190,7 +194,8 @@ class VirtualRayLights(mi.SamplingIntegrator):
                 tree_bytes = tree.nbytes
         build_s = time.perf_counter() - start
         self._prepared = (estimates, vrls, tree)
-        self._counters = [dr.zeros(mi.UInt32, 1) for _ in range(3)]  # queries, cut nodes, leaf evaluations
+        # Queries, cut nodes, leaf evaluations, cuts that reached max_cut.
+        self._counters = [dr.zeros(mi.UInt32, 1) for _ in range(4)]
         vrl_bytes = 4 * 10 * (vrls.count if vrls is not None else 0)
         self.record = {"trace_s": photons.trace_s, "build_s": build_s,
                        "map_bytes": estimates.nbytes + vrl_bytes + tree_bytes, "tree_bytes": tree_bytes,
@@ -206,11 +211,13 @@ class VirtualRayLights(mi.SamplingIntegrator):
         dr.sync_thread()
         self.record["render_s"] = time.perf_counter() - start
         self.record["total_s"] = self.record["trace_s"] + self.record["build_s"] + self.record["render_s"]
-        queries, cut_nodes, leaves = (int(c[0]) for c in self._counters)
+        queries, cut_nodes, leaves, limited = (int(c[0]) for c in self._counters)
         self.record["queries"] = queries
         if self.lightcut != "none" and queries:
             self.record["mean_cut_size"] = cut_nodes / queries
             self.record["mean_leaf_evaluations"] = leaves / queries
+        if self.lightcut == "deterministic" and queries:
+            self.record["cut_limit_fraction"] = limited / queries
         self.record["pair_evaluations"] = leaves if self.lightcut != "none" else queries * self.record["vrls"]
         return image
 
@@ -219,7 +226,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         """Radiance from all VRLs into one straight camera piece per lane."""
         σs, σt, g = medium.sigma_s, medium.sigma_t, medium.g
         visibility = segment_visibility(scene) if self.visibility else None
-        queries, cut_nodes, leaves = self._counters
+        queries, cut_nodes, leaves, limited = self._counters
         dr.scatter_inc(queries, mi.UInt32(0), active)
         if tree is None:
             return vrl_camera_sum(origin, direction, length, vrls, σs, σt, g, lane_seed, self.sampling,
@@ -238,6 +245,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         if self.lightcut == "deterministic":
             result = lightcut_deterministic(tree, query, σs, σt, g, leaf_estimate, self.error_threshold,
                                             self.max_cut, active)
+            dr.scatter_add(limited, mi.UInt32(result.cut_size >= self.max_cut), mi.UInt32(0), active)
         else:
             result = lightcut_stochastic(tree, query, σs, σt, g, leaf_estimate, sampler, self.max_leaves,
                                          active=active)
