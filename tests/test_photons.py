@@ -281,3 +281,29 @@ def test_volume_photons_without_a_medium_are_refused():
     scene, _, _ = mirror_in_sphere()
     with pytest.raises(ValueError, match="medium"):
         trace_photons(scene, PhotonTargets(volume=10))
+
+
+def test_vrl_chains_through_many_index_faces():
+    """With min_vrl_length = 0 every index face closes a VRL, so an emission stores
+    hundreds (more than any per-depth bound): the pass must size its buffers
+    by what was stored, and the chain of first-flight pieces must still carry
+    ∫0^L e^{−σt v} dv of length × power. The laser crosses the 300 layers at
+    normal incidence, so it stays straight."""
+    σt, L = 1.0, 2.0
+    scene = mi.load_dict({
+        "type": "scene",
+        "medium": {"type": "nlvrl_nonlinear", "sigma_t": σt, "albedo": 0.5, "ior_bottom": 1.0, "ior_top": 1.2,
+                   "ior_res": 300, "ior_axis": "y", "bbox_min": [-1, -1, -1], "bbox_max": [1, 1, 1]},
+        "boundary": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "medium"}},
+        "laser": {"type": "nlvrl_laser", "origin": [0.0, -3.0, 0.0], "direction": [0.0, 1.0, 0.0],
+                  "power": 1.0, "color": [1.0, 1.0, 1.0]},
+    })
+    photons = trace_photons(scene, PhotonTargets(vrls=150_000, seed=8))
+    vrls, emissions = photons.vrls, photons.emissions_per_map["vrls"]
+    first = (np.abs(vrls.origin[:, [0, 2]]).max(1) < 1e-5) & (vrls.direction[:, 1] > 1 - 1e-6)
+    assert first.sum() > 100 * emissions  # about one piece per layer crossed
+    mean = (1.0 - math.exp(-σt * L)) / σt
+    second_moment = 2.0 / σt**2 * (1.0 - math.exp(-σt * L) * (1.0 + σt * L))
+    observed = float((vrls.length[first] * vrls.power[first, 1]).sum(dtype=np.float64))
+    z = z_score(observed, mean, second_moment - mean**2, emissions)
+    assert abs(z) < Z_MAX, f"first-flight length × power {observed:.4f} per emission, expected {mean:.4f} (z = {z:.2f})"

@@ -34,38 +34,58 @@ class _Walk:
     visits: mi.UInt32
 
 
+def _geometry(radius, bbox_min, bbox_max, max_cells):
+    """(origin, cell size, resolution) of the grid over the box grown by ``radius``."""
+    lo = np.asarray(bbox_min, float) - radius
+    extent = np.asarray(bbox_max, float) + radius - lo
+    cell = max(2.0 * radius, float(np.cbrt(np.prod(extent) / max_cells)))
+    return lo, cell, np.maximum(np.ceil(extent / cell).astype(np.int64), 1)
+
+
+def locality_order(positions, radius, bbox_min, bbox_max, max_cells=MAX_CELLS):
+    """A permutation of ``positions`` that sorts them by the cell of the grid
+    :class:`PhotonGrid` would build: callers that store photon data in this
+    order make the photons of a cell neighbours in memory, so a query's
+    gathers hit the cache."""
+    positions = np.asarray(positions, np.float64).reshape(-1, 3)
+    lo, cell, resolution = _geometry(float(radius), bbox_min, bbox_max, max_cells)
+    ijk = np.clip(np.floor((positions - lo) / cell).astype(np.int64), 0, resolution - 1)
+    return np.argsort((ijk[:, 2] * resolution[1] + ijk[:, 1]) * resolution[0] + ijk[:, 0], kind="stable")
+
+
 class PhotonGrid:
-    """Photon positions in a grid over ``bbox``; ``radius`` is the gather radius."""
+    """Photon positions in a grid over ``bbox``; ``radius`` is the gather radius.
+
+    The grid covers the box grown by the radius; photons farther outside can
+    never be within the radius of a query in the box and are left out.
+    """
 
     def __init__(self, positions, radius, bbox_min, bbox_max, max_cells=MAX_CELLS):
         positions = np.asarray(positions, np.float64).reshape(-1, 3)
         if not (np.isfinite(radius) and radius > 0):
             raise ValueError(f"radius: the gather radius must be finite and > 0, got {radius}")
         self.radius = float(radius)
-        lo = np.minimum(np.asarray(bbox_min, float), positions.min(0) if len(positions) else np.inf) - self.radius
-        hi = np.maximum(np.asarray(bbox_max, float), positions.max(0) if len(positions) else -np.inf) + self.radius
-        extent = hi - lo
-        cell = max(2.0 * self.radius, float(np.cbrt(np.prod(extent) / max_cells)))
-        self.resolution = np.maximum(np.ceil(extent / cell).astype(np.int64), 1)
+        lo, cell, self.resolution = _geometry(self.radius, bbox_min, bbox_max, max_cells)
         self.cell_size = cell
         self.bbox_min, self.bbox_max = lo, lo + self.resolution * cell
         self.count = len(positions)
 
         # Each photon in every cell its ball overlaps (the 2×2×2 block from lo to hi).
-        first = np.clip(np.floor((positions - self.radius - lo) / cell).astype(np.int64), 0, self.resolution - 1)
-        last = np.clip(np.floor((positions + self.radius - lo) / cell).astype(np.int64), 0, self.resolution - 1)
+        listed = np.flatnonzero(np.all((positions >= self.bbox_min) & (positions <= self.bbox_max), axis=1))
+        inside = positions[listed]
+        first = np.clip(np.floor((inside - self.radius - lo) / cell).astype(np.int64), 0, self.resolution - 1)
+        last = np.clip(np.floor((inside + self.radius - lo) / cell).astype(np.int64), 0, self.resolution - 1)
         cells, owners = [], []
         for offset in np.ndindex(2, 2, 2):
             candidate = first + np.array(offset)
             keep = np.all(candidate <= last, axis=1)
             cells.append(self._linear_np(candidate[keep]))
-            owners.append(np.flatnonzero(keep))
+            owners.append(listed[keep])
         cells, owners = np.concatenate(cells), np.concatenate(owners)
         order = np.argsort(cells, kind="stable")
         n_cells = int(np.prod(self.resolution))
-        starts = np.zeros(n_cells + 1, np.int64)
-        np.add.at(starts, cells + 1, 1)
-        self.cell_start = _owned(mi.UInt32, np.cumsum(starts).astype(np.uint32))
+        starts = np.concatenate([[0], np.cumsum(np.bincount(cells, minlength=n_cells))])
+        self.cell_start = _owned(mi.UInt32, starts.astype(np.uint32))
         self.entries = _owned(mi.UInt32, owners[order].astype(np.uint32))
         self.positions = mi.Point3f(*(_owned(mi.Float, positions[:, k].astype(np.float32)) for k in range(3)))
         self.nbytes = 4 * (n_cells + 1 + len(order) + 3 * self.count)

@@ -48,6 +48,10 @@ DIRECT, CAUSTIC, AFTER_MEDIUM = 1, 2, 4
 FLOATS_PER_VOLUME_PHOTON = 9 + 1 + 1  # position, direction, power, flags, lane
 FLOATS_PER_SURFACE_PHOTON = 13 + 1    # position, direction, power, normal, after_medium, lane
 FLOATS_PER_VRL = 10 + 1               # origin, direction, length, power, lane
+STRIDES = {"volume": FLOATS_PER_VOLUME_PHOTON, "global": FLOATS_PER_SURFACE_PHOTON,
+           "caustic": FLOATS_PER_SURFACE_PHOTON, "vrls": FLOATS_PER_VRL}
+# A batch whose records would need more device memory than this is split.
+MAX_BATCH_BUFFER_BYTES = 1 << 30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +86,16 @@ class PhotonTargets:
         floats = (self.volume * FLOATS_PER_VOLUME_PHOTON + (self.global_surface + self.caustic_surface)
                   * FLOATS_PER_SURFACE_PHOTON + self.vrls * FLOATS_PER_VRL)
         return 2 * 4 * floats  # one copy on the host, one on the device
+
+    def check_memory(self):
+        """Raise MemoryError, with the estimate, when the records would take more
+        than ``memory_fraction`` of this machine's physical memory."""
+        needed = self.estimated_bytes()
+        available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        if needed > self.memory_fraction * available:
+            raise MemoryError(f"photon targets need about {needed / 2**30:.1f} GiB, more than "
+                              f"{self.memory_fraction:.0%} of this machine's {available / 2**30:.1f} GiB; "
+                              "reduce the counts")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,11 +187,12 @@ class _Buffer:
             dr.scatter(self.data, value, slot * self.stride + k, fits)
 
     def read(self):
+        """(records as a numpy array, or None when they did not fit; records wanted)."""
         dr.eval(self.data, self.counter)
         count = int(self.counter[0])
         if count > self.capacity:
-            return None
-        return np.array(self.data)[: count * self.stride].reshape(count, self.stride)
+            return None, count
+        return np.array(self.data)[: count * self.stride].reshape(count, self.stride), count
 
 
 @dataclasses.dataclass
@@ -221,11 +236,7 @@ def trace_photons(scene, targets, progress=None):
     """
     if not scene.emitters():
         raise ValueError("scene: the photon pass needs at least one emitter")
-    needed = targets.estimated_bytes()
-    available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    if needed > targets.memory_fraction * available:
-        raise MemoryError(f"photon targets need about {needed / 2**30:.1f} GiB, more than "
-                          f"{targets.memory_fraction:.0%} of this machine's {available / 2**30:.1f} GiB; reduce the counts")
+    targets.check_memory()
     medium = scene_medium(scene)
     if medium is None and (targets.volume or targets.vrls):
         raise ValueError("scene: volume photons and VRLs need an nlvrl_nonlinear medium, and this scene has "
@@ -239,6 +250,7 @@ def trace_photons(scene, targets, progress=None):
     counts = {name: 0 for name in wanted}
     emissions_per_map = {name: 0 for name in wanted}
     emissions, batch_size = 0, 1 << 10
+    retry_capacity = {}
     start = time.perf_counter()
 
     while any(counts[n] < wanted[n] for n in wanted):
@@ -250,15 +262,28 @@ def trace_photons(scene, targets, progress=None):
         if starved:
             raise ValueError(f"photon targets: {emissions} emissions stored nothing in the {', '.join(starved)} "
                              "map(s) (e.g. no diffuse surface or no medium the light reaches); set those counts to 0")
-        # Buffers sized from the store rates seen so far (generous: overflow only costs a retry).
-        capacity = {n: int(min(batch_size * min(targets.max_depth, 64) * (4 if n == "vrls" else 1),
-                               max(1 << 14, 3 * batch_size * counts[n] / emissions if emissions else batch_size * 64)))
-                    if open_maps[n] else 0 for n in wanted}
-        records = _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity,
-                               batch_size, emissions)
-        if records is None:  # a buffer overflowed: same seed, smaller batch
-            batch_size = max(batch_size // 2, 64)
+        # Buffers sized from the store rates seen so far (generous: overflow only costs a
+        # retry). Photons are bounded by max_depth per emission; VRLs are not (one per
+        # index face crossed when min_vrl_length is small).
+        capacity = {}
+        for n in wanted:
+            estimate = 3 * batch_size * counts[n] / emissions if emissions else batch_size * 64
+            capacity[n] = int(max(1 << 14, estimate)) if open_maps[n] else 0
+            if n != "vrls":
+                capacity[n] = min(capacity[n], batch_size * targets.max_depth)
+            capacity[n] = max(capacity[n], retry_capacity.get(n, 0))
+        records, produced = _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity,
+                                         batch_size, emissions)
+        if records is None:
+            # A buffer overflowed: trace the same emissions again (same random
+            # streams) with room for what they stored, or half of them if that
+            # is too much memory.
+            if 4 * sum(produced[n] * STRIDES[n] for n in produced) > MAX_BATCH_BUFFER_BYTES and batch_size > 64:
+                batch_size, retry_capacity = max(batch_size // 2, 64), {}
+            else:
+                retry_capacity = {n: produced[n] + produced[n] // 4 + 1 for n in produced}
             continue
+        retry_capacity = {}
         emissions += batch_size
         for name, rows in records.items():
             if open_maps[name]:
@@ -306,11 +331,9 @@ def trace_photons(scene, targets, progress=None):
 
 
 def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity, batch_size, first_emission):
-    """Trace emissions ``first_emission`` … ``+ batch_size``; returns numpy
-    records per map, or None on overflow."""
-    strides = {"volume": FLOATS_PER_VOLUME_PHOTON, "global": FLOATS_PER_SURFACE_PHOTON,
-               "caustic": FLOATS_PER_SURFACE_PHOTON, "vrls": FLOATS_PER_VRL}
-    buffers = {name: _Buffer(capacity[name], stride) for name, stride in strides.items()}
+    """Trace emissions ``first_emission`` … ``+ batch_size``. Returns (numpy
+    records per open map, or None if a buffer overflowed; records stored per open map)."""
+    buffers = {name: _Buffer(capacity[name], stride) for name, stride in STRIDES.items()}
     sampler = _EmissionSampler.seeded(targets.seed, first_emission, batch_size)
     ray, weight, _ = scene.sample_emitter_ray(0.0, sampler.next_1d(), sampler.next_2d(), sampler.next_2d(), True)
     if medium is not None:
@@ -388,15 +411,13 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
                       previous_medium=dr.zeros(mi.Bool, batch_size), vrl_start=dr.zeros(mi.Point3f, batch_size),
                       vrl_power=dr.zeros(mi.Spectrum, batch_size), vrl_open=dr.zeros(mi.Bool, batch_size))
     marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, path)
-    records = {}
+    records, stored = {}, {}
     for name, buffer in buffers.items():
-        if not open_maps[name]:
-            continue
-        rows = buffer.read()
-        if rows is None:
-            return None
-        records[name] = rows
-    return records
+        if open_maps[name]:
+            records[name], stored[name] = buffer.read()
+    if any(rows is None for rows in records.values()):
+        return None, stored
+    return records, stored
 
 
 def _starts_inside(scene, medium_ptr, ray):

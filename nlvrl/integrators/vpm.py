@@ -12,9 +12,12 @@ volume_radius     float   0.005       beam-estimate radius
 surface_radius    float   0.01        surface-estimate radius
 radius_units      string  relative    ``relative``: radii are fractions of the scene's
                                       bounding-box diagonal; ``absolute``: scene units
-components        string  all         ``all``, ``volume`` (= ``single`` + ``multiple``),
-                                      ``single`` (one medium scattering), ``multiple``
-                                      (two or more: medium-to-medium), ``surface``
+components        string  all         ``all`` (= ``volume`` + ``surface``; a photon count
+                                      of 0 leaves its part out), ``volume`` (= ``single``
+                                      + ``multiple``), ``single`` (photons at their path's
+                                      first medium collision), ``multiple`` (the other
+                                      volume photons), ``surface`` (surface maps and
+                                      directly seen emitters)
 camera_rays       string  curved      ``curved`` follows the index field; ``linear``
                                       sends camera rays straight (the thesis's option)
 max_depth         int     32          longest photon path, and most specular bounces of
@@ -48,7 +51,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from nlvrl.integrators.photon_grid import PhotonGrid
+from nlvrl.integrators.photon_grid import PhotonGrid, locality_order
 from nlvrl.integrators.photons import DIRECT, PhotonTargets, trace_photons
 from nlvrl.integrators.volpath import read_depth
 from nlvrl.media import marcher
@@ -70,10 +73,10 @@ def read_choice(props, key, default, choices):
 
 
 def read_count(props, key, default):
-    value = int(props.get(key, default))
-    if value < 0:
-        raise ValueError(f"{key}: must be >= 0, got {value}")
-    return value
+    value = props.get(key, default)
+    if isinstance(value, bool) or int(value) != value or value < 0:
+        raise ValueError(f"{key}: must be an integer >= 0, got {value}")
+    return int(value)
 
 
 def read_radius(props, key, default):
@@ -102,6 +105,8 @@ class PhotonEstimates:
         self.sigma_t = medium.sigma_t if medium is not None else 0.0
         self.g = medium.g if medium is not None else 0.0
         volume = photons.volume.subset(volume_mask)
+        # Photon data in grid-cell order: the photons a query visits lie together in memory.
+        volume = volume.subset(locality_order(volume.position, volume_radius, lo, hi))
         self.volume_grid = PhotonGrid(volume.position, volume_radius, lo, hi) if volume.count else None
         if self.volume_grid is not None:
             self.volume_direction = _vector_array(volume.direction)
@@ -113,6 +118,8 @@ class PhotonEstimates:
                 if not surface_after_medium:
                     surface_photons = surface_photons.subset(~surface_photons.after_medium)
                 if surface_photons.count:
+                    surface_photons = surface_photons.subset(
+                        locality_order(surface_photons.position, surface_radius, lo, hi))
                     grid = PhotonGrid(surface_photons.position, surface_radius, lo, hi)
                     self.surface_maps.append((grid, _vector_array(surface_photons.direction),
                                               _vector_array(surface_photons.normal), _colour_array(surface_photons.power)))
@@ -272,25 +279,27 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
         self.components = read_choice(props, "components", "all", COMPONENTS)
         self.camera_rays = read_choice(props, "camera_rays", "curved", CAMERA_RAYS)
         self.max_depth = read_depth(props, "max_depth", 32)
-        self.seed = int(props.get("seed", 0))
-        needs_volume = self.components in ("all", "volume", "single", "multiple")
-        needs_surface = self.components in ("all", "surface")
-        if needs_volume and self.volume_photons == 0:
+        self.seed = read_count(props, "seed", 0)
+        if self.components in ("volume", "single", "multiple") and self.volume_photons == 0:
             raise ValueError(f"volume_photons: components={self.components!r} needs volume photons (> 0)")
-        if needs_surface and self.global_photons + self.caustic_photons == 0:
+        if self.components == "surface" and self.global_photons + self.caustic_photons == 0:
             raise ValueError(f"global_photons/caustic_photons: components={self.components!r} needs surface photons")
+        self._targets().check_memory()  # refuse at load time, before any tracing
         self.record = {}
         self._estimates = None
 
-    def prepare_photons(self, scene):
-        """Trace the photons and build the maps (also called by ``render``)."""
+    def _targets(self):
         needs_volume = self.components in ("all", "volume", "single", "multiple")
         needs_surface = self.components in ("all", "surface")
-        targets = PhotonTargets(volume=self.volume_photons if needs_volume else 0,
-                                global_surface=self.global_photons if needs_surface else 0,
-                                caustic_surface=self.caustic_photons if needs_surface else 0,
-                                max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
-        photons = trace_photons(scene, targets)
+        return PhotonTargets(volume=self.volume_photons if needs_volume else 0,
+                             global_surface=self.global_photons if needs_surface else 0,
+                             caustic_surface=self.caustic_photons if needs_surface else 0,
+                             max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
+
+    def prepare_photons(self, scene):
+        """Trace the photons and build the maps (also called by ``render``)."""
+        needs_surface = self.components in ("all", "surface")
+        photons = trace_photons(scene, self._targets())
         start = time.perf_counter()
         direct = (photons.volume.flags & DIRECT) != 0
         mask = {"single": direct, "multiple": ~direct}.get(self.components, np.ones_like(direct))
