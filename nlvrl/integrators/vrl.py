@@ -160,6 +160,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
             raise ValueError(f"vrl_count: components={self.components!r} needs VRLs (> 0)")
         self.record = {}
         self._prepared = None
+        self._rendering = False
 
     # ------------------------------------------------------------------ pre-pass
     def prepare(self, scene):
@@ -204,6 +205,17 @@ class VirtualRayLights(mi.SamplingIntegrator):
         return photons
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        if self._rendering:
+            # The base class's render calls this override once more (a virtual call): go on
+            # to the camera pass, without tracing the photons a second time.
+            return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+        self._rendering = True
+        try:
+            return self._render(scene, sensor, seed, spp, develop, evaluate)
+        finally:
+            self._rendering = False
+
+    def _render(self, scene, sensor, seed, spp, develop, evaluate):
         self.prepare(scene)
         start = time.perf_counter()
         image = mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
