@@ -51,6 +51,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl.integrators.common import render_with_prepass
 from nlvrl.integrators.photon_grid import PhotonGrid, locality_order
 from nlvrl.integrators.photons import DIRECT, PhotonTargets, trace_photons
 from nlvrl.integrators.volpath import read_depth
@@ -296,7 +297,7 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
                              caustic_surface=self.caustic_photons if needs_surface else 0,
                              max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
 
-    def prepare_photons(self, scene):
+    def prepare(self, scene):
         """Trace the photons and build the maps (also called by ``render``)."""
         needs_surface = self.components in ("all", "surface")
         photons = trace_photons(scene, self._targets())
@@ -314,18 +315,11 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
         return photons
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
-        self.prepare_photons(scene)
-        start = time.perf_counter()
-        image = mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
-        dr.eval(image)
-        dr.sync_thread()
-        self.record["render_s"] = time.perf_counter() - start
-        self.record["total_s"] = self.record["trace_s"] + self.record["build_s"] + self.record["render_s"]
-        return image
+        return render_with_prepass(self, scene, sensor, seed, spp, develop, evaluate)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         if self._estimates is None:
-            raise RuntimeError("nlvrl_vpm: call render() (or prepare_photons) before sampling")
+            raise RuntimeError("nlvrl_vpm: call render() (or prepare) before sampling")
         nl_medium = scene_medium(scene)
         estimates = self._estimates
         inside = (medium == mi.MediumPtr(nl_medium)) if nl_medium is not None else dr.zeros(mi.Bool, dr.width(ray.o))

@@ -1,0 +1,40 @@
+"""What nlvrl's pre-pass integrators (``nlvrl_vpm``, ``nlvrl_vrl``) share.
+
+:func:`render_with_prepass` is their ``render``: ``integrator.prepare(scene)``
+(photon tracing, maps, trees), then Mitsuba's camera pass, timed into
+``integrator.record`` next to the pre-pass's ``trace_s`` and ``build_s``.
+(A function, not a base class: nanobind types take a single base.)
+
+Mitsuba's ``SamplingIntegrator.render`` called with a sensor index looks the
+sensor up and calls ``render`` again through the virtual table, which lands
+in the integrator's override: a flag lets that inner call through to the
+camera pass, so the pre-pass runs (and is timed) once.
+"""
+import time
+
+import drjit as dr
+import mitsuba as mi
+
+
+def render_with_prepass(integrator, scene, sensor, seed, spp, develop, evaluate):
+    """``prepare`` + the camera pass; calls ``integrator.before_camera_pass()``
+    and ``after_camera_pass()`` around it when the integrator has them."""
+    if getattr(integrator, "_in_render", False):
+        return mi.SamplingIntegrator.render(integrator, scene, sensor, seed, spp, develop, evaluate)
+    integrator._in_render = True
+    try:
+        integrator.prepare(scene)
+        if hasattr(integrator, "before_camera_pass"):
+            integrator.before_camera_pass()
+        start = time.perf_counter()
+        image = mi.SamplingIntegrator.render(integrator, scene, sensor, seed, spp, develop, evaluate)
+        dr.eval(image)
+        dr.sync_thread()
+        record = integrator.record
+        record["render_s"] = time.perf_counter() - start
+        record["total_s"] = record["trace_s"] + record["build_s"] + record["render_s"]
+        if hasattr(integrator, "after_camera_pass"):
+            integrator.after_camera_pass()
+        return image
+    finally:
+        integrator._in_render = False
