@@ -30,7 +30,7 @@ CHART_FILES = [f"{name}{suffix}" for name in charts.CHART_NAMES for suffix in ("
 
 
 class FakeEstimator(mi.SamplingIntegrator):
-    """0.5 ± noise/√(count/1000) (+0.05 with linear camera rays), with a record."""
+    """0.5 ± noise/√(count/1000) (+0.25 with linear camera rays), with a record."""
 
     def __init__(self, props):
         super().__init__(props)
@@ -49,7 +49,7 @@ class FakeEstimator(mi.SamplingIntegrator):
         return image
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        value = 0.5 + 0.05 * self.linear + (sampler.next_1d() - 0.5) / math.sqrt(self.count / 1000)
+        value = 0.5 + 0.25 * self.linear + (sampler.next_1d() - 0.5) / math.sqrt(self.count / 1000)
         return mi.Spectrum(value), mi.Bool(True), []
 
     def aov_names(self):
@@ -68,7 +68,7 @@ from nlvrl.experiments.config import Experiment, Method, Reference, SppStudy
 LC = Method("fake_lc", "Fake LC", {{"type": "{FAKE}"}}, count_param="vrl_count", camera_rays=("linear", "curved"))
 SLC = Method("fake_slc1", "Fake SLC 1", {{"type": "{FAKE}", "max_leaves": 1}}, count_param="vrl_count")
 MISSING = Method("missing", "Not written yet", {{"type": "test_experiments_no_such_plugin"}}, count_param="vrl_count")
-FULL = Experiment(name="fake", scene="cornell", resolution=(8, 8), methods=(LC, SLC, MISSING),
+FULL = Experiment(name="fake", scene="cornell", resolution=(16, 16), methods=(LC, SLC, MISSING),
                   references=(Reference(LC, spp=16, note="the fake's own most converged render"),),
                   counts={{"vrl_count": (1000, 4000, 16000)}},
                   spp_study=SppStudy(methods=("fake_slc1",), count=1000, spp_values=(1, 2, 4)))
@@ -147,8 +147,9 @@ def test_cornell_quick_writes_charts_summary_and_provenance(cornell_quick):
         assert (cornell_quick / "charts" / name).stat().st_size > 1000, name
     summary = (cornell_quick / "summary.md").read_text()
     assert "## Reference" in summary and "nlvrl_volpath" in summary and "Equal-time comparison" in summary
+    # One path-traced reference serves every camera-ray model.
     references = runner.load_references(cornell_quick)
-    assert set(references) == {"curved"}
+    assert "curved" in references and len({p["key"] for p in references.values()}) == 1
     provenance = references["curved"]
     assert provenance["plugin"] == "nlvrl_volpath" and provenance["spp"] == 256
     assert provenance["seed"] == REFERENCE_SEED_OFFSET and provenance["wall_s"] > 0
@@ -244,8 +245,8 @@ def test_fake_sweep_reads_records_and_scores_per_camera_ray_model(fake_quick, fa
         assert row["total_source"] == "record" and row["vrls"] == row["count"]
         assert row["mean_cut_size"] is None and row["photons"] is None  # not in the record
         assert row["wall_s"] > 0 and math.isfinite(row["rmse"])
-        # Scored against its own camera-ray model's reference: no 0.05 offset left.
-        assert abs(row["mean_relative_bias"]) < 0.05
+        # Scored against its own camera-ray model's reference: the 0.25 offset cancels (σ ≈ 0.04).
+        assert abs(row["mean_relative_bias"]) < 0.2
     loaded = charts.load_results(fake_quick)
     assert all(math.isnan(r["mean_cut_size"]) for r in loaded.rows)
     lc = sorted((r for r in rows if r["method"] == "fake_lc" and r["camera_rays"] == "curved"),

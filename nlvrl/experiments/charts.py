@@ -27,6 +27,7 @@ import math
 import pathlib
 
 import numpy as np
+from matplotlib import ticker
 from matplotlib.figure import Figure
 
 from nlvrl.experiments import runner
@@ -137,11 +138,32 @@ def plot_lines(ax, results, rows, x, y):
 
 
 def log_axes(ax):
+    """Log scales where the data allow, with plain number labels (mathtext
+    labels cost most of a chart's drawing time)."""
     for axis, set_scale in ((ax.xaxis, ax.set_xscale), (ax.yaxis, ax.set_yscale)):
         low, high = axis.get_data_interval()
         if np.isfinite(low) and low > 0 and high > low:
             set_scale("log")
+            axis.set_major_formatter(_PLAIN)
+            axis.set_minor_formatter(_PLAIN_MINOR if high / low < 100 else ticker.NullFormatter())
     ax.grid(True, which="both", alpha=0.3)
+
+
+def _number(value, _position=None):
+    """A tick label: 5,000 or 0.25 (no mathtext)."""
+    return f"{value:,.0f}" if value >= 1000 else f"{value:.3g}"
+
+
+def _minor_label(value, _position):
+    """Label the minor log ticks at 2 and 5 times a power of ten."""
+    if value <= 0:
+        return ""
+    mantissa = value / 10 ** math.floor(math.log10(value))
+    return _number(value) if any(abs(mantissa - m) < 1e-6 for m in (2, 5)) else ""
+
+
+_PLAIN = ticker.FuncFormatter(_number)
+_PLAIN_MINOR = ticker.FuncFormatter(_minor_label)
 
 
 def _title(results, text):

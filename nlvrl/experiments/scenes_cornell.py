@@ -6,7 +6,8 @@ The area light can be hit, so ``nlvrl_volpath`` is the reference and also a
 swept method (error against spp). VPM and VRL render the whole transport
 (``components='all'``) with photons for surfaces and single scattering.
 VRL LC runs with linear and curved camera rays: the thesis saw 27× more
-lightcut queries with curved ones.
+lightcut queries with curved ones. Brute-force VRL runs with linear camera
+rays only (with curved ones it queries every VRL from every straight piece).
 
 Radii are the thesis's fractions of the scene's bounding-box size;
 ``min_vrl_length`` is its 50 units on a 545-unit box, scaled to Mitsuba's
@@ -26,7 +27,7 @@ FULL = Experiment(
     description="Cornell box in a medium with a height-varying index (1.0 bottom to 0.75 top, 320 "
                 "layers): every method against nlvrl_volpath.",
     resolution=(256, 256),
-    methods=(VOLPATH, VPM, replace(VRL_BRUTE, camera_rays=("curved",)), VRL_LC,
+    methods=(VOLPATH, VPM, replace(VRL_BRUTE, camera_rays=("linear",)), VRL_LC,
              vrl_slc(1, ("curved",)), vrl_slc(10, ("curved",)), VRL_ALC, vrl_salc(1), vrl_salc(10)),
     references=(Reference(VOLPATH, spp=4096,
                           note="nlvrl_volpath, unbiased here: the area light can be hit"),),
@@ -61,15 +62,15 @@ DEFAULT = replace(
 
 QUICK = replace(
     DEFAULT,
-    resolution=(32, 32),
+    resolution=(24, 24),
     references=tuple(replace(r, spp=256) for r in DEFAULT.references),
     plugin_params={**DEFAULT.plugin_params,
                    "nlvrl_vpm": {**DEFAULT.plugin_params["nlvrl_vpm"], "global_photons": 10_000},
                    "nlvrl_vrl": {**DEFAULT.plugin_params["nlvrl_vrl"], "volume_photons": 5000,
                                  "global_photons": 10_000}},
-    counts={"vrl_count": (1000, 4000), "volume_photons": (10_000, 40_000)},
+    counts={"vrl_count": (500, 2000), "volume_photons": (5000, 20_000)},
     spp_values=(1, 4, 16),
-    spp_study=replace(DEFAULT.spp_study, count=1000, spp_values=(1, 4)),
+    spp_study=replace(DEFAULT.spp_study, count=500, spp_values=(1, 4)),
 )
 
 PRESETS = {"full": FULL, "default": DEFAULT, "quick": QUICK}

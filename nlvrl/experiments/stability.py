@@ -271,8 +271,8 @@ QUICK = replace(
     tir=replace(DEFAULT.tir, scenes=(replace(DEFAULT.tir.scenes[0], resolution=(24, 24)),
                                      replace(DEFAULT.tir.scenes[1], resolution=(32, 16))),
                 ior_res=(10, 40, 160), reference_ior_res=640, spp=8, reference_spp=32),
-    studies=laser_studies(scenes_laser.QUICK, vrl_counts=(1000, 4000), photon_counts=(1000, 10_000),
-                          slc_count=1000, leaves=(1, 10)),
+    studies=laser_studies(replace(scenes_laser.QUICK, resolution=(24, 24)), vrl_counts=(500, 2000),
+                          photon_counts=(1000, 10_000), slc_count=1000, leaves=(1, 10)),
 )
 PRESETS = {"full": FULL, "default": DEFAULT, "quick": QUICK}
 
