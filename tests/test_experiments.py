@@ -263,20 +263,26 @@ def test_fake_sweep_reads_records_and_scores_per_camera_ray_model(fake_quick, fa
 
 def test_interrupted_run_resumes_without_repeating_points(fake_file, tmp_path, monkeypatch):
     out = tmp_path / "run"
-    # Renders: the curved and linear references, one point, then the interruption.
-    spy = RenderSpy(monkeypatch, interrupt_at=4)
+    # Renders: the curved and linear references, the first series' untimed warm-up and its
+    # first point, then the interruption during the second point.
+    spy = RenderSpy(monkeypatch, interrupt_at=5)
     assert main([str(fake_file), "--quick", "--out", str(out), "--no-progress"]) == 130
     first = [p.key() for p in spy.points]
-    assert [p.role for p in spy.points] == ["reference", "reference", "sweep"]
-    assert [r["key"] for r in rows_of(out)] == first[2:]
+    assert [p.role for p in spy.points] == ["reference", "reference", "sweep", "sweep"]
+    assert first[2] == first[3]  # warm-up, then the timed render
+    assert [r["key"] for r in rows_of(out)] == first[3:]
 
     resumed = RenderSpy(monkeypatch)
     assert main([str(fake_file), "--quick", "--out", str(out), "--resume", "--no-progress"]) == 0
     again = [p.key() for p in resumed.points]
     assert not set(again) & set(first)  # neither the references nor the finished point
     experiment = load_experiment(str(fake_file), "quick")
+    remaining = [p for p in experiment.points() if p.method != "missing" and p.key() not in first]
+    # Each remaining point once, plus one untimed warm-up per series.
+    assert len(again) == len(remaining) + len({p.series for p in remaining})
     assert sorted(r["key"] for r in rows_of(out)) == sorted(
         p.key() for p in experiment.points() if p.method != "missing")
+    assert all(r["warm_up"] for r in rows_of(out))
 
 
 # ----------------------------------------------------------- the pieces

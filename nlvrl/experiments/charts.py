@@ -396,7 +396,9 @@ def summary_markdown(results):
         lines += ["", f"## Equal-time comparison, {mode} camera rays", "",
                   f"Target {target:.3g} s, the largest total time every method reaches; per method the "
                   "point with the largest total time not above it. '(wall)': the integrator reports no "
-                  "timings, the wall time around mi.render is shown.", "", table, "",
+                  "timings, the wall time around mi.render is shown. Timings "
+                  + ("exclude JIT compilation (each series warmed up untimed)." if experiment.get("warm_up")
+                     else "include JIT compilation (no warm-up in this preset)."), "", table, "",
                   f"Finding: {finding(target, chosen)}"]
     if sweep:
         lines += ["", "## All points", "",

@@ -146,6 +146,8 @@ class Experiment:
     """An error-vs-spp sweep (SLC convergence), or None."""
     seed: int = 0
     """Seed of every point (sampler and pre-pass); references add REFERENCE_SEED_OFFSET."""
+    warm_up: bool = True
+    """Render each series' first point once untimed, so timings exclude JIT compilation."""
     description: str = ""
     """One paragraph for summary.md: what the experiment shows."""
 

@@ -27,7 +27,9 @@ Rows are flat JSON objects; numbers an integrator did not report are
 (``trace_s``, ``build_s``, ``render_s`` and ``total_s`` as the integrator
 reports them, ``wall_s`` measured around ``mi.render``, ``load_s`` for scene
 and integrator set-up; ``total_s`` falls back to ``wall_s`` and
-``total_source`` says which), counts and memory (``map_bytes``,
+``total_source`` says which; with ``Experiment.warm_up`` the first point of
+each series is rendered once untimed first, so no timing includes JIT
+compilation), counts and memory (``map_bytes``,
 ``tree_bytes``, ``emissions``, ``photons``, ``vrls``, ``queries``,
 ``mean_cut_size``, ``mean_leaf_evaluations``), ``image_mean`` per
 channel, ``reference`` (the reference point's key), ``exr``/``png`` (paths
@@ -272,7 +274,9 @@ def integrator_status(integrator):
             mi.load_dict(dict(integrator))
             reason = None
         except Exception as error:  # Mitsuba raises RuntimeError; Python plugins anything
-            message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            # The last line holds a Python plugin's own exception (after Mitsuba's traceback).
+            lines = [line.strip() for line in str(error).strip().splitlines() if line.strip()]
+            message = lines[-1] if lines else type(error).__name__
             if f'Plugin "{integrator["type"]}" not found' in str(error):
                 reason = f"{integrator['type']} is not registered"
             else:
@@ -444,7 +448,7 @@ def load_references(folder):
     return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
 
 
-def choose_reference(experiment, camera_rays, log=print):
+def choose_reference(experiment, camera_rays):
     """The first reference candidate whose integrator loads, as
     ``(candidate, point)``; ``(None, reasons)`` when none does."""
     reasons = []
@@ -483,8 +487,8 @@ def select_methods(experiment, names):
         return known
     unknown = [n for n in names if n not in known]
     if unknown:
-        raise UnknownNameError(f"unknown method(s) {', '.join(unknown)} for {experiment.name}; known: "
-                         f"{', '.join(known)}")
+        raise UnknownNameError(f"unknown method(s) {', '.join(unknown)} for {experiment.name}; "
+                               f"known: {', '.join(known)}")
     return [n for n in known if n in names]
 
 
@@ -549,7 +553,7 @@ def run_experiment(experiment, out, *, preset="default", resume=False, overwrite
         candidate, ref = choose_reference(experiment, mode)
         if candidate is None:
             raise NoReferenceError(f"{experiment.name}: no reference for {mode} camera rays can be made "
-                                  f"({'; '.join(ref)}); nothing rendered")
+                                   f"({'; '.join(ref)}); nothing rendered")
         references[mode] = (candidate, ref)
     done = {row["key"] for row in read_jsonl(folder.results)
             if row.get("camera_rays") in references
@@ -572,9 +576,14 @@ def run_experiment(experiment, out, *, preset="default", resume=False, overwrite
     bar = tqdm(todo, desc=experiment.name, unit="render", disable=not progress, file=sys.stderr,
                dynamic_ncols=True)
     try:
+        warmed = set()
         for point in bar:
             bar.set_postfix_str(f"{point.series} n={point.count} spp={point.spp}", refresh=True)
             try:
+                if experiment.warm_up and point.series not in warmed:
+                    # Untimed: the series' kernels are compiled (or loaded from the cache) here.
+                    render_point(point, scene_cache)
+                    warmed.add(point.series)
                 result = render_point(point, scene_cache)
                 scores = score(result.image, images[point.camera_rays])
             except Exception as error:  # a broken integrator must not stop the sweep
@@ -583,6 +592,7 @@ def run_experiment(experiment, out, *, preset="default", resume=False, overwrite
                 continue
             row = {**point_fields(point), **scores, **timing_fields(result), "run_id": run_id,
                    "finished_at": now(), "reference": references[point.camera_rays][1].key(),
+                   "warm_up": experiment.warm_up,
                    "image_mean": result.image.mean(axis=(0, 1), dtype=np.float64).tolist(),
                    "exr": f"renders/{point.stem}.exr", "png": f"renders/{point.stem}.png",
                    "record": result.record}

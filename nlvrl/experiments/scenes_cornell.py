@@ -48,20 +48,21 @@ FULL = Experiment(
 # none, so VPM and VRL miss the sphere's caustic that the reference has.
 DEFAULT = replace(
     FULL,
-    resolution=(64, 64),
+    resolution=(48, 48),
     references=tuple(replace(r, spp=1024) for r in FULL.references),
     plugin_params={**FULL.plugin_params,
                    "nlvrl_vpm": {**FULL.plugin_params["nlvrl_vpm"], "global_photons": 100_000,
                                  "caustic_photons": 0},
                    "nlvrl_vrl": {**FULL.plugin_params["nlvrl_vrl"], "volume_photons": 20_000,
                                  "global_photons": 100_000, "caustic_photons": 0}},
-    counts={"vrl_count": geometric(1000, 16_000), "volume_photons": geometric(10_000, 640_000, 4)},
+    counts={"vrl_count": geometric(1000, 8000), "volume_photons": geometric(10_000, 640_000, 4)},
     spp_values=geometric(1, 256, 4),
-    spp_study=replace(FULL.spp_study, count=4000, spp_values=geometric(1, 16)),
+    spp_study=replace(FULL.spp_study, count=4000, spp_values=geometric(1, 8)),
 )
 
 QUICK = replace(
     DEFAULT,
+    warm_up=False,  # a smoke test: its timings include JIT compilation
     resolution=(24, 24),
     references=tuple(replace(r, spp=256) for r in DEFAULT.references),
     plugin_params={**DEFAULT.plugin_params,

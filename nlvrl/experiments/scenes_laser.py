@@ -53,15 +53,16 @@ FULL = Experiment(
 
 DEFAULT = replace(
     FULL,
-    resolution=(96, 96),
+    resolution=(64, 64),
     plugin_params={**FULL.plugin_params,
                    "nlvrl_vrl": {**FULL.plugin_params["nlvrl_vrl"], "volume_photons": 20_000}},
-    counts={"vrl_count": geometric(1000, 16_000), "volume_photons": geometric(4000, 1_024_000, 4)},
-    spp_study=replace(FULL.spp_study, count=4000, spp_values=geometric(1, 16)),
+    counts={"vrl_count": geometric(1000, 8000), "volume_photons": geometric(4000, 256_000, 4)},
+    spp_study=replace(FULL.spp_study, count=4000, spp_values=geometric(1, 8)),
 )
 
 QUICK = replace(
     DEFAULT,
+    warm_up=False,  # a smoke test: its timings include JIT compilation
     resolution=(32, 32),
     plugin_params={**DEFAULT.plugin_params,
                    "nlvrl_vrl": {**DEFAULT.plugin_params["nlvrl_vrl"], "volume_photons": 5000}},

@@ -56,6 +56,7 @@ DEFAULT = replace(
 
 QUICK = replace(
     DEFAULT,
+    warm_up=False,  # a smoke test: its timings include JIT compilation
     resolution=(32, 16),
     references=tuple(replace(r, spp=128) for r in DEFAULT.references),
     plugin_params={**DEFAULT.plugin_params,
