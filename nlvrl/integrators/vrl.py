@@ -24,9 +24,12 @@ max_leaves          int     1           ``stochastic``: leaf evaluations per que
 tree_method         string  ploc        light-tree build (:func:`nlvrl.tree.build_tree`)
 visibility          bool    true        test visibility between the camera point and the
                                         VRL point (straight shadow ray)
-min_distance_clamp  float   0           clamp the VRL–camera distance from below (scene
-                                        units; 0 = off). Removes the w → 0 singularity at
-                                        the cost of bias
+min_distance_clamp  float   0           floor of the VRL–camera and VRL–surface distance
+                                        w in 1/w² (scene units; 0 = off). Bounds the
+                                        w → 0 spikes but biases the image darker: in a
+                                        laser-lit cube of side 2, clamps of 0.2, 0.05
+                                        and 0.0125 darken it by 26%, 7% and 1.6%
+                                        (``tests/test_vrl.py``)
 components          string  all         as ``nlvrl_vpm``: all, volume, single, multiple,
                                         surface
 camera_rays         string  curved      ``curved`` or ``linear`` camera rays
@@ -55,10 +58,11 @@ thesis: in a curved medium this is the method's approximation.
 
 After a render, ``integrator.record`` holds ``trace_s``, ``build_s`` (tree
 and maps), ``render_s``, ``total_s``, ``map_bytes``, ``tree_bytes``,
-``emissions``, ``vrls``, ``queries`` and, for lightcuts,
-``mean_cut_size`` and ``mean_leaf_evaluations``, and for deterministic
-lightcuts ``cut_limit_fraction``, the fraction of queries whose cut reached
-``max_cut``.
+``emissions``, ``vrls``, ``queries`` (camera pieces, or paths for atomic
+queries), ``pair_evaluations`` (VRL–query pairs estimated) and, for
+lightcuts, ``mean_cut_size`` and ``mean_leaf_evaluations``, and for
+deterministic lightcuts ``cut_limit_fraction``, the fraction of queries whose
+cut reached ``max_cut``.
 
 Example::
 
