@@ -76,6 +76,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl.integrators.common import render_with_prepass
 from nlvrl.integrators.photons import AFTER_MEDIUM, DIRECT, PhotonTargets, trace_photons
 from nlvrl.integrators.volpath import read_depth
 from nlvrl.integrators.vpm import (CAMERA_RAYS, COMPONENTS, RADIUS_UNITS, PhotonEstimates, gather_camera_path,
@@ -164,7 +165,6 @@ class VirtualRayLights(mi.SamplingIntegrator):
             raise ValueError(f"vrl_count: components={self.components!r} needs VRLs (> 0)")
         self.record = {}
         self._prepared = None
-        self._rendering = False
 
     # ------------------------------------------------------------------ pre-pass
     def prepare(self, scene):
@@ -209,24 +209,11 @@ class VirtualRayLights(mi.SamplingIntegrator):
         return photons
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
-        if self._rendering:
-            # The base class's render calls this override once more (a virtual call): go on
-            # to the camera pass, without tracing the photons a second time.
-            return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
-        self._rendering = True
-        try:
-            return self._render(scene, sensor, seed, spp, develop, evaluate)
-        finally:
-            self._rendering = False
+        return render_with_prepass(self, scene, sensor, seed, spp, develop, evaluate)
 
-    def _render(self, scene, sensor, seed, spp, develop, evaluate):
-        self.prepare(scene)
-        start = time.perf_counter()
-        image = mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
-        dr.eval(image, self._counters)
-        dr.sync_thread()
-        self.record["render_s"] = time.perf_counter() - start
-        self.record["total_s"] = self.record["trace_s"] + self.record["build_s"] + self.record["render_s"]
+    def after_camera_pass(self):
+        """Query and cut statistics from the counters the camera pass filled."""
+        dr.eval(self._counters)
         queries, cut_nodes, leaves, limited = (int(c[0]) for c in self._counters)
         self.record["queries"] = queries
         if self.lightcut != "none" and queries:
@@ -235,7 +222,6 @@ class VirtualRayLights(mi.SamplingIntegrator):
         if self.lightcut == "deterministic" and queries:
             self.record["cut_limit_fraction"] = limited / queries
         self.record["pair_evaluations"] = leaves if self.lightcut != "none" else queries * self.record["vrls"]
-        return image
 
     # ------------------------------------------------------------------ camera pass
     def _vrl_query(self, scene, medium, vrls, tree, lane_seed, sampler, origin, direction, length, active):
