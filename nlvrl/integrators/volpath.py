@@ -31,7 +31,7 @@ import drjit as dr
 import mitsuba as mi
 
 from nlvrl.media import marcher
-from nlvrl.media.nonlinear import scene_medium
+from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_sample
 
 PLUGIN_NAME = "nlvrl_volpath"
@@ -120,7 +120,7 @@ class NonlinearVolpath(mi.SamplingIntegrator):
                                                         interact, refract)
             return state, next_dir, keep
 
-        inside = (medium == mi.MediumPtr(nl_medium)) if nl_medium is not None else dr.zeros(mi.Bool, width)
+        inside = starts_inside(medium, nl_medium, width)
         state = PathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width))
         state, _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event, state,
                                  max_pieces=self.max_pieces, active=active)

@@ -56,7 +56,7 @@ from nlvrl.integrators.photon_grid import PhotonGrid, locality_order
 from nlvrl.integrators.photons import DIRECT, PhotonTargets, trace_photons
 from nlvrl.integrators.volpath import read_depth
 from nlvrl.media import marcher
-from nlvrl.media.nonlinear import scene_medium
+from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_eval
 
 PLUGIN_NAME = "nlvrl_vpm"
@@ -322,7 +322,7 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
             raise RuntimeError("nlvrl_vpm: call render() (or prepare) before sampling")
         nl_medium = scene_medium(scene)
         estimates = self._estimates
-        inside = (medium == mi.MediumPtr(nl_medium)) if nl_medium is not None else dr.zeros(mi.Bool, dr.width(ray.o))
+        inside = starts_inside(medium, nl_medium, dr.width(ray.o))
         volume = None
         if self.components in ("all", "volume", "single", "multiple"):
             def volume(event, mask):

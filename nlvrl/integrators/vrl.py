@@ -83,7 +83,7 @@ from nlvrl.integrators.vpm import (CAMERA_RAYS, COMPONENTS, RADIUS_UNITS, Photon
                                    read_choice, read_count, read_radius, scene_radius)
 from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, vrl_camera_estimate,
                                            vrl_camera_sum, vrl_surface_sum)
-from nlvrl.media.nonlinear import scene_medium
+from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.tree import Query, build_tree, lightcut_deterministic, lightcut_stochastic
 
 PLUGIN_NAME = "nlvrl_vrl"
@@ -261,7 +261,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         estimates, vrls, tree = self._prepared
         nl_medium = scene_medium(scene)
         width = dr.width(ray.o)
-        inside = (medium == mi.MediumPtr(nl_medium)) if nl_medium is not None else dr.zeros(mi.Bool, width)
+        inside = starts_inside(medium, nl_medium, width)
         lane_seed = lane_seeds(sampler, width)
         uses_volume = self.components in ("all", "volume", "single", "multiple")
         uses_surface = self.components in ("all", "surface")

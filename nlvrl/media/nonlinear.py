@@ -175,4 +175,12 @@ def scene_medium(scene):
     return found[0] if found else None
 
 
+def starts_inside(ray_medium, medium, width):
+    """Per lane, whether rays whose Mitsuba medium is ``ray_medium`` (the
+    ``medium`` argument of ``sample()``) start inside the nlvrl ``medium``."""
+    if medium is None:
+        return dr.zeros(mi.Bool, width)
+    return mi.Bool(ray_medium == mi.MediumPtr(medium)) | dr.zeros(mi.Bool, width)
+
+
 mi.register_medium(PLUGIN_NAME, lambda props: NonlinearMedium(props))
