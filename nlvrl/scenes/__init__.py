@@ -83,7 +83,10 @@ def laser(resolution=(256, 256), spp=1, nonlinear=True, medium=None, laser_power
         "mirror-floor": {"type": "rectangle", "bsdf": mirror, "exterior": _medium_ref(), "interior": _medium_ref(),
                          "to_world": mi.ScalarTransform4f().translate([0, -149.1, 0]).rotate([1, 0, 0], -90).scale(400)},
         "mirror-wall": {"type": "rectangle", "bsdf": mirror, "exterior": _medium_ref(), "interior": _medium_ref(),
-                        "to_world": mi.ScalarTransform4f().translate([399.9, 0, 0]).rotate([0, 1, 0], -90).scale(200)},
+                        # 400 wide as the thesis's, but kept inside the 300-unit-tall box: the
+                        # part above it would count as in the medium (both sides are).
+                        "to_world": mi.ScalarTransform4f().translate([399.9, 0, 0]).rotate([0, 1, 0], -90)
+                        .scale([200, 149.9, 1])},
         "laser": {"type": "nlvrl_laser", "origin": [-810.0, 154.9, -149.9], "direction": [0.9, -0.1, 0.0],
                   "power": float(laser_power), "wavelength": float(wavelength)},
         "sensor": _sensor([0, 0, -800], [0, 0, 0], [0, 1, 0], 39.0, resolution, spp),
