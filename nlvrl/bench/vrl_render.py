@@ -17,10 +17,10 @@ horizontal laser beam. Everything else renders the full image.
 
 Timings: every configuration first renders a 4×4 crop (compiling and caching
 its kernels), then the measured crop once (renders here take seconds to
-minutes; repeats would multiply that). A strip's figure is extrapolated from
-its per-ray part: the 4×4 crop rendered again (kernels cached) gives the
-per-render cost that does not grow with the rays, ``fixed_s``, which is not
-scaled. ``render_s`` is the integrator's
+minutes; repeats would multiply that). A strip's figure is extrapolated with
+render time = ``fixed_s`` + per-ray time × rays, the line through the strip
+and the 4×4 crop rendered again (kernels cached): the per-render cost that
+does not grow with the rays is not scaled. ``render_s`` is the integrator's
 camera pass; the photon pass and tree build (``trace_s``, ``build_s``) are
 reported apart. ``render_call_cpu_s`` is the process's CPU time over the whole render call
 (both cores; photon pass and build included), steadier than the wall time on
@@ -69,7 +69,7 @@ class Run:
     record: dict
     crop: tuple
     fixed_s: float = 0.0
-    """Per-render cost independent of the ray count (tracing the kernels, launching them)."""
+    """Per-render cost that does not grow with the rays (tracing and launching the kernels)."""
 
     @property
     def rays(self):
@@ -119,7 +119,11 @@ def measure(camera_rays, query, label="none"):
     run = _render(props, crop)
     if crop == FULL:
         return run
-    return dataclasses.replace(run, fixed_s=_render(props, WARM_UP).render_s)
+    # render_s = fixed + per ray × rays, through the small crop (kernels now cached) and the strip.
+    small = _render(props, WARM_UP)
+    small_rays = WARM_UP[2] * WARM_UP[3]
+    per_ray = (run.render_s - small.render_s) / (run.rays - small_rays)
+    return dataclasses.replace(run, fixed_s=min(max(small.render_s - per_ray * small_rays, 0.0), run.render_s))
 
 
 def _crop_for(camera_rays, query):
