@@ -27,7 +27,7 @@ import mitsuba as mi
 from matplotlib import pyplot as plt
 
 from nlvrl import scenes
-from nlvrl.io import tonemap_srgb
+from nlvrl.io import save_panels
 from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium
 
@@ -111,21 +111,6 @@ def render(scene_dict, spp):
     return image, time.perf_counter() - start
 
 
-def panels(path, images, titles, columns, panel_width):
-    rows = (len(images) + columns - 1) // columns
-    aspect = images[0].shape[0] / images[0].shape[1]
-    fig, axes = plt.subplots(rows, columns, figsize=(panel_width * columns, panel_width * aspect * rows + 0.45 * rows),
-                             squeeze=False)
-    for ax, image, title in zip(axes.ravel(), images, titles):
-        ax.imshow(tonemap_srgb(image), interpolation="nearest")
-        ax.set_title(title, fontsize=8)
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a quarter of the samples")
@@ -137,8 +122,9 @@ def main(argv=None):
 
     spp = 512 // scale
     cornell = [render(scenes.cornell(resolution=(128, 128), nonlinear=nonlinear), spp) for nonlinear in (True, False)]
-    panels(HERE / "cornell_preview.png", [image for image, _ in cornell],
-           [f"index 1.0 → 0.75 (curved rays), {spp} spp", f"constant index (straight rays), {spp} spp"], 2, 3.2)
+    save_panels(HERE / "cornell_preview.png", [image for image, _ in cornell],
+                [f"index 1.0 → 0.75 (curved rays), {spp} spp", f"constant index (straight rays), {spp} spp"],
+                columns=2, panel_width=3.2)
     print("cornell_preview.png: render times " + ", ".join(f"{t:.1f} s" for _, t in cornell))
 
     spp = 64 // scale
@@ -146,7 +132,8 @@ def main(argv=None):
                 ({"profile": "linear"}, "linear profile 1.03 → 1.0 (thesis): the horizon looms"),
                 ({"profile": "inferior"}, "'inferior' profile (hot layer below): inverted ridge")]
     mirage = [render(scenes.mirage(resolution=(320, 120), fog=False, **kwargs), spp) for kwargs, _ in variants]
-    panels(HERE / "mirage_preview.png", [image for image, _ in mirage], [title for _, title in variants], 1, 6.4)
+    save_panels(HERE / "mirage_preview.png", [image for image, _ in mirage], [title for _, title in variants],
+                columns=1, panel_width=6.4)
     print("mirage_preview.png: render times " + ", ".join(f"{t:.1f} s" for _, t in mirage))
 
 

@@ -23,10 +23,9 @@ import numpy as np
 
 import nlvrl  # noqa: F401  (variant and plugins before mitsuba)
 import mitsuba as mi
-from matplotlib import pyplot as plt
 
 from nlvrl import scenes
-from nlvrl.io import tonemap_srgb
+from nlvrl.io import save_panels
 
 HERE = pathlib.Path(__file__).resolve().parent
 
@@ -45,22 +44,6 @@ def describe(record):
             f"render {record['render_s']:.1f} s")
 
 
-def panels(path, images, titles, exposure=0.0, panel_width=3.0, columns=None):
-    columns = columns or len(images)
-    rows = (len(images) + columns - 1) // columns
-    aspect = images[0].shape[0] / images[0].shape[1]
-    fig, axes = plt.subplots(rows, columns, squeeze=False,
-                             figsize=(panel_width * columns, panel_width * aspect * rows + 0.6 * rows))
-    for ax, image, title in zip(axes.ravel(), images, titles):
-        ax.imshow(tonemap_srgb(image, exposure), interpolation="nearest")
-        ax.set_title(title, fontsize=7)
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a tenth of the photons")
@@ -74,7 +57,7 @@ def main(argv=None):
     print(f"vpm_laser.png single: {record}")
     multiple, record_multiple = render(laser, 4, volume_photons=400_000 // scale, components="multiple")
     print(f"vpm_laser.png multiple: {record_multiple}")
-    panels(HERE / "vpm_laser.png", [single + multiple, single, multiple * 4.0],
+    save_panels(HERE / "vpm_laser.png", [single + multiple, single, multiple * 4.0],
            ["volume = single + multiple\n(one photon pass)", f"single: {describe(record)}",
             f"multiple (×4): {describe(record_multiple)}"], exposure=2.0)
 
@@ -85,7 +68,7 @@ def main(argv=None):
     print(f"vpm_mirage.png all: {record}")
     fog, record_fog = render(mirage, 2, **mirage_props, components="volume")
     print(f"vpm_mirage.png volume: {record_fog}")
-    panels(HERE / "vpm_mirage.png", [everything, fog],
+    save_panels(HERE / "vpm_mirage.png", [everything, fog],
            [f"sky through the fog + fog: {describe(record)}", f"fog only: {describe(record_fog)}"],
            panel_width=4.8, columns=1)
 
@@ -98,7 +81,7 @@ def main(argv=None):
     print(f"vpm_cornell.png all: {record}")
     volume, record_volume = render(cornell, 4, **cornell_props, components="volume")
     print(f"vpm_cornell.png volume: {record_volume}")
-    panels(HERE / "vpm_cornell.png", [everything, volume, everything - volume],
+    save_panels(HERE / "vpm_cornell.png", [everything, volume, everything - volume],
            [f"all: {describe(record)}", f"volume: {describe(record_volume)}", "surface = all − volume\n(same photons: the parts add up exactly)"])
 
 if __name__ == "__main__":

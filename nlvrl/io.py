@@ -248,3 +248,27 @@ def save_render(stem, image, metadata=None, exposure=0.0):
     exr_path = write_exr(stem + ".exr", array, metadata)
     png_path = write_png(stem + ".png", array, exposure)
     return exr_path, png_path
+
+
+def save_panels(path, images, titles, columns=None, panel_width=3.0, exposure=0.0):
+    """Save images side by side in a grid of titled panels (tone-mapped as
+    :func:`tonemap_srgb`), e.g. the comparison figures under docs/."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    columns = columns or len(images)
+    rows = (len(images) + columns - 1) // columns
+    aspect = images[0].shape[0] / images[0].shape[1]
+    fig, axes = plt.subplots(rows, columns, squeeze=False,
+                             figsize=(panel_width * columns, panel_width * aspect * rows + 0.6 * rows))
+    for ax, image, title in zip(axes.ravel(), images, titles):
+        ax.imshow(tonemap_srgb(image, exposure), interpolation="nearest")
+        ax.set_title(title, fontsize=7)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    for ax in axes.ravel()[len(images):]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

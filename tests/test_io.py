@@ -144,3 +144,12 @@ def test_reading_a_missing_or_foreign_file_raises(tmp_path):
     fake.write_text("not an EXR")
     with pytest.raises(OSError, match="fake.exr"):
         io.read_exr(fake)
+
+
+def test_save_panels_writes_one_figure(tmp_path):
+    images = [np.full((8, 12, 3), v, np.float32) for v in (0.1, 0.5, 1.0)]
+    path = tmp_path / "panels.png"
+    io.save_panels(path, images, ["a", "b", "c"], columns=2)
+    from matplotlib import image as mpl_image
+    figure = mpl_image.imread(path)
+    assert figure.ndim == 3 and figure.shape[0] > 50 and figure.shape[1] > 50
