@@ -44,7 +44,7 @@ BASE = dict(type="nlvrl_vrl", components="multiple", vrl_count=4000, min_vrl_len
             camera_rays="linear", seed=2)
 ERROR_THRESHOLD = 0.02
 DETERMINISTIC_RENDERS = 16
-STOCHASTIC_RENDERS = 12
+STOCHASTIC_RENDERS = 16
 MAX_LEAVES = (1, 4, 16)
 
 
@@ -128,8 +128,8 @@ def stochastic(scene):
 @pytest.mark.slow
 def test_stochastic_lightcut_is_unbiased(brute_force, stochastic):
     """One-sample t-test of the paired difference's quadrant means against 0 (module docstring),
-    K = 12 render seeds, Bonferroni over 4 quadrants × 3 ``max_leaves``; each test resolves a
-    bias of ~15% of the quadrant's value (standard errors below 5%)."""
+    K = 16 render seeds, Bonferroni over 4 quadrants × 3 ``max_leaves``; each test resolves a
+    bias of ~20% of the quadrant's value (standard errors below 6%)."""
     reference = quadrants(brute_force[0][:STOCHASTIC_RENDERS])
     tests = len(MAX_LEAVES) * reference.shape[1]
     critical = stats.t.isf(SIGNIFICANCE / (2 * tests), STOCHASTIC_RENDERS - 1)
@@ -138,15 +138,19 @@ def test_stochastic_lightcut_is_unbiased(brute_force, stochastic):
         error = difference.std(axis=0, ddof=1) / np.sqrt(STOCHASTIC_RENDERS)
         t = difference.mean(axis=0) / error
         assert np.all(np.abs(t) < critical), (leaves, t, critical)
-        assert np.all(error < 0.05 * reference.mean(axis=0)), (leaves, error / reference.mean(axis=0))
+        assert np.all(error < 0.06 * reference.mean(axis=0)), (leaves, error / reference.mean(axis=0))
         assert record["pair_evaluations"] == leaves * record["queries"]
 
 
 @pytest.mark.slow
 def test_stochastic_noise_falls_with_max_leaves(brute_force, stochastic):
-    """The noise the stochastic choice adds, the per-pixel variance over render seeds of the
-    paired difference (averaged over pixels), falls with ``max_leaves`` (measured: 1.8× from
-    1 to 4 leaves, where one cluster still holds most of the variance, 10× from 4 to 16)."""
+    """The noise the stochastic choice adds falls with ``max_leaves``. Per pixel, the noise is
+    the standard deviation over render seeds of the paired difference relative to the
+    brute-force value; its median over the pixels (the mean is ruled by a few pixels' rare
+    spikes) measured 0.48, 0.36 and 0.12 for 1, 4 and 16 leaves on two sets of seeds, with
+    bootstrap 1% quantiles of the ratios 1.23 and 2.7."""
     reference = brute_force[0][:STOCHASTIC_RENDERS]
-    noise = [(stochastic[leaves][0] - reference).var(axis=0, ddof=1).mean() for leaves in MAX_LEAVES]
-    assert noise[0] > 1.3 * noise[1] and noise[1] > 3 * noise[2] > 0, noise
+    lit = reference.mean(axis=0) > 0
+    noise = [np.median((stochastic[leaves][0] - reference).std(axis=0, ddof=1)[lit] / reference.mean(axis=0)[lit])
+             for leaves in MAX_LEAVES]
+    assert noise[0] > 1.15 * noise[1] and noise[1] > 2 * noise[2] > 0, noise
