@@ -17,7 +17,7 @@ lightcut            string  none        ``none`` (sum over all VRLs), ``determin
                                         (lightcuts), ``stochastic`` (stochastic lightcuts)
 error_threshold     float   0.02        ``deterministic``: refine until every cluster bound
                                         is below this × the estimate
-max_cut             int     256         ``deterministic``: most nodes in a cut; a cut
+max_cut             int     1024        ``deterministic``: most nodes in a cut; a cut
                                         stopped here is not held to ``error_threshold``
                                         (``record['cut_limit_fraction']`` says how often)
 max_leaves          int     1           ``stochastic``: leaf evaluations per query
@@ -142,7 +142,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self.error_threshold = float(props.get("error_threshold", 0.02))
         if not (np.isfinite(self.error_threshold) and self.error_threshold >= 0):
             raise ValueError(f"error_threshold: must be finite and >= 0, got {self.error_threshold}")
-        self.max_cut = read_count(props, "max_cut", 256)
+        self.max_cut = read_count(props, "max_cut", 1024)
         self.max_leaves = read_count(props, "max_leaves", 1)
         if self.max_cut < 1 or self.max_leaves < 1:
             raise ValueError(f"max_cut/max_leaves: must be >= 1, got {self.max_cut}/{self.max_leaves}")

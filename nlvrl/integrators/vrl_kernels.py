@@ -411,7 +411,7 @@ def lane_seeds(seed, width):
     return dr.zeros(mi.UInt32, width) + mi.UInt32(seed)
 
 
-def _sum_over_vrls(width, vrls, seed, pair_fn, loop_mode):
+def _sum_over_vrls(width, vrls, seed, pair_fn, loop_mode, active=True):
     """Σ_i Φ_i · pair_fn(y_i, ωl_i, t_i, pair_samples(lane seed, i)), one loop over i."""
     seeds = lane_seeds(seed, width)
     index = dr.zeros(mi.UInt32, width)  # VRL index (full width: DESIGN.md §5)
@@ -422,7 +422,9 @@ def _sum_over_vrls(width, vrls, seed, pair_fn, loop_mode):
         total += Φ * pair_fn(y, ωl, t, pair_samples(seeds, index))
         return index + 1, total
 
-    return dr.while_loop((index, total), lambda index, total: index < vrls.count, body,
+    # Inactive lanes (e.g. marcher events outside the medium) skip the loop.
+    active = mi.Bool(active) | dr.zeros(mi.Bool, width)
+    return dr.while_loop((index, total), lambda index, total: active & (index < vrls.count), body,
                          labels=("index", "total"), label="vrl_sum", mode=loop_mode)[1]
 
 
@@ -466,7 +468,7 @@ def vrl_camera_sum(x, ωc, s, vrls, σs, σt, g, seed, mode="importance", visibi
             weight = dr.select(visibility(U, V, active & (weight > 0)), weight, 0.0)
         return dr.select(active, weight, 0.0)
 
-    return _sum_over_vrls(_width(x, ωc, s), vrls, seed, pair, loop_mode)
+    return _sum_over_vrls(_width(x, ωc, s), vrls, seed, pair, loop_mode, active)
 
 
 def vrl_surface_sum(X, n, vrls, σs, σt, g, seed, mode="importance", response=None,
@@ -487,4 +489,4 @@ def vrl_surface_sum(X, n, vrls, σs, σt, g, seed, mode="importance", response=N
         weight = dr.select(active, weight, 0.0)
         return weight if response is None else weight * response(ωi, V, active & (weight > 0))
 
-    return _sum_over_vrls(_width(X, n), vrls, seed, pair, loop_mode)
+    return _sum_over_vrls(_width(X, n), vrls, seed, pair, loop_mode, active)
