@@ -36,6 +36,9 @@ CHART_NAMES = ("error_vs_time", "error_vs_count", "time_breakdown", "slc_error_v
 COUNT_LABELS = {"vrl_count": "VRLs", "volume_photons": "volume photons"}
 TIME_PARTS = (("trace_s", "trace"), ("build_s", "map / tree build"), ("render_s", "render"))
 LINESTYLES = {"curved": "-", "linear": "--"}
+METRIC_LABELS = {"rmse": "RMSE", "relative_mse": "relative MSE", "mean_relative_bias": "mean relative bias",
+                 "error_top1_share": "share of the squared error in the worst 1% of pixels",
+                 "total_s": "total time (s)", "count": "count", "max_leaves": "leaf evaluations (max_leaves)"}
 
 
 @dataclasses.dataclass
@@ -137,15 +140,18 @@ def plot_lines(ax, results, rows, x, y):
     return bool(series)
 
 
-def log_axes(ax):
-    """Log scales where the data allow, with plain number labels (mathtext
-    labels cost most of a chart's drawing time)."""
-    for axis, set_scale in ((ax.xaxis, ax.set_xscale), (ax.yaxis, ax.set_yscale)):
+def log_axes(ax, y=True):
+    """Log scales (x, and y if ``y``) where the data allow, with plain number
+    labels (mathtext labels cost most of a chart's drawing time)."""
+    pairs = ((ax.xaxis, ax.set_xscale), (ax.yaxis, ax.set_yscale))
+    for axis, set_scale in pairs if y else pairs[:1]:
         low, high = axis.get_data_interval()
         if np.isfinite(low) and low > 0 and high > low:
             set_scale("log")
             axis.set_major_formatter(_PLAIN)
-            axis.set_minor_formatter(_PLAIN_MINOR if high / low < 100 else ticker.NullFormatter())
+            # Within a decade there may be no major tick: then every minor one is labelled.
+            axis.set_minor_formatter(_PLAIN if high / low < 10 else _PLAIN_MINOR if high / low < 100
+                                     else ticker.NullFormatter())
     ax.grid(True, which="both", alpha=0.3)
 
 
@@ -395,7 +401,8 @@ def summary_markdown(results):
             continue
         lines += ["", f"## Equal-time comparison, {mode} camera rays", "",
                   f"Target {target:.3g} s, the largest total time every method reaches; per method the "
-                  "point with the largest total time not above it. '(wall)': the integrator reports no "
+                  "point with the largest total time not above it (its fastest point when all are slower). "
+                  "'(wall)': the integrator reports no "
                   "timings, the wall time around mi.render is shown. Timings "
                   + ("exclude JIT compilation (each series warmed up untimed)." if experiment.get("warm_up")
                      else "include JIT compilation (no warm-up in this preset)."), "", table, "",

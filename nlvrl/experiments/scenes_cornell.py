@@ -46,18 +46,20 @@ FULL = Experiment(
 # Caustic photons must hit the small glass sphere first: here about 650 emissions
 # each (1000 caustic photons: 0.65M emissions, ~10 s). The smaller presets trace
 # none, so VPM and VRL miss the sphere's caustic that the reference has.
+# VRL renders here cost 1–3 µs per pixel and VRL, even with stochastic
+# lightcuts (measured at 48×48, 2 shared cores), hence the small film.
 DEFAULT = replace(
     FULL,
-    resolution=(48, 48),
+    resolution=(32, 32),
     references=tuple(replace(r, spp=1024) for r in FULL.references),
     plugin_params={**FULL.plugin_params,
-                   "nlvrl_vpm": {**FULL.plugin_params["nlvrl_vpm"], "global_photons": 100_000,
+                   "nlvrl_vpm": {**FULL.plugin_params["nlvrl_vpm"], "global_photons": 50_000,
                                  "caustic_photons": 0},
                    "nlvrl_vrl": {**FULL.plugin_params["nlvrl_vrl"], "volume_photons": 20_000,
-                                 "global_photons": 100_000, "caustic_photons": 0}},
-    counts={"vrl_count": geometric(1000, 8000), "volume_photons": geometric(10_000, 640_000, 4)},
+                                 "global_photons": 50_000, "caustic_photons": 0}},
+    counts={"vrl_count": geometric(1000, 4000), "volume_photons": geometric(10_000, 160_000, 4)},
     spp_values=geometric(1, 256, 4),
-    spp_study=replace(FULL.spp_study, count=4000, spp_values=geometric(1, 8)),
+    spp_study=replace(FULL.spp_study, count=1000, spp_values=geometric(1, 8)),
 )
 
 QUICK = replace(

@@ -49,6 +49,7 @@ from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium
 
 STUDY_NAMES = ("tir_lines", "vrl_singularities", "few_photons", "slc_leaves")
+COUNT_AXIS = {"vrl_singularities": "VRLs", "few_photons": "volume photons"}
 FINDINGS_FILE = "findings.md"
 
 
@@ -391,14 +392,12 @@ def study_chart(study, results):
         if rows and charts.plot_lines(ax, results, rows, study.x, metric):
             for index, row in enumerate(baselines):
                 ax.axhline(row[metric], color=f"C{index + 5}", linestyle=":", label=row["series"])
-            if metric != "mean_relative_bias":
-                charts.log_axes(ax)
-            else:
-                ax.set_xscale("log")
+            charts.log_axes(ax, y=metric != "mean_relative_bias")
+            if metric == "mean_relative_bias":
                 ax.axhline(0.0, color="k", linewidth=0.5)
-                ax.grid(True, which="both", alpha=0.3)
-            ax.set_xlabel(study.x.replace("_", " "))
-            ax.set_ylabel(metric.replace("_", " "))
+            x_label = COUNT_AXIS.get(study.name, charts.METRIC_LABELS[study.x])
+            ax.set_xlabel(x_label)
+            ax.set_ylabel(charts.METRIC_LABELS.get(metric, metric))
             ax.legend(fontsize=7)
         else:
             charts.no_data(ax, results, "")
