@@ -131,8 +131,11 @@ def no_data(ax, results, what, methods=None):
 
 
 def plot_lines(ax, results, rows, x, y):
+    """One line per series of ``y`` against ``x``, its points joined in sweep
+    order (count, then spp), so a line over time follows the sweep."""
     series = _series(rows, x)
     for name, group in series.items():
+        group = sorted(group, key=lambda r: (r["count"] or 0, r["spp"], r[x]))
         ys = _finite([r.get(y) for r in group])
         if np.all(np.isnan(ys)):
             continue

@@ -232,7 +232,8 @@ def laser_studies(base, vrl_counts, photon_counts, slc_count, leaves=(1, 2, 4, 1
     common = dict(references=references, spp_study=None)
     return (
         Study("vrl_singularities", replace(
-            base, name="vrl_singularities", methods=(vrl_uniform(), replace(VRL_BRUTE, camera_rays=linear)),
+            base, name="vrl_singularities",
+            methods=(vrl_uniform(), replace(VRL_BRUTE, label="VRL importance", camera_rays=linear)),
             counts={"vrl_count": tuple(vrl_counts)}, **common), x="count", metrics=("rmse", "error_top1_share")),
         Study("few_photons", replace(
             base, name="few_photons", methods=tuple(vpm_radius(f, radius) for f in (0.5, 1, 2)),
