@@ -71,6 +71,20 @@ def time_call(fn, repeats=5, warmup=1):
     return Timing(median, max(0.0, (first or median) - median), tuple(samples))
 
 
+def time_call_with_cpu(fn, repeats=5, warmup=1):
+    """:func:`time_call` and the median CPU seconds of the timed calls (all
+    threads of this process): on a shared machine CPU time is the steadier one."""
+    cpu = []
+
+    def call():
+        start = time.process_time()
+        fn()
+        dr.sync_thread()  # Dr.Jit kernels run asynchronously: count them in
+        cpu.append(time.process_time() - start)
+
+    return time_call(call, repeats, warmup), statistics.median(cpu[warmup:])
+
+
 def benchmark(name):
     """Register a generator function yielding :class:`Figure` under ``name``."""
     def decorate(fn):

@@ -15,13 +15,11 @@ Each timing also carries the CPU seconds per call: on a shared machine wall
 time swings with other processes, CPU time much less.
 """
 import math
-import statistics
-import time
 
 import drjit as dr
 import numpy as np
 
-from nlvrl.bench import Figure, benchmark, time_call
+from nlvrl.bench import Figure, benchmark, time_call_with_cpu
 from nlvrl.tree.build import METHODS, build_tree
 
 COUNTS = (1_000, 4_000, 16_000, 64_000, 128_000)
@@ -38,26 +36,13 @@ def random_vrls(count, seed=0):
     return rng.random((count, 3)), direction, rng.uniform(0.05, 0.5, count), rng.uniform(0.1, 1.0, (count, 3))
 
 
-def _timed(fn, repeats):
-    """time_call of ``fn`` and the median CPU seconds of its timed calls."""
-    cpu = []
-
-    def call():
-        start = time.process_time()
-        fn()
-        dr.sync_thread()   # Dr.Jit kernels run asynchronously: count them in
-        cpu.append(time.process_time() - start)
-
-    return time_call(call, repeats=repeats), statistics.median(cpu[1:])
-
-
 @benchmark("tree_build")
 def tree_build():
     per_nlogn = {}
     for n in COUNTS:
         vrls = random_vrls(n)
         for method in METHODS:
-            timing, cpu = _timed(lambda: build_tree(*vrls, method=method), repeats=5 if n <= 16_000 else 3)
+            timing, cpu = time_call_with_cpu(lambda: build_tree(*vrls, method=method), repeats=5 if n <= 16_000 else 3)
             extra = dict(method=method, vrls=n, compile_s=timing.compile_s, cpu_s=cpu,
                          samples_s=list(timing.samples_s))
             known = n in THESIS_BUILD_S
@@ -119,7 +104,7 @@ def tree_cut():
         return vrl_camera_estimate(query.origin, query.direction, query.length, y, ωl, t, Φ, *CUT_MEDIUM,
                                    pair_samples(seeds, vrl), active=active)[0]
 
-    brute, brute_cpu = _timed(lambda: dr.eval(vrl_camera_sum(query.origin, query.direction, query.length,
+    brute, brute_cpu = time_call_with_cpu(lambda: dr.eval(vrl_camera_sum(query.origin, query.direction, query.length,
                                                              device_vrls, *CUT_MEDIUM, seed=7)), repeats=3)
     for method in METHODS:
         tree = build_tree(*vrls, method=method).upload()
@@ -128,7 +113,7 @@ def tree_cut():
         def cut():
             result[:] = [lightcut_deterministic(tree, query, *CUT_MEDIUM, leaf_estimate, max_cut=4096)]
             dr.eval(result[0])
-        timing, cpu = _timed(cut, repeats=3)
+        timing, cpu = time_call_with_cpu(cut, repeats=3)
         sizes = result[0].cut_size.numpy()
         extra = dict(method=method, vrls=CUT_VRLS, pieces=dr.width(query.origin),
                      cut_p90=float(np.quantile(sizes, 0.9)), cut_at_max=float(np.mean(sizes >= 4096)),

@@ -33,14 +33,13 @@ program. ``cpu_s`` is process CPU time, steadier than wall time on a shared
 machine.
 """
 import statistics
-import time
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from nlvrl import scenes
-from nlvrl.bench import Figure, benchmark, time_call
+from nlvrl.bench import Figure, benchmark, time_call_with_cpu
 from nlvrl.integrators.photons import PhotonTargets, trace_photons
 
 THESIS_TRACE_S, THESIS_TRACE_8_CORES_S = 51.5, 8.34
@@ -51,26 +50,12 @@ GATHER_COUNTS = (10_000, 100_000, 1_000_000)
 GATHER_RESOLUTION = 128
 
 
-def _timed(fn, repeats):
-    """time_call of ``fn`` and the median CPU seconds of its timed calls."""
-    cpu = []
-
-    def call():
-        start = time.process_time()
-        fn()
-        dr.sync_thread()
-        cpu.append(time.process_time() - start)
-
-    timing = time_call(call, repeats=repeats)
-    return timing, statistics.median(cpu[1:])
-
-
 def _trace(scene, count, repeats=3):
     result = {}
 
     def run():
         result["photons"] = trace_photons(scene, PhotonTargets(volume=count))
-    timing, cpu = _timed(run, repeats)
+    timing, cpu = time_call_with_cpu(run, repeats)
     return timing, cpu, result["photons"]
 
 
@@ -152,8 +137,8 @@ def _lookup_comparison(positions, radius, segments, repeats=1):
         dr.eval(total)
         found["bvh"] = total
 
-    grid_timing, grid_cpu = _timed(grid_query, repeats)
-    bvh_timing, bvh_cpu = _timed(bvh_query, repeats)
+    grid_timing, grid_cpu = time_call_with_cpu(grid_query, repeats)
+    bvh_timing, bvh_cpu = time_call_with_cpu(bvh_query, repeats)
     return grid_timing, grid_cpu, bvh_timing, bvh_cpu, {k: float(dr.sum(v)[0]) for k, v in found.items()}
 
 

@@ -9,14 +9,12 @@ what the sampling and the integrand cost on top of memory traffic. Each figure
 also carries the CPU seconds per call: on a shared machine the wall time
 swings with the other processes, the CPU time much less.
 """
-import statistics
-import time
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from nlvrl.bench import Figure, benchmark, time_call
+from nlvrl.bench import Figure, benchmark, time_call_with_cpu
 from nlvrl.integrators.vrl_kernels import VRLSet, vrl_camera_sum
 
 RESOLUTION = 256
@@ -54,20 +52,6 @@ def _distance_only_sum(x, vrls):
     return dr.while_loop((index, total), lambda index, total: index < vrls.count, body)[1]
 
 
-def _timed(fn):
-    """time_call of ``fn`` and the median CPU seconds of its timed calls."""
-    cpu = []
-
-    def call():
-        start = time.process_time()
-        fn()
-        dr.sync_thread()
-        cpu.append(time.process_time() - start)
-
-    timing = time_call(call, repeats=3)
-    return timing, statistics.median(cpu[1:])
-
-
 @benchmark("vrl_kernel")
 def vrl_kernel():
     x, ωc, s = _camera_pieces(RESOLUTION)
@@ -75,10 +59,11 @@ def vrl_kernel():
     dr.eval(x, ωc, s)
     pairs = dr.width(x) * vrls.count
 
-    baseline, baseline_cpu = _timed(lambda: dr.eval(_distance_only_sum(x, vrls)))
+    baseline, baseline_cpu = time_call_with_cpu(lambda: dr.eval(_distance_only_sum(x, vrls)), repeats=3)
     baseline_rate = pairs / baseline.median_s
     for mode in ("importance", "uniform"):
-        timing, cpu = _timed(lambda: dr.eval(vrl_camera_sum(x, ωc, s, vrls, **MEDIUM, seed=7, mode=mode)))
+        timing, cpu = time_call_with_cpu(
+            lambda: dr.eval(vrl_camera_sum(x, ωc, s, vrls, **MEDIUM, seed=7, mode=mode)), repeats=3)
         rate = pairs / timing.median_s
         extra = dict(pieces=dr.width(x), vrls=vrls.count, median_s=timing.median_s, compile_s=timing.compile_s,
                      cpu_s=cpu, pairs_per_cpu_s=pairs / cpu)

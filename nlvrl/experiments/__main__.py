@@ -12,6 +12,7 @@ import sys
 
 import nlvrl  # noqa: F401  (variant, LLVM path and plugins before anything else)
 from nlvrl.experiments import SCENE_EXPERIMENTS, charts, load_experiment, runner, stability
+from nlvrl.__main__ import non_negative_int
 
 TARGETS = (*SCENE_EXPERIMENTS, "all", "stability")
 
@@ -50,13 +51,6 @@ def parse_methods(text):
     if not names:
         raise argparse.ArgumentTypeError("expected a comma-separated list of method names")
     return names
-
-
-def non_negative_int(text):
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
 
 
 def build_parser():
