@@ -220,7 +220,7 @@ class _EmissionSampler:
 def _flatten(*vectors):
     out = []
     for v in vectors:
-        if isinstance(v, (mi.Point3f, mi.Vector3f, mi.Normal3f, mi.Color3f)) or dr.size_v(v) == 3:
+        if dr.size_v(v) == 3:
             out += [v[0], v[1], v[2]]
         else:
             out.append(mi.Float(v))
@@ -301,10 +301,10 @@ def trace_photons(scene, targets, progress=None):
         if progress is not None:
             progress(emissions)
         # Aim the next batch at the largest remaining need, from the rates seen so far.
-        rates = [counts[n] / emissions for n in wanted if open_maps[n] and counts[n] < wanted[n] and counts[n] > 0]
-        remaining = [wanted[n] - counts[n] for n in wanted if open_maps[n] and counts[n] < wanted[n] and counts[n] > 0]
-        if rates:
-            batch_size = int(np.clip(max(r / q for r, q in zip(remaining, rates)) * 1.1, 1 << 10, 1 << 18))
+        emissions_needed = [(wanted[n] - counts[n]) * emissions / counts[n] for n in wanted
+                            if open_maps[n] and 0 < counts[n] < wanted[n]]
+        if emissions_needed:
+            batch_size = int(np.clip(max(emissions_needed) * 1.1, 1 << 10, 1 << 18))
         else:
             batch_size = min(batch_size * 4, 1 << 18)
 
