@@ -2,7 +2,7 @@
 and ``'stochastic'`` against the brute-force sum over all VRLs (``'none'``).
 
 Scene: the laser tank at 16×16, 4 spp, straight camera rays, 4000 VRLs
-(``min_vrl_length`` 50), multiple scattering. One photon pass (``seed`` 2) for
+(chords of the default ``chord_tolerance``), multiple scattering. One photon pass (``seed`` 2) for
 every render: the VRLs are identical, and in the same (sorted) order, so with
 the same render seed a lightcut render and the brute-force render trace the
 same camera rays and give every (query, VRL) pair the same random numbers. A
@@ -40,7 +40,7 @@ from nlvrl import scenes
 
 SIGNIFICANCE = 0.01
 SPP = 4
-BASE = dict(type="nlvrl_vrl", components="multiple", vrl_count=4000, min_vrl_length=50.0, volume_photons=5000,
+BASE = dict(type="nlvrl_vrl", components="multiple", vrl_count=4000, volume_photons=5000,
             camera_rays="linear", seed=2)
 ERROR_THRESHOLD = 0.02
 DETERMINISTIC_RENDERS = 16

@@ -255,7 +255,7 @@ def test_flags_in_the_cornell_box_with_a_glass_sphere():
     (dict(global_surface=-10), "global_surface"),
     (dict(), "all counts are zero"),
     (dict(volume=10, max_depth=0), "max_depth"),
-    (dict(volume=10, min_vrl_length=-1.0), "min_vrl_length"),
+    (dict(volume=10, vrl_tolerance=0.5), "vrl_tolerance"),
     (dict(volume=10, seed=-1), "seed"),
 ])
 def test_bad_targets_are_refused(kwargs, message):
@@ -283,27 +283,43 @@ def test_volume_photons_without_a_medium_are_refused():
         trace_photons(scene, PhotonTargets(volume=10))
 
 
-def test_vrl_chains_through_many_index_faces():
-    """With min_vrl_length = 0 every index face closes a VRL, so an emission stores
-    hundreds (more than any per-depth bound): the pass must size its buffers
-    by what was stored, and the chain of first-flight pieces must still carry
-    ∫0^L e^{−σt v} dv of length × power. The laser crosses the 300 layers at
-    normal incidence, so it stays straight."""
-    σt, L = 1.0, 2.0
-    scene = mi.load_dict({
+def _layered_cube_with_laser(direction):
+    return mi.load_dict({
         "type": "scene",
-        "medium": {"type": "nlvrl_nonlinear", "sigma_t": σt, "albedo": 0.5, "ior_bottom": 1.0, "ior_top": 1.2,
+        "medium": {"type": "nlvrl_nonlinear", "sigma_t": 1.0, "albedo": 0.5, "ior_bottom": 1.0, "ior_top": 1.2,
                    "ior_res": 300, "ior_axis": "y", "bbox_min": [-1, -1, -1], "bbox_max": [1, 1, 1]},
         "boundary": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "medium"}},
-        "laser": {"type": "nlvrl_laser", "origin": [0.0, -3.0, 0.0], "direction": [0.0, 1.0, 0.0],
+        "laser": {"type": "nlvrl_laser", "origin": [0.0, -3.0, 0.0], "direction": list(direction),
                   "power": 1.0, "color": [1.0, 1.0, 1.0]},
     })
-    photons = trace_photons(scene, PhotonTargets(vrls=150_000, seed=8))
+
+
+def test_a_straight_flight_across_index_faces_is_one_vrl():
+    """The laser crosses the 300 layers at normal incidence, so it stays straight:
+    even without a chord tolerance its first flight is one VRL (collinear pieces
+    share a chord), and the first-flight VRLs carry ∫0^L e^{−σt v} dv of
+    length × power per emission."""
+    σt, L = 1.0, 2.0
+    photons = trace_photons(_layered_cube_with_laser((0.0, 1.0, 0.0)), PhotonTargets(vrls=20_000, seed=8))
     vrls, emissions = photons.vrls, photons.emissions_per_map["vrls"]
     first = (np.abs(vrls.origin[:, [0, 2]]).max(1) < 1e-5) & (vrls.direction[:, 1] > 1 - 1e-6)
-    assert first.sum() > 100 * emissions  # about one piece per layer crossed
+    assert first.sum() == emissions  # one chord per first flight
     mean = (1.0 - math.exp(-σt * L)) / σt
     second_moment = 2.0 / σt**2 * (1.0 - math.exp(-σt * L) * (1.0 + σt * L))
     observed = float((vrls.length[first] * vrls.power[first, 1]).sum(dtype=np.float64))
     z = z_score(observed, mean, second_moment - mean**2, emissions)
     assert abs(z) < Z_MAX, f"first-flight length × power {observed:.4f} per emission, expected {mean:.4f} (z = {z:.2f})"
+
+
+def test_vrls_without_a_tolerance_chain_through_many_index_faces():
+    """Without a chord tolerance every face that bends the path ends a VRL, so an
+    emission stores about a hundred (more than any per-depth bound): the pass
+    must size its buffers by what was stored. The first flight lies in the
+    plane z = 0."""
+    direction = np.array([0.35, 1.0, 0.0]) / np.linalg.norm([0.35, 1.0, 0.0])
+    photons = trace_photons(_layered_cube_with_laser(direction), PhotonTargets(vrls=100_000, seed=8))
+    vrls, emissions = photons.vrls, photons.emissions_per_map["vrls"]
+    first = (np.abs(vrls.origin[:, 2]) < 1e-6) & (np.abs(vrls.direction[:, 2]) < 1e-6)
+    # About one piece per layer crossed (a mean free path crosses ~100): twice the depth bound.
+    assert first.sum() > 2 * PhotonTargets().max_depth * emissions
+    assert np.all(np.isfinite(vrls.length)) and np.all(vrls.length >= 0)

@@ -191,7 +191,7 @@ def test_segment_and_atomic_queries_agree_on_curved_rays():
     and photons) for both query modes; K = 8 render seeds each (segment 4 spp, atomic 64
     spp); Welch test on the four quadrant means of the green channel (the laser is green)."""
     scene = mi.load_dict(scenes.laser(resolution=(8, 8), medium={"ior_res": 160}))
-    base = dict(components="multiple", vrl_count=1000, min_vrl_length=50.0, volume_photons=5000, seed=2)
+    base = dict(components="multiple", vrl_count=1000, volume_photons=5000, seed=2)
     samples = {}
     for query, spp in (("segment", 4), ("atomic", 64)):
         images, records = [], []

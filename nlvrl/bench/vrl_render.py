@@ -1,7 +1,7 @@
 """``nlvrl_vrl`` render times on the laser tank, brute force and lightcuts.
 
 The thesis's Table 1 set-up (DESIGN.md §4): ``scenes.laser`` at 256², 1 spp,
-16k VRLs (``min_vrl_length`` 50), multiple scattering only, seed 0. Baselines
+16k VRLs (chords within the default ``chord_tolerance``), multiple scattering only, seed 0. Baselines
 are the thesis's C++ code built and run on this machine (DESIGN.md §4) and,
 for lightcuts, nlvrl's own brute force (``lightcut='none'``) measured in the
 same run on the same pixels.
@@ -40,7 +40,7 @@ from nlvrl.bench import Figure, benchmark
 
 RESOLUTION = 256
 VRL_COUNT = 16_000
-PROPS = dict(type="nlvrl_vrl", components="multiple", vrl_count=VRL_COUNT, min_vrl_length=50.0, seed=0)
+PROPS = dict(type="nlvrl_vrl", components="multiple", vrl_count=VRL_COUNT, seed=0)
 FULL = (0, 0, RESOLUTION, RESOLUTION)                 # crop: offset x, offset y, width, height
 STRIP = (RESOLUTION // 2 - 1, 0, 2, RESOLUTION)
 WARM_UP = (RESOLUTION // 2 - 2, RESOLUTION // 2 - 2, 4, 4)

@@ -9,9 +9,10 @@ VRL LC runs with linear and curved camera rays: the thesis saw 27× more
 lightcut queries with curved ones. Brute-force VRL runs with linear camera
 rays only (with curved ones it queries every VRL from every straight piece).
 
-Radii are the thesis's fractions of the scene's bounding-box size;
-``min_vrl_length`` is its 50 units on a 545-unit box, scaled to Mitsuba's
-2-unit box.
+Radii are the thesis's fractions of the scene's bounding-box size. VRLs are
+chords of the photon paths within a quarter of a pixel footprint (the
+integrator's default ``chord_tolerance``), not the thesis's fixed 50-unit
+minimum length.
 """
 from dataclasses import replace
 
@@ -35,7 +36,7 @@ FULL = Experiment(
         "nlvrl_volpath": {"max_depth": MAX_DEPTH},
         "nlvrl_vpm": {**_PHOTONS, "global_photons": 5_000_000, "caustic_photons": 500_000},
         "nlvrl_vrl": {**_PHOTONS, "volume_photons": 1_000_000, "global_photons": 5_000_000,
-                      "caustic_photons": 500_000, "error_threshold": 0.02, "min_vrl_length": 0.18},
+                      "caustic_photons": 500_000, "error_threshold": 0.02},
     },
     counts={"vrl_count": geometric(1000, 128_000), "volume_photons": geometric(1000, 8_000_000)},
     spp=1,

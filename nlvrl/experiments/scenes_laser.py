@@ -42,8 +42,7 @@ FULL = Experiment(
     plugin_params={
         "nlvrl_vpm": {"components": "multiple", "volume_radius": 0.005, "global_photons": 0,
                       "caustic_photons": 0},
-        "nlvrl_vrl": {"components": "multiple", "error_threshold": 0.02, "min_vrl_length": 50.0,
-                      "volume_radius": 0.005, "volume_photons": 100_000, "global_photons": 0,
+        "nlvrl_vrl": {"components": "multiple", "error_threshold": 0.02, "volume_radius": 0.005, "volume_photons": 100_000, "global_photons": 0,
                       "caustic_photons": 0},
     },
     counts={"vrl_count": geometric(1000, 128_000), "volume_photons": geometric(1000, 8_000_000)},

@@ -1,6 +1,6 @@
 """What nlvrl's pre-pass integrators (``nlvrl_vpm``, ``nlvrl_vrl``) share.
 
-:func:`render_with_prepass` is their ``render``: ``integrator.prepare(scene)``
+:func:`render_with_prepass` is their ``render``: ``integrator.prepare(scene, sensor)``
 (photon tracing, maps, trees), then Mitsuba's camera pass, timed into
 ``integrator.record`` next to the pre-pass's ``trace_s`` and ``build_s``.
 (A function, not a base class: nanobind types take a single base.)
@@ -23,7 +23,7 @@ def render_with_prepass(integrator, scene, sensor, seed, spp, develop, evaluate)
         return mi.SamplingIntegrator.render(integrator, scene, sensor, seed, spp, develop, evaluate)
     integrator._in_render = True
     try:
-        integrator.prepare(scene)
+        integrator.prepare(scene, sensor)
         if hasattr(integrator, "before_camera_pass"):
             integrator.before_camera_pass()
         start = time.perf_counter()

@@ -11,11 +11,12 @@ origin on a disc covering the scene), follow curved paths through
   a medium scattering);
 - surface photons at non-specular surfaces, split into the caustic map
   (≥ 1 specular surface and nothing else before) and the global map (the rest);
-- virtual ray lights: the straight pieces of the paths inside the medium,
-  from the piece's start to where the path actually ended it (scattering,
-  surface, boundary) — so the VRL's transmittance is already in its sampled
-  length — merged along curved paths into chords of at least
-  ``min_vrl_length`` (the thesis's rule, so fine index grids do not shatter them).
+- virtual ray lights: the paths inside the medium, from where they enter it
+  or scatter to where the path actually ended them (scattering, surface,
+  boundary) — so the VRL's transmittance is already in its sampled length —
+  as chords of the curved path (:mod:`nlvrl.media.chords`) within
+  ``vrl_tolerance`` of it, so a VRL is not shattered into one piece per index
+  face. Without a tolerance every index face that bends the path ends a VRL.
 
 Stored powers are flux per emission: each map's powers are divided by the
 number of emissions it took to fill it. Paths are analog: scattering
@@ -37,7 +38,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from nlvrl.media import marcher
+from nlvrl.media import chords, marcher
 from nlvrl.media.nonlinear import scene_medium
 from nlvrl.media.phase import hg_sample
 
@@ -61,7 +62,7 @@ class PhotonTargets:
     global_surface: int = 0
     caustic_surface: int = 0
     vrls: int = 0
-    min_vrl_length: float = 0.0
+    vrl_tolerance: object = None  # chords.FootprintTolerance (or a callable like it); None: exact pieces
     max_depth: int = 32
     seed: int = 0
     max_emissions: int = 1 << 26
@@ -74,8 +75,8 @@ class PhotonTargets:
                 raise ValueError(f"{name}: photon/VRL counts must be integers >= 0, got {value}")
         if self.volume + self.global_surface + self.caustic_surface + self.vrls == 0:
             raise ValueError("photon targets: all counts are zero; ask for at least one photon or VRL")
-        if not np.isfinite(self.min_vrl_length) or self.min_vrl_length < 0:
-            raise ValueError(f"min_vrl_length: must be finite and >= 0, got {self.min_vrl_length}")
+        if self.vrl_tolerance is not None and not callable(self.vrl_tolerance):
+            raise ValueError(f"vrl_tolerance: expected None or a chord tolerance, got {self.vrl_tolerance!r}")
         if self.max_depth < 1:
             raise ValueError(f"max_depth: must be >= 1, got {self.max_depth}")
         if int(self.seed) != self.seed or not 0 <= self.seed < 2**32:
@@ -165,34 +166,39 @@ class _PathState:
     diffuse_seen: mi.Bool
     specular_seen: mi.Bool
     previous_medium: mi.Bool
-    vrl_start: mi.Point3f
+    vrl_chords: chords.ChordState
     vrl_power: mi.Spectrum
-    vrl_open: mi.Bool
 
 
 class _Buffer:
-    """A flat device buffer with an atomic fill counter, for records of ``stride`` floats."""
+    """Flat device buffers with atomic fill counters, for records of ``stride`` floats.
 
-    def __init__(self, capacity, stride):
+    ``streams`` buffers of ``capacity`` records each: a loop body may append
+    once per stream (a second atomic increment of one counter in the same
+    symbolic loop is refused), and :meth:`read` returns them together.
+    """
+
+    def __init__(self, capacity, stride, streams=1):
         self.capacity, self.stride = int(capacity), stride
-        self.data = dr.zeros(mi.Float, max(self.capacity, 1) * stride)
-        self.counter = dr.zeros(mi.UInt32, 1)
+        self.data = [dr.zeros(mi.Float, max(self.capacity, 1) * stride) for _ in range(streams)]
+        self.counters = [dr.zeros(mi.UInt32, 1) for _ in range(streams)]
         # Opaque, so batches of other sizes reuse the compiled kernel.
         self.limit = dr.opaque(mi.UInt32, self.capacity)
 
-    def append(self, values, active):
-        slot = dr.scatter_inc(self.counter, mi.UInt32(0), active)
+    def append(self, values, active, stream=0):
+        slot = dr.scatter_inc(self.counters[stream], mi.UInt32(0), active)
         fits = active & (slot < self.limit)
         for k, value in enumerate(values):
-            dr.scatter(self.data, value, slot * self.stride + k, fits)
+            dr.scatter(self.data[stream], value, slot * self.stride + k, fits)
 
     def read(self):
         """(records as a numpy array, or None when they did not fit; records wanted)."""
-        dr.eval(self.data, self.counter)
-        count = int(self.counter[0])
-        if count > self.capacity:
-            return None, count
-        return np.array(self.data)[: count * self.stride].reshape(count, self.stride), count
+        dr.eval(self.data, self.counters)
+        counts = [int(counter[0]) for counter in self.counters]
+        if max(counts) > self.capacity:
+            return None, sum(counts)
+        return np.concatenate([np.array(data)[: count * self.stride].reshape(count, self.stride)
+                               for data, count in zip(self.data, counts)]), sum(counts)
 
 
 @dataclasses.dataclass
@@ -264,7 +270,7 @@ def trace_photons(scene, targets, progress=None):
                              "map(s) (e.g. no diffuse surface or no medium the light reaches); set those counts to 0")
         # Buffers sized from the store rates seen so far (generous: overflow only costs a
         # retry). Photons are bounded by max_depth per emission; VRLs are not (one per
-        # index face crossed when min_vrl_length is small).
+        # index face crossed without a chord tolerance).
         capacity = {}
         for n in wanted:
             estimate = 3 * batch_size * counts[n] / emissions if emissions else batch_size * 64
@@ -333,7 +339,8 @@ def trace_photons(scene, targets, progress=None):
 def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity, batch_size, first_emission):
     """Trace emissions ``first_emission`` … ``+ batch_size``. Returns (numpy
     records per open map, or None if a buffer overflowed; records stored per open map)."""
-    buffers = {name: _Buffer(capacity[name], stride) for name, stride in STRIDES.items()}
+    # VRLs: an event may close two chords (one it could not join, one it ends).
+    buffers = {name: _Buffer(capacity[name], stride, 2 if name == "vrls" else 1) for name, stride in STRIDES.items()}
     sampler = _EmissionSampler.seeded(targets.seed, first_emission, batch_size)
     ray, weight, _ = scene.sample_emitter_ray(0.0, sampler.next_1d(), sampler.next_2d(), sampler.next_2d(), True)
     if medium is not None:
@@ -341,7 +348,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     else:
         inside = dr.zeros(mi.Bool, batch_size)
     lane = mi.Float(dr.arange(mi.UInt32, batch_size))
-    min_vrl_length = float(targets.min_vrl_length)
+    vrl_tolerance = targets.vrl_tolerance if targets.vrl_tolerance is not None else _exact_pieces
     max_depth = int(targets.max_depth)
     # Photons carry flux: adjoint BSDFs (no 1/η² radiance scaling at refraction).
     bsdf_context = mi.BSDFContext(mi.TransportMode.Importance)
@@ -350,22 +357,15 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
         kind = event.kind
         end = event.origin + event.direction * dr.select(dr.isfinite(event.length), event.length, 0.0)
 
-        # Virtual ray lights: runs of pieces in the medium, closed at events or once long enough.
+        # Virtual ray lights: the chords of the path in the medium, with the power at their start.
         if open_maps["vrls"]:
-            starts = event.inside & ~path.vrl_open
-            path.vrl_start = dr.select(starts, event.origin, path.vrl_start)
-            path.vrl_power = dr.select(starts, path.power, path.vrl_power)
-            path.vrl_open |= starts
-            chord = end - path.vrl_start
-            chord_length = dr.norm(chord)
-            closes = path.vrl_open & event.inside & (
-                (kind == marcher.SCATTER) | (kind == marcher.SURFACE) | (kind == marcher.PASS)
-                | ((kind == marcher.FACE) & (chord_length >= min_vrl_length)))
-            buffers["vrls"].append(_flatten(path.vrl_start, chord / dr.maximum(chord_length, 1e-30),
-                                            chord_length, path.vrl_power, lane), closes & (chord_length > 0))
-            reopens = closes & (kind == marcher.FACE)
-            path.vrl_start = dr.select(reopens, end, path.vrl_start)
-            path.vrl_open = dr.select(closes, reopens, path.vrl_open)
+            path.vrl_chords, before, at, opened = chords.advance(path.vrl_chords, event, vrl_tolerance)
+            for stream, chord in enumerate((before, at)):
+                # ``before`` keeps the power of its start; a chord opened here has today's.
+                if stream == 1:
+                    path.vrl_power = dr.select(opened, path.power, path.vrl_power)
+                buffers["vrls"].append(_flatten(chord.origin, chord.direction, chord.length, path.vrl_power, lane),
+                                       chord.valid, stream)
 
         # Volume photons at medium scattering; the albedo decides survival.
         scatter = kind == marcher.SCATTER
@@ -408,8 +408,8 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
 
     path = _PathState(power=mi.Spectrum(weight), medium_events=dr.zeros(mi.UInt32, batch_size),
                       diffuse_seen=dr.zeros(mi.Bool, batch_size), specular_seen=dr.zeros(mi.Bool, batch_size),
-                      previous_medium=dr.zeros(mi.Bool, batch_size), vrl_start=dr.zeros(mi.Point3f, batch_size),
-                      vrl_power=dr.zeros(mi.Spectrum, batch_size), vrl_open=dr.zeros(mi.Bool, batch_size))
+                      previous_medium=dr.zeros(mi.Bool, batch_size), vrl_chords=chords.ChordState.empty(batch_size),
+                      vrl_power=dr.zeros(mi.Spectrum, batch_size))
     marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, path)
     records, stored = {}, {}
     for name, buffer in buffers.items():
@@ -418,6 +418,11 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     if any(rows is None for rows in records.values()):
         return None, stored
     return records, stored
+
+
+def _exact_pieces(vertex, path_distance):
+    """A zero tolerance: only collinear pieces share a chord."""
+    return dr.zeros(mi.Float, dr.width(vertex))
 
 
 def _starts_inside(scene, medium_ptr, ray):

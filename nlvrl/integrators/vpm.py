@@ -22,14 +22,19 @@ camera_rays       string  curved      ``curved`` follows the index field; ``line
                                       sends camera rays straight (the thesis's option)
 max_depth         int     32          longest photon path, and most specular bounces of
                                       camera paths
+chord_tolerance   float   0.25        camera paths inside the medium are gathered along
+                                      chords that stay within this fraction of a pixel
+                                      footprint of the curved path, in (0, 4]
 seed              int     0           seed of the photon pass
 ================  ======  ==========  ==================================================
 
 Photons come from the shared pass (:mod:`nlvrl.integrators.photons`).
-Camera rays march through the medium without scattering; along each straight
-piece inside it the beam radiance estimate (Jarosz et al. 2008) adds
+Camera rays march through the medium without scattering
+(:mod:`nlvrl.integrators.camera_path`); along each chord of the curved path
+inside it (:mod:`nlvrl.media.chords`) the beam radiance estimate (Jarosz et
+al. 2008) adds
 Σ α f(θ_p) Φ_p e^{−σt t_p} / (π r²) over the volume photons within r of the
-piece (α the albedo: photons are stored at collisions, sampled ∝ σt).
+chord (α the albedo: photons are stored at collisions, sampled ∝ σt).
 Specular surfaces are followed; at other surfaces the global and caustic
 maps give Σ ρ/π Φ_p / (π R²) (Lambertian reflectance ρ of the BSDF), and
 directly seen emitters add their radiance. Single scattering uses the
@@ -37,25 +42,27 @@ photons flagged ``direct``, multiple scattering the others, so the two parts
 sum to the whole.
 
 After a render, ``integrator.record`` holds ``trace_s``, ``build_s``,
-``render_s``, ``total_s``, ``map_bytes``, ``emissions`` and photon counts.
+``render_s``, ``total_s``, ``map_bytes``, ``emissions``, photon counts, and
+the camera polylines' ``chords_per_path_mean``, ``chords_per_path_max`` and
+``polyline_overflows``.
 
 Example::
 
     mi.render(scene, integrator=mi.load_dict({'type': 'nlvrl_vpm', 'volume_photons': 200000,
                                               'components': 'volume'}))
 """
-import dataclasses
 import time
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl.integrators.camera_path import PathCounters, gather_camera_path, read_chord_tolerance, sensor_of
 from nlvrl.integrators.common import render_with_prepass
 from nlvrl.integrators.photon_grid import PhotonGrid, locality_order
 from nlvrl.integrators.photons import DIRECT, PhotonTargets, trace_photons
 from nlvrl.integrators.volpath import read_depth
-from nlvrl.media import marcher
+from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_eval
 
@@ -185,80 +192,6 @@ def _colour_array(values):
     return out
 
 
-@dataclasses.dataclass
-class CameraPathState:
-    radiance: mi.Spectrum
-    throughput: mi.Spectrum
-    # The piece an atomic query picked (reservoir ∝ length) and its weight.
-    chosen_origin: mi.Point3f
-    chosen_direction: mi.Vector3f
-    chosen_length: mi.Float
-    chosen_weight: mi.Spectrum
-    medium_length: mi.Float
-
-
-def gather_camera_path(scene, medium, ray, inside, sampler, volume_estimate, surface_estimate,
-                       include_emission, follow_field, max_depth, active, atomic_estimate=None):
-    """March a camera ray without scattering, following specular surfaces.
-
-    ``volume_estimate(event, active)`` gives the in-scattered radiance of one
-    straight piece in the medium (transmittance from the piece's start on);
-    ``surface_estimate(si, active)`` the reflected radiance at a non-specular
-    surface, where the path ends. ``atomic_estimate(origin, direction, length,
-    active)``, if given, is evaluated once per path, on one piece picked with
-    probability ∝ its length (weighted reservoir sampling during the march, so
-    no path is stored) and scaled by the path's medium length over the piece's:
-    an unbiased one-query estimate of the sum over all pieces. Shared by
-    ``nlvrl_vpm`` and ``nlvrl_vrl``.
-    """
-    bsdf_context = mi.BSDFContext()
-    width = dr.width(ray.o)
-
-    def on_event(event, state, sampler):
-        camera_tr = state.throughput * dr.exp(-event.optical_depth)
-        in_medium = event.inside & (event.length > 0) & dr.isfinite(event.length)
-        if volume_estimate is not None:
-            state.radiance += dr.select(in_medium, camera_tr * volume_estimate(event, in_medium), 0.0)
-        if atomic_estimate is not None:
-            state.medium_length = dr.select(in_medium, state.medium_length + event.length, state.medium_length)
-            take = in_medium & (sampler.next_1d(in_medium) * state.medium_length < event.length)
-            state.chosen_origin = dr.select(take, event.origin, state.chosen_origin)
-            state.chosen_direction = dr.select(take, event.direction, state.chosen_direction)
-            state.chosen_length = dr.select(take, event.length, state.chosen_length)
-            state.chosen_weight = dr.select(take, camera_tr, state.chosen_weight)
-        surface = event.kind == marcher.SURFACE
-        escape = event.kind == marcher.ESCAPE
-        si = event.si
-        camera_tr_end = camera_tr * dr.select(event.inside, dr.exp(-medium.sigma_t * event.length), 1.0) \
-            if medium is not None else camera_tr
-        if include_emission:
-            emitter = si.emitter(scene, surface | escape)
-            state.radiance += camera_tr_end * emitter.eval(si, surface | escape)
-        bsdf = si.bsdf()
-        specular = surface & ~mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-        diffuse = surface & ~specular
-        if surface_estimate is not None:
-            state.radiance += dr.select(diffuse, camera_tr_end * surface_estimate(si, diffuse), 0.0)
-        bs, weight = bsdf.sample(bsdf_context, si, sampler.next_1d(specular), sampler.next_2d(specular), specular)
-        state.throughput = dr.select(specular, state.throughput * weight, state.throughput)
-        keep = ~surface | (specular & (event.depth + 1 < max_depth) & dr.any(weight > 0))
-        return state, si.to_world(bs.wo), keep
-
-    state = CameraPathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width),
-                            chosen_origin=dr.zeros(mi.Point3f, width), chosen_direction=dr.zeros(mi.Vector3f, width),
-                            chosen_length=dr.zeros(mi.Float, width), chosen_weight=dr.zeros(mi.Spectrum, width),
-                            medium_length=dr.zeros(mi.Float, width))
-    state, _ = marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, state,
-                             sample_scattering=False, follow_field=follow_field, active=active)
-    radiance = state.radiance
-    if atomic_estimate is not None:
-        chosen = mi.Bool(active) & (state.chosen_length > 0)
-        scale = state.medium_length / dr.maximum(state.chosen_length, 1e-30)
-        radiance += dr.select(chosen, state.chosen_weight * scale * atomic_estimate(
-            state.chosen_origin, state.chosen_direction, state.chosen_length, chosen), 0.0)
-    return dr.select(dr.isfinite(radiance), radiance, 0.0)
-
-
 def scene_radius(scene, value, units):
     if units == "absolute":
         return value
@@ -281,6 +214,7 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
         self.camera_rays = read_choice(props, "camera_rays", "curved", CAMERA_RAYS)
         self.max_depth = read_depth(props, "max_depth", 32)
         self.seed = read_count(props, "seed", 0)
+        self.chord_tolerance = read_chord_tolerance(props)
         if self.components in ("volume", "single", "multiple") and self.volume_photons == 0:
             raise ValueError(f"volume_photons: components={self.components!r} needs volume photons (> 0)")
         if self.components == "surface" and self.global_photons + self.caustic_photons == 0:
@@ -297,8 +231,10 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
                              caustic_surface=self.caustic_photons if needs_surface else 0,
                              max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
 
-    def prepare(self, scene):
+    def prepare(self, scene, sensor=0):
         """Trace the photons and build the maps (also called by ``render``)."""
+        self._tolerance = FootprintTolerance.along_path(sensor_of(scene, sensor), self.chord_tolerance)
+        self._path_counters = PathCounters()
         needs_surface = self.components in ("all", "surface")
         photons = trace_photons(scene, self._targets())
         start = time.perf_counter()
@@ -317,20 +253,25 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         return render_with_prepass(self, scene, sensor, seed, spp, develop, evaluate)
 
+    def after_camera_pass(self):
+        self.record.update(self._path_counters.summary())
+
     def sample(self, scene, sampler, ray, medium=None, active=True):
         if self._estimates is None:
             raise RuntimeError("nlvrl_vpm: call render() (or prepare) before sampling")
         nl_medium = scene_medium(scene)
         estimates = self._estimates
         inside = starts_inside(medium, nl_medium, dr.width(ray.o))
-        volume = None
+        chord_estimate = None
         if self.components in ("all", "volume", "single", "multiple"):
-            def volume(event, mask):
-                return estimates.beam(event.origin, event.direction, event.length, mask)
+            def chord_estimate(slot, index, sampler, mask):
+                return estimates.beam(slot.origin, slot.direction, slot.length, mask)
         surface = estimates.surface if self.components in ("all", "surface") else None
-        radiance = gather_camera_path(scene, nl_medium, ray, inside, sampler, volume, surface,
-                                      self.components in ("all", "surface"), self.camera_rays == "curved",
-                                      self.max_depth, active)
+        radiance, polyline = gather_camera_path(
+            scene, nl_medium, ray, inside, sampler, self._tolerance, surface_estimate=surface,
+            chord_estimate=chord_estimate, include_emission=self.components in ("all", "surface"),
+            follow_field=self.camera_rays == "curved", max_depth=self.max_depth, active=active)
+        self._path_counters.add(polyline, active)
         return radiance, mi.Bool(active), []
 
     def aov_names(self):

@@ -6,13 +6,16 @@ Parameters
 Name                Type    Default     Meaning
 ==================  ======  ==========  ================================================
 vrl_count           int     16000       target number of VRLs from the photon pass
-min_vrl_length      float   0           merge curved pieces into chords at least this
-                                        long (scene units; the thesis used 50)
+chord_tolerance     float   0.25        curved camera paths and photon paths in the
+                                        medium become chords that stay within this
+                                        fraction of a pixel footprint of the true path
+                                        (:mod:`nlvrl.media.chords`), in (0, 4]
 sampling            string  importance  ``importance`` (Novák et al. 2012: v ∝ 1/distance
                                         to the camera line, u equiangular) or ``uniform``
-query               string  segment     ``segment``: one query per straight camera piece
-                                        (the thesis's LC); ``atomic``: one query per camera
-                                        path on a piece picked ∝ length (its ALC)
+query               string  segment     ``segment``: one query per camera chord (the
+                                        thesis's LC); ``atomic``: one cut per camera path,
+                                        each VRL of it estimated on a chord it picks by
+                                        importance (the thesis's ALC, with its future work)
 lightcut            string  none        ``none`` (sum over all VRLs), ``deterministic``
                                         (lightcuts), ``stochastic`` (stochastic lightcuts)
 error_threshold     float   0.02        ``deterministic``: refine until every cluster bound
@@ -56,10 +59,24 @@ VRLs plus photons that arrived from a surface after an earlier scattering.
 Connections between VRL points and camera points are straight, as in the
 thesis: in a curved medium this is the method's approximation.
 
+Curved paths are handled as chords (:mod:`nlvrl.media.chords`). A camera
+path is a polyline of chords within ``chord_tolerance`` pixels
+(:mod:`nlvrl.integrators.camera_path`), and segment queries run once per
+chord. A VRL is a chord of a photon path: the tolerance is the same fraction
+of the camera's pixel footprint at the VRL's distance from the camera, so a
+VRL's light cannot move in the image by more than that either. Atomic
+queries make one cut per camera path, bounded over all its chords
+(:class:`~nlvrl.tree.PolylineQuery`); each leaf VRL then picks one chord with
+probability ∝ camera weight × ∫ du/w² for the VRL's midpoint and is
+estimated there, divided by that probability
+(:func:`~nlvrl.integrators.vrl_kernels.vrl_polyline_estimate`): unbiased for
+the sum over the chords.
+
 After a render, ``integrator.record`` holds ``trace_s``, ``build_s`` (tree
 and maps), ``render_s``, ``total_s``, ``map_bytes``, ``tree_bytes``,
-``emissions``, ``vrls``, ``queries`` (camera pieces, or paths for atomic
-queries), ``pair_evaluations`` (VRL–query pairs estimated) and, for
+``emissions``, ``vrls``, ``vrls_per_emission``, ``queries`` (camera chords,
+or paths for atomic queries), ``chords_per_path_mean``/``_max`` and
+``polyline_overflows`` (camera polylines), ``pair_evaluations`` (VRL–query pairs estimated) and, for
 lightcuts, ``mean_cut_size`` and ``mean_leaf_evaluations``, and for
 deterministic lightcuts ``cut_limit_fraction``, the fraction of queries whose
 cut reached ``max_cut``.
@@ -67,7 +84,7 @@ cut reached ``max_cut``.
 Example::
 
     mi.render(scene, integrator=mi.load_dict({'type': 'nlvrl_vrl', 'vrl_count': 16000,
-              'lightcut': 'deterministic', 'components': 'multiple', 'min_vrl_length': 50}))
+              'lightcut': 'deterministic', 'components': 'multiple'}))
 """
 import dataclasses
 import time
@@ -76,15 +93,19 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl.integrators.camera_path import (PathCounters, gather_camera_path, read_chord_tolerance,
+                                           sensor_of)
 from nlvrl.integrators.common import render_with_prepass
 from nlvrl.integrators.photons import AFTER_MEDIUM, DIRECT, PhotonTargets, trace_photons
 from nlvrl.integrators.volpath import read_depth
-from nlvrl.integrators.vpm import (CAMERA_RAYS, COMPONENTS, RADIUS_UNITS, PhotonEstimates, gather_camera_path,
-                                   read_choice, read_count, read_radius, scene_radius)
-from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, vrl_camera_estimate,
-                                           vrl_camera_sum, vrl_surface_sum)
+from nlvrl.integrators.vpm import (CAMERA_RAYS, COMPONENTS, RADIUS_UNITS, PhotonEstimates, read_choice,
+                                   read_count, read_radius, scene_radius)
+from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, pair_samples_3d, sum_over_vrls,
+                                           vrl_camera_estimate, vrl_camera_sum, vrl_polyline_estimate,
+                                           vrl_surface_sum)
+from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.nonlinear import scene_medium, starts_inside
-from nlvrl.tree import Query, build_tree, lightcut_deterministic, lightcut_stochastic
+from nlvrl.tree import PolylineQuery, Query, build_tree, lightcut_deterministic, lightcut_stochastic
 
 PLUGIN_NAME = "nlvrl_vrl"
 PLUGIN_KIND = "integrator"
@@ -108,16 +129,15 @@ def canonical_order(vrls):
                                length=vrls.length[order], power=vrls.power[order])
 
 
-SURFACE_QUERY = -1.0  # query_seed key of a path's surface query (optical depths are >= 0)
+SURFACE_QUERY = 0xFFFFFFFF  # query_seed key of a path's surface query (chords count from 0)
 
 
 def query_seed(lane_seed, key):
     """Pair-number seed of one VRL query of a camera path: the path's seed mixed with
-    the bits of ``key``, a value that differs between the path's queries (the optical
-    depth before a piece grows along the path). With one seed per path, the pieces of
+    ``key``, the chord's number along the path. With one seed per path, the chords of
     a curved path would draw the same numbers for each VRL, so their estimates would
-    be nearly equal and the sum over pieces would average no noise away."""
-    return lane_seed ^ (dr.reinterpret_array(mi.UInt32, mi.Float(key)) * 0x9E3779B9)
+    be correlated and the sum over chords would average less noise away."""
+    return lane_seed ^ ((mi.UInt32(key) + 1) * 0x9E3779B9)
 
 
 def segment_visibility(scene):
@@ -133,9 +153,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
     def __init__(self, props):
         super().__init__(props)
         self.vrl_count = read_count(props, "vrl_count", 16_000)
-        self.min_vrl_length = float(props.get("min_vrl_length", 0.0))
-        if not (np.isfinite(self.min_vrl_length) and self.min_vrl_length >= 0):
-            raise ValueError(f"min_vrl_length: must be finite and >= 0, got {self.min_vrl_length}")
+        self.chord_tolerance = read_chord_tolerance(props)
         self.sampling = read_choice(props, "sampling", "importance", SAMPLING)
         self.query = read_choice(props, "query", "segment", QUERIES)
         self.lightcut = read_choice(props, "lightcut", "none", LIGHTCUTS)
@@ -167,15 +185,19 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self._prepared = None
 
     # ------------------------------------------------------------------ pre-pass
-    def prepare(self, scene):
+    def prepare(self, scene, sensor=0):
         """Trace photons and VRLs, build the photon maps and the light tree."""
+        sensor = sensor_of(scene, sensor)
+        self._tolerance = FootprintTolerance.along_path(sensor, self.chord_tolerance)
+        self._path_counters = PathCounters()
         uses_vrls = self.components != "single"
         uses_volume = self.components in ("all", "volume", "single", "multiple")
         uses_surface = self.components in ("all", "surface")
         targets = PhotonTargets(volume=self.volume_photons if uses_volume else 0,
                                 global_surface=self.global_photons if uses_surface else 0,
                                 caustic_surface=self.caustic_photons if uses_surface else 0,
-                                vrls=self.vrl_count if uses_vrls else 0, min_vrl_length=self.min_vrl_length,
+                                vrls=self.vrl_count if uses_vrls else 0,
+                                vrl_tolerance=FootprintTolerance.around(sensor, self.chord_tolerance),
                                 max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
         photons = trace_photons(scene, targets)
         start = time.perf_counter()
@@ -205,6 +227,8 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self.record = {"trace_s": photons.trace_s, "build_s": build_s,
                        "map_bytes": estimates.nbytes + vrl_bytes + tree_bytes, "tree_bytes": tree_bytes,
                        "emissions": photons.emissions, "vrls": vrls.count if vrls is not None else 0,
+                       "vrls_per_emission": (photons.vrls.count / photons.emissions_per_map["vrls"]
+                                             if photons.emissions_per_map["vrls"] else 0.0),
                        "photons": photons.volume.count}
         return photons
 
@@ -222,14 +246,28 @@ class VirtualRayLights(mi.SamplingIntegrator):
         if self.lightcut == "deterministic" and queries:
             self.record["cut_limit_fraction"] = limited / queries
         self.record["pair_evaluations"] = leaves if self.lightcut != "none" else queries * self.record["vrls"]
+        self.record.update(self._path_counters.summary())
 
     # ------------------------------------------------------------------ camera pass
-    def _vrl_query(self, scene, medium, vrls, tree, lane_seed, sampler, origin, direction, length, active):
-        """Radiance from all VRLs into one straight camera piece per lane."""
+    def _cut(self, medium, tree, query, leaf_estimate, sampler, active):
+        """Lightcut of ``query`` (a chord or a whole polyline), counted in the record."""
+        _, cut_nodes, leaves, limited = self._counters
         σs, σt, g = medium.sigma_s, medium.sigma_t, medium.g
-        visibility = segment_visibility(scene) if self.visibility else None
-        queries, cut_nodes, leaves, limited = self._counters
-        dr.scatter_inc(queries, mi.UInt32(0), active)
+        if self.lightcut == "deterministic":
+            result = lightcut_deterministic(tree, query, σs, σt, g, leaf_estimate, self.error_threshold,
+                                            self.max_cut, active)
+            dr.scatter_add(limited, mi.UInt32(result.cut_size >= self.max_cut), mi.UInt32(0), active)
+        else:
+            result = lightcut_stochastic(tree, query, σs, σt, g, leaf_estimate, sampler, self.max_leaves,
+                                         active=active)
+        dr.scatter_add(cut_nodes, result.cut_size, mi.UInt32(0), active)
+        dr.scatter_add(leaves, result.leaf_evaluations, mi.UInt32(0), active)
+        return mi.Spectrum(result.estimate)
+
+    def _chord_query(self, medium, visibility, vrls, tree, lane_seed, sampler, origin, direction, length, active):
+        """Radiance from all VRLs into one camera chord per lane (segment queries)."""
+        σs, σt, g = medium.sigma_s, medium.sigma_t, medium.g
+        dr.scatter_inc(self._counters[0], mi.UInt32(0), active)
         if tree is None:
             return vrl_camera_sum(origin, direction, length, vrls, σs, σt, g, lane_seed, self.sampling,
                                   visibility, active, self.min_distance_clamp)
@@ -243,17 +281,25 @@ class VirtualRayLights(mi.SamplingIntegrator):
                 estimate = dr.select(visibility(U, V, mask & dr.any(estimate > 0)), estimate, 0.0)
             return estimate
 
-        query = Query(mi.Point3f(origin), mi.Vector3f(direction), mi.Float(length))
-        if self.lightcut == "deterministic":
-            result = lightcut_deterministic(tree, query, σs, σt, g, leaf_estimate, self.error_threshold,
-                                            self.max_cut, active)
-            dr.scatter_add(limited, mi.UInt32(result.cut_size >= self.max_cut), mi.UInt32(0), active)
-        else:
-            result = lightcut_stochastic(tree, query, σs, σt, g, leaf_estimate, sampler, self.max_leaves,
-                                         active=active)
-        dr.scatter_add(cut_nodes, result.cut_size, mi.UInt32(0), active)
-        dr.scatter_add(leaves, result.leaf_evaluations, mi.UInt32(0), active)
-        return mi.Spectrum(result.estimate)
+        return self._cut(medium, tree, Query(mi.Point3f(origin), mi.Vector3f(direction), mi.Float(length)),
+                         leaf_estimate, sampler, active)
+
+    def _path_query(self, medium, visibility, vrls, tree, lane_seed, sampler, polyline, active):
+        """Radiance from all VRLs into a whole camera polyline, weights included (atomic queries)."""
+        σs, σt, g = medium.sigma_s, medium.sigma_t, medium.g
+        dr.scatter_inc(self._counters[0], mi.UInt32(0), active)
+
+        def pair(y, ωl, t, samples, mask):
+            return vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, samples, self.sampling, visibility,
+                                         mask, self.min_distance_clamp)
+        if tree is None:
+            return sum_over_vrls(dr.width(polyline.count), vrls, lane_seed, pair, pair_samples_3d, active)
+
+        def leaf_estimate(vrl_index, mask):
+            y, ωl, t, Φ = vrls.gather(vrl_index, mask)
+            return Φ * pair(y, ωl, t, pair_samples_3d(lane_seed, vrl_index), mask)
+
+        return self._cut(medium, tree, PolylineQuery(polyline, σt), leaf_estimate, sampler, active)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         if self._prepared is None:
@@ -267,15 +313,20 @@ class VirtualRayLights(mi.SamplingIntegrator):
         uses_surface = self.components in ("all", "surface")
         has_vrls = vrls is not None and nl_medium is not None
 
-        def vrl_piece(origin, direction, length, mask, seed=lane_seed):
-            return self._vrl_query(scene, nl_medium, vrls, tree, seed, sampler, origin, direction, length, mask)
+        visibility = segment_visibility(scene) if self.visibility else None
+        queries_vrls = has_vrls and self.components != "single"
 
-        def volume(event, mask):
-            total = estimates.beam(event.origin, event.direction, event.length, mask)
-            if has_vrls and self.query == "segment" and self.components != "single":
-                total += vrl_piece(event.origin, event.direction, event.length, mask,
-                                   query_seed(lane_seed, event.optical_depth))
+        def chord_estimate(slot, index, sampler, mask):
+            total = estimates.beam(slot.origin, slot.direction, slot.length, mask)
+            if queries_vrls and self.query == "segment":
+                total += self._chord_query(nl_medium, visibility, vrls, tree, query_seed(lane_seed, index), sampler,
+                                           slot.origin, slot.direction, slot.length, mask)
             return total
+
+        path_estimate = None
+        if queries_vrls and self.query == "atomic":
+            def path_estimate(polyline, sampler, mask):
+                return self._path_query(nl_medium, visibility, vrls, tree, lane_seed, sampler, polyline, mask)
 
         surface = None
         if uses_surface:
@@ -303,10 +354,12 @@ class VirtualRayLights(mi.SamplingIntegrator):
                     total += incident * si.bsdf().eval_diffuse_reflectance(si, mask) / dr.pi
                 return total
 
-        atomic = vrl_piece if has_vrls and self.query == "atomic" and self.components != "single" else None
-        radiance = gather_camera_path(scene, nl_medium, ray, inside, sampler, volume if uses_volume else None,
-                                      surface, uses_surface, self.camera_rays == "curved", self.max_depth,
-                                      active, atomic_estimate=atomic)
+        radiance, polyline = gather_camera_path(
+            scene, nl_medium, ray, inside, sampler, self._tolerance, surface_estimate=surface,
+            chord_estimate=chord_estimate if uses_volume else None, path_estimate=path_estimate,
+            include_emission=uses_surface, follow_field=self.camera_rays == "curved", max_depth=self.max_depth,
+            active=active)
+        self._path_counters.add(polyline, active)
         return radiance, mi.Bool(active), []
 
     def aov_names(self):

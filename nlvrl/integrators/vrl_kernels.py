@@ -69,6 +69,7 @@ import mitsuba as mi
 import numpy as np
 
 from nlvrl.media.phase import hg_eval
+from nlvrl.tree.bound import luminance
 
 SAMPLING_MODES = ("importance", "uniform")
 
@@ -336,6 +337,69 @@ def vrl_surface_estimate(X, n, y, ωl, t, Φ, σs, σt, g, sample_1d, mode="impo
 
 
 # ---------------------------------------------------------------------------
+# One VRL and a whole camera path (atomic queries)
+# ---------------------------------------------------------------------------
+
+def _chord_importance(origin, direction, length, weight_luminance, y, ωl, t):
+    """How much a VRL may light one chord: the camera weight times ∫ du / w² along
+    the chord for the VRL's midpoint ((2/h) atan(s/2h), h its distance to the chord)."""
+    mid = dr.fma(ωl, 0.5 * t, y)
+    along = dr.clip(dr.dot(mid - origin, direction), 0.0, length)
+    h = dr.norm(dr.fma(direction, along, origin) - mid)
+    h = dr.maximum(h, 1e-3 * (length + t))   # crossing lines keep a finite weight
+    return weight_luminance * 2.0 * dr.atan(length / (2.0 * h)) / h
+
+
+def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, mode="importance", visibility=None,
+                          active=True, min_distance_clamp=0.0):
+    """One-sample estimate of Σ_k weight_k L_k: the light one VRL sends along every
+    chord of a camera path, each with its camera weight (multiply by Φ).
+
+    A chord k is drawn with probability p_k ∝ weight × ∫ du / w² for the VRL's
+    midpoint (:func:`_chord_importance`, > 0 for every chord), by weighted
+    reservoir sampling over the polyline with ``sample_3d.z``, then the pair
+    estimate of :func:`vrl_camera_estimate` runs on it with ``sample_3d.xy``
+    and is divided by p_k. Every chord that can receive light has p_k > 0, so
+    the estimate is unbiased for the sum over chords (the expectation over k
+    of weight_k L_k / p_k is Σ_k weight_k L_k). ``polyline`` is a
+    :class:`~nlvrl.integrators.camera_path.CameraPolyline`; ``visibility`` as
+    in :func:`vrl_camera_sum`. Returns a Spectrum.
+    """
+    _check_mode(mode)
+    width = _width(y, ωl, t, polyline.count)
+    active = mi.Bool(active) & dr.full(mi.Bool, True, width)
+    first = polyline.read(dr.zeros(mi.UInt32, width), active)
+
+    # Reservoir over the chords; the one uniform number is rescaled after each choice.
+    def body(index, u, total, chosen, chosen_importance):
+        more = active & (index < polyline.count)
+        chord = polyline.read(index, more)
+        importance = dr.select(more, _chord_importance(chord.origin, chord.direction, chord.length,
+                                                       luminance(chord.weight), y, ωl, t), 0.0)
+        total_next = total + importance
+        share = importance / dr.maximum(total_next, 1e-30)
+        take = more & (u < share)
+        u = dr.select(take, u / dr.maximum(share, 1e-30), (u - share) / dr.maximum(1.0 - share, 1e-30))
+        u = dr.clip(u, 0.0, dr.one_minus_epsilon(mi.Float))
+        chosen = dr.select(take, chord, chosen)
+        chosen_importance = dr.select(take, importance, chosen_importance)
+        return index + 1, u, dr.select(more, total_next, total), chosen, chosen_importance
+
+    state = (dr.zeros(mi.UInt32, width), mi.Float(sample_3d.z), dr.zeros(mi.Float, width), first,
+             dr.zeros(mi.Float, width))
+    _, _, total, chosen, chosen_importance = dr.while_loop(
+        state, lambda index, u, total, chosen, chosen_importance: active & (index < polyline.count), body,
+        labels=("chord", "u", "total", "chosen", "chosen_importance"))
+    picked = active & (chosen_importance > 0)
+    weight, U, V = _camera_pair(chosen.origin, chosen.direction, chosen.length, y, ωl, t, σs, σt, g,
+                                mi.Point2f(sample_3d.x, sample_3d.y), mode, min_distance_clamp)
+    estimate = chosen.weight * weight * (total / dr.select(picked, chosen_importance, 1.0))
+    if visibility is not None:
+        estimate = dr.select(visibility(U, V, picked & dr.any(estimate > 0)), estimate, 0.0)
+    return dr.select(picked, estimate, 0.0)
+
+
+# ---------------------------------------------------------------------------
 # The set of VRLs and the loop over it
 # ---------------------------------------------------------------------------
 
@@ -397,8 +461,18 @@ def pair_samples(seed, index):
     """
     h1 = _mix32(mi.UInt32(seed) ^ _mix32(mi.UInt32(index) * 0x9E3779B9))
     h2 = _mix32(h1 ^ 0x68E31DA4)
-    scale = 2.0 ** -24  # 24 bits: exactly representable, strictly below 1
-    return mi.Point2f(mi.Float(h1 >> 8) * scale, mi.Float(h2 >> 8) * scale)
+    return mi.Point2f(_unit(h1), _unit(h2))
+
+
+def _unit(h):
+    return mi.Float(h >> 8) * 2.0 ** -24  # 24 bits: exactly representable, strictly below 1
+
+
+def pair_samples_3d(seed, index):
+    """:func:`pair_samples` and a third number (the atomic query's chord choice)."""
+    xy = pair_samples(seed, index)
+    h3 = _mix32(mi.UInt32(seed) ^ _mix32(mi.UInt32(index) * 0x85EBCA6B + 0x27D4EB2F))
+    return mi.Point3f(xy.x, xy.y, _unit(h3))
 
 
 def lane_seeds(seed, width):
@@ -411,19 +485,23 @@ def lane_seeds(seed, width):
     return dr.zeros(mi.UInt32, width) + mi.UInt32(seed)
 
 
-def _sum_over_vrls(width, vrls, seed, pair_fn, loop_mode, active=True):
-    """Σ_i Φ_i · pair_fn(y_i, ωl_i, t_i, pair_samples(lane seed, i)), one loop over i."""
+def sum_over_vrls(width, vrls, seed, pair_fn, samples=pair_samples, active=True, loop_mode="symbolic"):
+    """Σ_i Φ_i · pair_fn(y_i, ωl_i, t_i, samples(lane seed, i), active), one loop over i.
+
+    ``samples`` draws a pair's numbers (:func:`pair_samples` or
+    :func:`pair_samples_3d`); ``seed`` as :func:`lane_seeds`.
+    """
     seeds = lane_seeds(seed, width)
-    index = dr.zeros(mi.UInt32, width)  # VRL index (full width: DESIGN.md §5)
+    index = dr.zeros(mi.UInt32, width)  # VRL index (full width: docs/design.md, local-array pitfall)
     total = dr.zeros(mi.Spectrum, width)  # running sum over VRLs
+    # Inactive lanes (e.g. marcher events outside the medium) skip the loop.
+    active = mi.Bool(active) | dr.zeros(mi.Bool, width)
 
     def body(index, total):
         y, ωl, t, Φ = vrls.gather(index)
-        total += Φ * pair_fn(y, ωl, t, pair_samples(seeds, index))
+        total += Φ * pair_fn(y, ωl, t, samples(seeds, index), active)
         return index + 1, total
 
-    # Inactive lanes (e.g. marcher events outside the medium) skip the loop.
-    active = mi.Bool(active) | dr.zeros(mi.Bool, width)
     return dr.while_loop((index, total), lambda index, total: active & (index < vrls.count), body,
                          labels=("index", "total"), label="vrl_sum", mode=loop_mode)[1]
 
@@ -462,13 +540,13 @@ def vrl_camera_sum(x, ωc, s, vrls, σs, σt, g, seed, mode="importance", visibi
     x, ωc, s = mi.Point3f(x), mi.Vector3f(ωc), mi.Float(s)
     active = mi.Bool(active)
 
-    def pair(y, ωl, t, sample):
+    def pair(y, ωl, t, sample, active):
         weight, U, V = _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp)
         if visibility is not None:
             weight = dr.select(visibility(U, V, active & (weight > 0)), weight, 0.0)
         return dr.select(active, weight, 0.0)
 
-    return _sum_over_vrls(_width(x, ωc, s), vrls, seed, pair, loop_mode, active)
+    return sum_over_vrls(_width(x, ωc, s), vrls, seed, pair, active=active, loop_mode=loop_mode)
 
 
 def vrl_surface_sum(X, n, vrls, σs, σt, g, seed, mode="importance", response=None,
@@ -484,9 +562,9 @@ def vrl_surface_sum(X, n, vrls, σs, σt, g, seed, mode="importance", response=N
     X, n = mi.Point3f(X), mi.Vector3f(n)
     active = mi.Bool(active)
 
-    def pair(y, ωl, t, sample):
+    def pair(y, ωl, t, sample, active):
         weight, ωi, V = _surface_pair(X, n, y, ωl, t, σs, σt, g, sample.x, mode, min_distance_clamp)
         weight = dr.select(active, weight, 0.0)
         return weight if response is None else weight * response(ωi, V, active & (weight > 0))
 
-    return _sum_over_vrls(_width(X, n), vrls, seed, pair, loop_mode, active)
+    return sum_over_vrls(_width(X, n), vrls, seed, pair, active=active, loop_mode=loop_mode)

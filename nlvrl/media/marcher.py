@@ -52,6 +52,7 @@ class MarchEvent:
     si: mi.SurfaceInteraction3f  # the surface ending the piece (SURFACE, PASS); invalid otherwise
     depth: mi.UInt32            # SCATTER and SURFACE events before this piece
     ior: mi.Float               # refractive index along the piece (1 outside)
+    reflects: mi.Bool           # FACE only: the path turns back by total internal reflection
 
 
 @dataclasses.dataclass
@@ -235,11 +236,13 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
             piece_dir = dr.select(s.inside, piece.direction, s.d)
             t_field = dr.select(s.inside, piece.length, dr.inf)
             ior = dr.select(s.inside, piece.ior, 1.0)
+            reflects = s.inside & piece.total_internal_reflection
         else:
             piece = None
             piece_dir, t_field = s.d, dr.full(mi.Float, dr.inf, lanes)
             # One piece per surface here: the index lookup costs little.
             ior = dr.select(s.inside, field.index_at(s.p), 1.0) if field is not None else dr.ones(mi.Float, lanes)
+            reflects = dr.zeros(mi.Bool, lanes)
 
         # Free flight along the piece.
         if scatter_here:
@@ -277,7 +280,7 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
         kind = mi.UInt32(kind)
         event = MarchEvent(kind=kind, origin=mi.Point3f(s.p), direction=mi.Vector3f(piece_dir), length=length,
                            inside=mi.Bool(s.inside), optical_depth=mi.Float(s.optical_depth), si=si,
-                           depth=mi.UInt32(s.depth), ior=ior)
+                           depth=mi.UInt32(s.depth), ior=ior, reflects=mi.Bool(reflects & (kind == FACE)))
         user_state, next_d, keep = on_event(event, user_state, sampler)
 
         # Advance every lane by its event.

@@ -10,9 +10,13 @@ linear case), and scene-specific ones. Units are the thesis's.
   horizon, optional fog.
 - :func:`cornell`: Mitsuba's Cornell box filled with a medium, a dielectric
   sphere replacing the small box.
+- :func:`furnace`: a closed emitting cube filled with a non-absorbing medium,
+  whose exact image is the walls' radiance in every pixel (a test scene).
 
 ``SCENES`` maps names to builders (used by ``python -m nlvrl render``).
 """
+import math
+
 import numpy as np
 import mitsuba as mi
 
@@ -209,7 +213,54 @@ def cornell(resolution=(256, 256), spp=16, nonlinear=True, medium=None, sphere=T
     return scene
 
 
-SCENES = {"laser": laser, "mirage": mirage, "cornell": cornell}
+FURNACE_BOX = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
+FURNACE_SIGMA_T = 0.75  # the cube's side is 1.5 mean free paths
+
+
+def furnace(resolution=(16, 16), spp=4, nonlinear=True, medium=None, radiance=1.0):
+    """A furnace: the closed cube [-1, 1]³ whose inside faces emit a uniform
+    radiance Le = ``radiance`` inwards and absorb all light (black diffuse
+    walls), filled with a medium of albedo 1 (no absorption), σt = 0.75 (the
+    side is 1.5 mean free paths), isotropic phase, index 1.0 (bottom) to 1.25
+    (top) in 64 layers along y. The camera (fov 45°) sits inside at
+    z = 0.5, in the medium, looking at the wall z = −1.
+
+    Exact answer: radiance L = Le in every pixel and every direction. Every
+    path from the camera ends on a wall (Le) or scatters without loss in a
+    medium whose radiance is Le everywhere, and nlvrl conserves plain
+    radiance L along curved rays (Snell or total internal reflection at the
+    index faces, no Fresnel split, no n² factor), so each scattering order
+    only moves weight between the wall term and the in-scattered term: the
+    image is Le at any σt, albedo-1 phase function, index field and path
+    depth cut long enough not to end paths early. ``nonlinear=False`` gives
+    the constant index 1; ``medium`` overrides the medium's properties.
+
+    The enclosure's flipped normals point into the cube, so its exterior
+    side (the side the normals face) is the inside: the medium is named as
+    its exterior, the convention of :mod:`nlvrl.media.marcher` for walls in
+    the medium, and the sensor is in the medium. There is no null boundary:
+    nothing lies between the walls and the medium. Without specular surfaces
+    there are no caustic paths, and the black walls reflect nothing.
+    """
+    radiance = float(radiance)
+    if not (math.isfinite(radiance) and radiance > 0):
+        raise ValueError(f"radiance: the furnace walls' radiance must be finite and > 0, got {radiance}")
+    box_min, box_max = FURNACE_BOX
+    base = {"sigma_t": FURNACE_SIGMA_T, "albedo": 1.0,
+            "ior_bottom": 1.0, "ior_top": 1.25, "ior_res": 64, "ior_axis": "y"}
+    return {
+        "type": "scene",
+        MEDIUM_ID: _medium(box_min, box_max, base, nonlinear, medium),
+        "enclosure": {"type": "cube", "flip_normals": True,
+                      "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+                      "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [radiance] * 3}},
+                      "exterior": _medium_ref()},
+        "sensor": {**_sensor([0, 0, 0.5], [0, 0, -1], [0, 1, 0], 45.0, resolution, spp),
+                   "medium": _medium_ref()},
+    }
+
+
+SCENES = {"laser": laser, "mirage": mirage, "cornell": cornell, "furnace": furnace}
 
 
 def build(name, **overrides):

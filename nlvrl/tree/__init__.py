@@ -7,11 +7,11 @@
   pbrt-style :class:`TreeLightSampler` (:mod:`nlvrl.tree.traverse`).
 """
 from .build import LUMINANCE, LightTree, build_tree
-from .bound import (Query, cluster_bound, geometric_bound, luminance,
+from .bound import (PolylineQuery, Query, cluster_bound, geometric_bound, luminance,
                     point_box_distance, segment_box_distance)
 from .traverse import (DeviceLightTree, LightcutResult, TreeLightSampler, lightcut_deterministic,
                        lightcut_stochastic)
 
-__all__ = ["LUMINANCE", "LightTree", "build_tree", "Query", "cluster_bound",
+__all__ = ["LUMINANCE", "LightTree", "build_tree", "PolylineQuery", "Query", "cluster_bound",
            "geometric_bound", "luminance", "point_box_distance", "segment_box_distance", "DeviceLightTree",
            "LightcutResult", "TreeLightSampler", "lightcut_deterministic", "lightcut_stochastic"]

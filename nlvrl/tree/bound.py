@@ -59,10 +59,82 @@ _SLACK = 16.0 * 2.0 ** -24
 
 @dataclasses.dataclass
 class Query:
-    """A straight camera piece per lane: origin x, unit direction ω_c and length s."""
+    """A straight camera piece per lane: origin x, unit direction ω_c and length s.
+
+    The lightcut traversals ask a query two things about a cluster, so that
+    other query shapes (:class:`PolylineQuery`) can stand in for it.
+    """
     origin: mi.Point3f
     direction: mi.Vector3f
     length: mi.Float
+
+    @property
+    def width(self):
+        return dr.width(self.origin)
+
+    def cluster_bound(self, bmin, bmax, power, intensity, length_max, sigma_s, sigma_t, g, active=True, tight=True):
+        """:func:`cluster_bound` for this piece."""
+        return cluster_bound(self, bmin, bmax, power, intensity, length_max, sigma_s, sigma_t, g, tight)
+
+    def importance(self, bmin, bmax, power, intensity, length_max, active=True):
+        """(geometric importance of a cluster, the distance its transmittance would use).
+
+        The geometric factor of the bound with the distance floored at the
+        box's half-diagonal, so that a cluster the piece passes through keeps a
+        finite weight (Lin & Yuksel 2020); the transmittance is left to the
+        caller, which takes it relative to a sibling's.
+        """
+        h = segment_box_distance(self.origin, self.direction, self.length, bmin, bmax)
+        reach = dr.maximum(h, point_box_distance(self.origin, bmin, bmax))
+        floor = 0.5 * dr.norm(bmax - bmin)
+        geo = geometric_bound(dr.maximum(h, floor), self.length, intensity, power, length_max)
+        return luminance(geo), reach
+
+
+@dataclasses.dataclass
+class PolylineQuery:
+    """A camera path as chords with weights (atomic queries): the sum over its chords.
+
+    ``polyline`` has ``count`` (per lane) and ``read(k, active)`` returning a
+    chord with ``origin``, ``direction``, ``length`` and ``weight`` (the camera
+    weight at its start, RGB). A cluster's bound is Σ_k weight_k ⊙ bound_k,
+    valid for the whole polyline because each term bounds its chord; its
+    importance is the same sum of the chords' importances with their
+    transmittances.
+    """
+    polyline: object
+    sigma_t: float
+
+    @property
+    def width(self):
+        return dr.width(self.polyline.count)
+
+    def _sum(self, term, active):
+        polyline = self.polyline
+        active = mi.Bool(active) & dr.full(mi.Bool, True, self.width)
+
+        def body(index, total):
+            more = active & (index < polyline.count)
+            chord = polyline.read(index, more)
+            piece = Query(chord.origin, chord.direction, chord.length)
+            total += dr.select(more, term(piece, chord.weight, more), 0.0)
+            return index + 1, total
+
+        return dr.while_loop((dr.zeros(mi.UInt32, self.width), dr.zeros(mi.Color3f, self.width)),
+                             lambda index, total: active & (index < polyline.count), body,
+                             labels=("chord", "total"))[1]
+
+    def cluster_bound(self, bmin, bmax, power, intensity, length_max, sigma_s, sigma_t, g, active=True, tight=True):
+        def term(piece, weight, mask):
+            return weight * piece.cluster_bound(bmin, bmax, power, intensity, length_max, sigma_s, sigma_t, g,
+                                                mask, tight)
+        return self._sum(term, active)
+
+    def importance(self, bmin, bmax, power, intensity, length_max, active=True):
+        def term(piece, weight, mask):
+            geo, reach = piece.importance(bmin, bmax, power, intensity, length_max, mask)
+            return mi.Color3f(luminance(weight) * geo * dr.exp(-self.sigma_t * reach))
+        return self._sum(term, active)[0], dr.zeros(mi.Float, self.width)
 
 
 def luminance(c):

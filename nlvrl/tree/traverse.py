@@ -44,7 +44,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .bound import cluster_bound, geometric_bound, luminance, point_box_distance, segment_box_distance
+from .bound import luminance
 
 IMPORTANCE = ("bound", "intensity")
 MODES = ("symbolic", "evaluated")
@@ -129,7 +129,7 @@ class DeviceLightTree:
 
     def bound(self, query, node, sigma_s, sigma_t, g, active=True, tight=True):
         """:func:`~nlvrl.tree.bound.cluster_bound` of ``node`` for ``query`` (RGB)."""
-        return cluster_bound(query, *self.cluster(node, active), sigma_s, sigma_t, g, tight)
+        return query.cluster_bound(*self.cluster(node, active), sigma_s, sigma_t, g, active, tight)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,7 +211,7 @@ def _check_mode(mode):
 
 
 def _lanes(query):
-    return dr.width(query.origin)
+    return query.width
 
 
 # ---------------------------------------------------------------- deterministic lightcuts
@@ -224,7 +224,8 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     parameter           type                meaning
     ==================  ==================  ===============================================
     ``tree``            DeviceLightTree     from ``LightTree.upload()``
-    ``query``           Query               one camera piece per lane
+    ``query``           Query or            one camera piece per lane, or a
+                        PolylineQuery       camera path's chords (atomic queries)
     ``sigma_s/t``, g    float               homogeneous medium (HG asymmetry g)
     ``leaf_estimate``   callable            (vrl: UInt32, active: Bool) → Spectrum
     ``error_threshold`` float ≥ 0           ε: split while some bound > ε · lum(estimate)
@@ -250,8 +251,9 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     def describe(node, rep_value, mask):
         """(heap key, estimate) of a node whose representative contributes ``rep_value``."""
         _, _, leaf = tree.children(node, mask)
-        bmin, bmax, power, intensity, length_max = tree.cluster(node, mask)
-        bound = cluster_bound(query, bmin, bmax, power, intensity, length_max, sigma_s, sigma_t, g)
+        cluster = tree.cluster(node, mask)
+        intensity = cluster[3]
+        bound = query.cluster_bound(*cluster, sigma_s, sigma_t, g, mask)
         rep_intensity = tree.rep_intensity(node, mask)
         ratio = dr.select(rep_intensity > 0, intensity / dr.select(rep_intensity > 0, rep_intensity, 1), 0)
         estimate = dr.select(leaf, rep_value, dr.minimum(rep_value * ratio, bound))
@@ -333,11 +335,7 @@ class TreeLightSampler:
         bmin, bmax, power, intensity, length_max = self.tree.cluster(node, active)
         if self.importance == "intensity":
             return luminance(intensity), dr.zeros(mi.Float, dr.width(node))
-        h = segment_box_distance(query.origin, query.direction, query.length, bmin, bmax)
-        reach = dr.maximum(h, point_box_distance(query.origin, bmin, bmax))
-        floor = 0.5 * dr.norm(bmax - bmin)
-        geo = geometric_bound(dr.maximum(h, floor), query.length, intensity, power, length_max)
-        return luminance(geo), reach
+        return query.importance(bmin, bmax, power, intensity, length_max, active)
 
     def child_probability(self, query, a, b, active=True):
         """Probability of choosing child ``a`` over its sibling ``b`` (½ if neither has importance)."""
@@ -414,7 +412,8 @@ def lightcut_stochastic(tree, query, sigma_s, sigma_t, g, leaf_estimate, sampler
     parameter           type                meaning
     ==================  ==================  ===============================================
     ``tree``            DeviceLightTree     from ``LightTree.upload()``
-    ``query``           Query               one camera piece per lane
+    ``query``           Query or            one camera piece per lane, or a
+                        PolylineQuery       camera path's chords (atomic queries)
     ``sigma_s/t``, g    float               homogeneous medium (HG asymmetry g)
     ``leaf_estimate``   callable            (vrl: UInt32, active: Bool) → Spectrum
     ``sampler``         mi.Sampler          one ``next_1d()`` per tree level descended
