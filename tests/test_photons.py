@@ -321,5 +321,5 @@ def test_vrls_without_a_tolerance_chain_through_many_index_faces():
     vrls, emissions = photons.vrls, photons.emissions_per_map["vrls"]
     first = (np.abs(vrls.origin[:, 2]) < 1e-6) & (np.abs(vrls.direction[:, 2]) < 1e-6)
     # About one piece per layer crossed (a mean free path crosses ~100): twice the depth bound.
-    assert first.sum() > 2 * PhotonTargets().max_depth * emissions
+    assert first.sum() > 2 * PhotonTargets(vrls=1).max_depth * emissions
     assert np.all(np.isfinite(vrls.length)) and np.all(vrls.length >= 0)
