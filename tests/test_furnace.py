@@ -1,5 +1,5 @@
 """The furnace (``scenes.furnace``): a closed cube whose walls emit Le inwards
-and absorb, filled with a medium of albedo 1. nlvrl conserves plain radiance
+and reflect nothing, filled with a medium of albedo 1. nlvrl conserves plain radiance
 along curved rays, so the exact image is Le in every pixel at every
 scattering order, with or without an index gradient: each integrator's image
 mean must converge to Le.
@@ -23,13 +23,22 @@ Photon methods in the furnace
   the scene. The walls are black, so surface photons (``global_photons``)
   would only ever be gathered at surfaces that reflect nothing. Both are 0.
 - ``volume_radius`` is 0.02 of the scene diagonal (0.069), four times the
-  default. The furnace's photon density is uniform (σt times a uniform
-  fluence), so the beam estimate has no bias inside the cube; only where a
-  camera ray meets a wall obliquely does its cylinder leave the medium
-  (measured: about −1% for a camera looking down at the floor, below noise
-  for this camera). The default radius leaves the few photons within r of
+  default. At constant index the furnace's photon density is uniform (σt
+  times a uniform fluence), so the beam estimate has no bias inside the
+  cube; only where a camera ray meets a wall obliquely does its cylinder
+  leave the medium (measured −1.3% with the camera moved to y = ±0.8, whose
+  outer rays meet the floor or ceiling obliquely; below noise for this
+  camera). The default radius leaves the few photons within r of
   the camera, which every camera ray of the image gathers, to dominate the
   spread of the image means (twice the spread, skewed).
+
+The camera is at mid-height, where the index gradient's first-order effect
+on the photon methods cancels. Photons are traced forward with the same
+Snell steps, which conserve étendue (n² dA dω) rather than plain radiance,
+and with the camera moved to y = −0.8 (+0.8) ``nlvrl_vpm``'s gradient image
+mean measured 0.958 ± 0.004 (1.014 ± 0.004) of Le, against 0.987 ± 0.004 at
+constant index at both heights and ``nlvrl_volpath``'s 1.0000 ± 0.0003:
+this scene does not test that difference.
 """
 import math
 
@@ -115,10 +124,18 @@ def test_volpath_image_mean_is_le(nonlinear):
 @pytest.mark.slow
 @pytest.mark.parametrize("nonlinear", [True, False], ids=["gradient", "constant"])
 def test_vpm_image_mean_is_le(nonlinear):
-    """K = 24 renders, 100k volume photons, 4 spp; the test resolves a bias of ~3%."""
+    """K = 24 renders, 100k volume photons, 4 spp: standard error ~0.4% of Le, so the test
+    resolves a bias of ~2% (at most ~3% under the bound)."""
     scene = furnace(nonlinear)
     means = [render(scene, {"type": "nlvrl_vpm", **PHOTONS}, 4, k).mean() for k in range(24)]
     check_mean_is_le(means, 0.008, f"nlvrl_vpm, {'gradient' if nonlinear else 'constant'} index")
+
+
+class Renders(dict):
+    """{nonlinear: {component: images}}, with a short repr for pytest's failure reports."""
+
+    def __repr__(self):
+        return f"<nlvrl_vrl furnace renders: {VRL_RENDERS} per index field>"
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +145,7 @@ def vrl_renders():
     The components are rendered apart (``multiple``: the VRLs; ``single`` and ``surface``: the
     photons and the directly seen walls, the same code as ``nlvrl_vpm``) so that the noise test
     sees the VRLs' noise alone; their sum is ``all`` (checked for render 0)."""
-    result = {}
+    result = Renders()
     for nonlinear in (True, False):
         scene = furnace(nonlinear)
         images = {c: np.array([render(scene, {**VRL, "components": c}, 4, k) for k in range(VRL_RENDERS)])
@@ -143,10 +160,11 @@ def vrl_renders():
 @pytest.mark.slow
 @pytest.mark.parametrize("nonlinear", [True, False], ids=["gradient", "constant"])
 def test_vrl_image_mean_is_le(vrl_renders, nonlinear):
-    """K = 16 renders of all components; the test resolves a bias of ~10% (the spread of the
-    gradient case's image means is 3× the constant case's while VRLs break at index faces)."""
+    """K = 16 renders of all components: standard error ~0.55% of Le in both cases, so the
+    test resolves a bias of ~2.5% (~6% under the bound). VRLs that broke at every index face
+    (before photon-path chords) made the gradient case's error ~2%."""
     means = vrl_renders[nonlinear]["all"].mean(axis=(1, 2, 3))
-    check_mean_is_le(means, 0.03, f"nlvrl_vrl, {'gradient' if nonlinear else 'constant'} index")
+    check_mean_is_le(means, 0.015, f"nlvrl_vrl, {'gradient' if nonlinear else 'constant'} index")
 
 
 @pytest.mark.slow
@@ -155,16 +173,19 @@ def test_vrl_noise_with_gradient_matches_constant_index(vrl_renders):
     that VRLs carry and nothing else) must be about as noisy with the index gradient as at
     constant index: the per-pixel relative spread over the K seeds (standard deviation over
     mean), its median over the pixels (robust to the rare spikes of VRLs passing near a camera
-    ray), at most 1.5× the constant-index one. With VRLs that break at every index face (64
-    here) the gradient case has many short VRLs instead of a few long ones, and is noisier.
-    The photon-estimated single scattering and the walls seen directly are left out: they are
-    the same code in both cases and would dilute the ratio."""
+    ray), at most 1.5× the constant-index one. VRLs that break at every index face (64 here)
+    are many short VRLs instead of a few long ones: so built (before photon-path chords) the
+    gradient case measured 3.9× the constant one, as chords 1.0×. The photon-estimated single
+    scattering and the walls seen directly are left out: they are the same code in both cases
+    and dilute the ratio (all components measured 1.5× with broken VRLs)."""
     def noise(images):
         return float(np.median(images.std(axis=0, ddof=1) / images.mean(axis=0)))
 
     gradient, constant = (noise(vrl_renders[nonlinear]["multiple"]) for nonlinear in (True, False))
     ratio = gradient / constant
+    all_ratio = noise(vrl_renders[True]["all"]) / noise(vrl_renders[False]["all"])
     summary = (f"nlvrl_vrl multiple scattering, median per-pixel relative spread over {VRL_RENDERS} seeds: "
-               f"gradient {gradient:.4f}, constant {constant:.4f}, ratio {ratio:.2f} (limit {MAX_NOISE_RATIO})")
+               f"gradient {gradient:.4f}, constant {constant:.4f}, ratio {ratio:.2f} (limit {MAX_NOISE_RATIO}; "
+               f"all components, diluted by the photon and wall terms: ratio {all_ratio:.2f})")
     print(summary)
     assert ratio <= MAX_NOISE_RATIO, summary

@@ -201,10 +201,13 @@ def test_segment_and_atomic_queries_agree_on_curved_rays():
             records.append((integrator.record["vrls"], integrator.record["emissions"]))
         assert len(set(records)) == 1    # the same photon pass every time
         queries_per_ray = integrator.record["queries"] / (8 * 8 * spp)
-        samples[query] = (quadrant_means(np.array(images)), records[0], queries_per_ray)
+        samples[query] = (quadrant_means(np.array(images)), records[0], queries_per_ray,
+                          integrator.record["chords_per_path_mean"])
     assert samples["segment"][1] == samples["atomic"][1]
-    # Curved rays: tens of straight pieces per path; atomic queries one per path.
-    assert samples["segment"][2] > 20 and samples["atomic"][2] <= 1, (samples["segment"][2], samples["atomic"][2])
+    # Curved rays cross ~100 layers; segment queries run once per chord (a few), atomic ones once per path.
+    segment_queries, chords_per_path = samples["segment"][2], samples["segment"][3]
+    assert segment_queries == pytest.approx(chords_per_path) and 1 < chords_per_path < 10, samples["segment"]
+    assert samples["atomic"][2] <= 1, samples["atomic"]
     same, t = agree(samples["segment"][0], samples["atomic"][0])
     assert same, f"t = {t}: segment {samples['segment'][0].mean(0)} vs atomic {samples['atomic'][0].mean(0)}"
 

@@ -6,9 +6,9 @@ are the thesis's C++ code built and run on this machine (DESIGN.md §4) and,
 for lightcuts, nlvrl's own brute force (``lightcut='none'``) measured in the
 same run on the same pixels.
 
-Crops. Brute force with curved camera rays evaluates ~135 straight pieces ×
-16k VRLs per ray (each pair with a shadow ray): the whole image would take
-hours here, so segment queries on curved rays render a centred vertical strip
+Crops. Brute force with curved camera rays evaluates ~5 chords × 16k VRLs per
+ray (each pair with a shadow ray): the whole image would take many minutes
+here, so brute-force segment queries on curved rays render a centred vertical strip
 of the 256² image, 2 columns × 256 rows, and the full-image figure is the
 strip's time per ray × 256² (``extrapolated`` in the extra fields). A
 vertical strip crosses every row, so it sees the vertical spread of piece
@@ -86,7 +86,8 @@ class Run:
                    extrapolated=self.crop != FULL, fixed_s=self.fixed_s, trace_s=r["trace_s"], build_s=r["build_s"],
                    queries=r["queries"], queries_per_ray=r["queries"] / self.rays,
                    pair_evaluations=r["pair_evaluations"], vrls=r["vrls"])
-        for key in ("mean_cut_size", "cut_limit_fraction"):
+        for key in ("mean_cut_size", "cut_limit_fraction", "chords_per_path_mean", "pieces_per_path_mean",
+                    "polyline_overflows", "vrls_per_emission"):
             if key in r:
                 out[key] = r[key]
         return out
@@ -113,7 +114,7 @@ def _render(props, crop):
 def measure(camera_rays, query, label="none"):
     """A :class:`Run` of the laser tank for one configuration (on its crop), after a warm-up render;
     ``label`` names brute force (``'none'``) or one of :data:`LIGHTCUTS`."""
-    crop = _crop_for(camera_rays, query)
+    crop = _crop_for(camera_rays, query, label)
     props = dict(PROPS, camera_rays=camera_rays, query=query, **dict(LIGHTCUTS).get(label, {}))
     _render(props, WARM_UP)
     run = _render(props, crop)
@@ -126,8 +127,8 @@ def measure(camera_rays, query, label="none"):
     return dataclasses.replace(run, fixed_s=min(max(small.render_s - per_ray * small_rays, 0.0), run.render_s))
 
 
-def _crop_for(camera_rays, query):
-    return STRIP if (camera_rays, query) == ("curved", "segment") else FULL
+def _crop_for(camera_rays, query, label):
+    return STRIP if (camera_rays, query, label) == ("curved", "segment", "none") else FULL
 
 
 @benchmark("vrl_render")

@@ -44,11 +44,13 @@ class CameraPolyline:
     slots: object               # dr.Local of ChordSlot, POLYLINE_CAPACITY entries
     count: mi.UInt32            # slots in use
     overflows: mi.UInt32        # chords merged into the last slot because the polyline was full
+    pieces: mi.UInt32           # the marcher's straight pieces that the chords replace
 
     @staticmethod
     def empty(width):
         slots = dr.alloc_local(_slot_type(mi.variant()), POLYLINE_CAPACITY)
-        return CameraPolyline(slots, dr.zeros(mi.UInt32, width), dr.zeros(mi.UInt32, width))
+        return CameraPolyline(slots, dr.zeros(mi.UInt32, width), dr.zeros(mi.UInt32, width),
+                              dr.zeros(mi.UInt32, width))
 
     def append(self, chord, weight):
         """Store ``chord`` (lanes where ``chord.valid``) with its start weight."""
@@ -137,6 +139,7 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
             state.polyline.append(chord, state.throughput * dr.exp(-chord.optical_depth))
         finite_length = dr.select(dr.isfinite(event.length), event.length, 0.0)
         state.travelled += finite_length
+        state.polyline.pieces += mi.UInt32(event.inside & (finite_length > 0))
 
         surface = event.kind == marcher.SURFACE
         escape = event.kind == marcher.ESCAPE
@@ -184,18 +187,23 @@ class PathCounters:
     """Device counters of the camera pass's polylines, for an integrator's ``record``."""
 
     def __init__(self):
-        self.paths, self.chords, self.longest, self.overflows = (dr.zeros(mi.UInt32, 1) for _ in range(4))
+        self.paths, self.chords, self.longest, self.overflows, self.pieces = (dr.zeros(mi.UInt32, 1)
+                                                                              for _ in range(5))
 
     def add(self, polyline, active):
         zero = dr.zeros(mi.UInt32, dr.width(polyline.count))
         dr.scatter_add(self.paths, zero + 1, zero, active)
         dr.scatter_add(self.chords, polyline.count, zero, active)
         dr.scatter_add(self.overflows, polyline.overflows, zero, active)
+        dr.scatter_add(self.pieces, polyline.pieces, zero, active)
         dr.scatter_reduce(dr.ReduceOp.Max, self.longest, polyline.count, zero, active)
 
     def summary(self):
-        """``chords_per_path_mean``, ``chords_per_path_max`` and ``polyline_overflows``."""
-        dr.eval(self.paths, self.chords, self.longest, self.overflows)
+        """``chords_per_path_mean``, ``chords_per_path_max``, ``polyline_overflows`` and
+        ``pieces_per_path_mean`` (the marcher's straight pieces in the medium, which
+        queries per piece would have cost)."""
+        dr.eval(self.paths, self.chords, self.longest, self.overflows, self.pieces)
         paths = int(self.paths[0])
         return {"chords_per_path_mean": int(self.chords[0]) / paths if paths else 0.0,
+                "pieces_per_path_mean": int(self.pieces[0]) / paths if paths else 0.0,
                 "chords_per_path_max": int(self.longest[0]), "polyline_overflows": int(self.overflows[0])}

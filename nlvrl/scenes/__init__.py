@@ -219,28 +219,29 @@ FURNACE_SIGMA_T = 0.75  # the cube's side is 1.5 mean free paths
 
 def furnace(resolution=(16, 16), spp=4, nonlinear=True, medium=None, radiance=1.0):
     """A furnace: the closed cube [-1, 1]³ whose inside faces emit a uniform
-    radiance Le = ``radiance`` inwards and absorb all light (black diffuse
+    radiance Le = ``radiance`` inwards and reflect nothing (black diffuse
     walls), filled with a medium of albedo 1 (no absorption), σt = 0.75 (the
-    side is 1.5 mean free paths), isotropic phase, index 1.0 (bottom) to 1.25
-    (top) in 64 layers along y. The camera (fov 45°) sits inside at
-    z = 0.5, in the medium, looking at the wall z = −1.
+    side is 1.5 mean free paths), isotropic phase function, index 1.0
+    (bottom) to 1.25 (top) in 64 layers along y, the field's box the cube.
+    The camera (perspective, fov 45°, ``resolution`` 16×16 and ``spp`` 4 by
+    default) sits inside, in the medium, at (0, 0, 0.5) looking at the wall
+    z = −1.
 
-    Exact answer: radiance L = Le in every pixel and every direction. Every
-    path from the camera ends on a wall (Le) or scatters without loss in a
-    medium whose radiance is Le everywhere, and nlvrl conserves plain
-    radiance L along curved rays (Snell or total internal reflection at the
-    index faces, no Fresnel split, no n² factor), so each scattering order
-    only moves weight between the wall term and the in-scattered term: the
-    image is Le at any σt, albedo-1 phase function, index field and path
-    depth cut long enough not to end paths early. ``nonlinear=False`` gives
-    the constant index 1; ``medium`` overrides the medium's properties.
+    Exact answer: radiance L = Le in every pixel. nlvrl conserves plain
+    radiance L along curved rays (Snell's law or total internal reflection
+    at the index faces, no Fresnel split, no n² factor), so every path from
+    the camera ends on a wall (Le) or scatters without loss in a medium
+    whose radiance is Le everywhere: each scattering order only moves weight
+    between the wall term and the in-scattered term, at any σt and index
+    field, as long as no path is cut short. ``nonlinear=False`` gives the
+    constant index 1; ``medium`` overrides the medium's properties.
 
-    The enclosure's flipped normals point into the cube, so its exterior
-    side (the side the normals face) is the inside: the medium is named as
-    its exterior, the convention of :mod:`nlvrl.media.marcher` for walls in
-    the medium, and the sensor is in the medium. There is no null boundary:
-    nothing lies between the walls and the medium. Without specular surfaces
-    there are no caustic paths, and the black walls reflect nothing.
+    The cube's flipped normals point inwards, so the side they face, its
+    exterior, is the inside: the medium is named as the enclosure's exterior
+    (the convention of :mod:`nlvrl.media.marcher` for walls in the medium)
+    and as the sensor's medium. There is no null boundary: nothing lies
+    between the walls and the medium. Without specular surfaces there are no
+    caustic paths, and the black walls reflect nothing.
     """
     radiance = float(radiance)
     if not (math.isfinite(radiance) and radiance > 0):
