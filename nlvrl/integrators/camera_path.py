@@ -83,9 +83,9 @@ class CameraPathState:
 MAX_CHORD_TOLERANCE = 4.0  # pixels; beyond this the image would visibly shift
 
 
-def read_chord_tolerance(props, key="chord_tolerance"):
-    """``chord_tolerance`` from plugin properties: a fraction of a pixel, in (0, 4]."""
-    value = float(props.get(key, chords.DEFAULT_CHORD_TOLERANCE))
+def read_chord_tolerance(props, key="chord_tolerance", default=chords.DEFAULT_CHORD_TOLERANCE):
+    """A chord tolerance from plugin properties: a fraction of a pixel, in (0, 4]."""
+    value = float(props.get(key, default))
     if not (0.0 < value <= MAX_CHORD_TOLERANCE):
         raise ValueError(f"{key}: must be in (0, {MAX_CHORD_TOLERANCE:g}] pixels (the tube around a curved "
                          f"camera path that its chords stay in), got {value}")

@@ -10,6 +10,8 @@ chord_tolerance     float   0.25        curved camera paths and photon paths in 
                                         medium become chords that stay within this
                                         fraction of a pixel footprint of the true path
                                         (:mod:`nlvrl.media.chords`), in (0, 4]
+vrl_tolerance       float   (chord_     the same for VRLs alone (photon paths), in
+                            tolerance)  (0, 4]
 sampling            string  importance  ``importance`` (Novák et al. 2012: v ∝ 1/distance
                                         to the camera line, u equiangular) or ``uniform``
 query               string  segment     ``segment``: one query per camera chord (the
@@ -154,6 +156,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         super().__init__(props)
         self.vrl_count = read_count(props, "vrl_count", 16_000)
         self.chord_tolerance = read_chord_tolerance(props)
+        self.vrl_tolerance = read_chord_tolerance(props, "vrl_tolerance", self.chord_tolerance)
         self.sampling = read_choice(props, "sampling", "importance", SAMPLING)
         self.query = read_choice(props, "query", "segment", QUERIES)
         self.lightcut = read_choice(props, "lightcut", "none", LIGHTCUTS)
@@ -197,7 +200,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
                                 global_surface=self.global_photons if uses_surface else 0,
                                 caustic_surface=self.caustic_photons if uses_surface else 0,
                                 vrls=self.vrl_count if uses_vrls else 0,
-                                vrl_tolerance=FootprintTolerance.around(sensor, self.chord_tolerance),
+                                vrl_tolerance=FootprintTolerance.around(sensor, self.vrl_tolerance),
                                 max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
         photons = trace_photons(scene, targets)
         start = time.perf_counter()
