@@ -6,13 +6,12 @@ As in the thesis only medium-to-medium transport is compared
 (``components='multiple'``). The laser is a delta emitter no path can hit,
 so ``nlvrl_volpath`` cannot make the reference: it is the most converged VRL
 render (brute force at 4× the largest VRL count, since the VRL set's own
-noise does not fall with spp; atomic queries for curved camera rays, where
-one query per straight piece would be far slower) or, while nlvrl_vrl is
-missing, the most converged VPM render. One reference is
-made per camera-ray model, so linear-ray points (Table 1) are scored against
-a linear-ray reference. Brute-force VRL runs with linear camera rays only:
-with curved ones it is one query per straight piece (hundreds per ray in
-640 layers) against every VRL, which is what lightcuts and ALC are for.
+noise does not fall with spp; segment queries, one per camera chord, also
+for curved camera rays) or, while nlvrl_vrl is missing, the most converged
+VPM render. One reference is made per camera-ray model, so linear-ray points
+(Table 1) are scored against a linear-ray reference. Brute-force VRL runs in
+the sweep with linear camera rays only: with curved ones it is a few chords
+per ray against every VRL, which is what lightcuts and ALC are for.
 
 Radii are the thesis's fractions of the scene's bounding-box size.
 """
@@ -30,9 +29,10 @@ FULL = Experiment(
     methods=(VPM, replace(VRL_BRUTE, camera_rays=("linear",)), VRL_LC, vrl_slc(1), vrl_slc(10), VRL_ALC,
              vrl_salc(1), vrl_salc(10)),
     references=(
-        Reference(VRL_BRUTE, spp=4, count_factor=4, per_camera_rays={"curved": {"query": "atomic"}},
-                  note="the most converged VRL render (brute force, 4× the largest VRL count), as the "
-                       "thesis did: the laser is a delta emitter that nlvrl_volpath cannot hit"),
+        Reference(VRL_BRUTE, spp=4, count_factor=4,
+                  note="the most converged VRL render (brute force, 4× the largest VRL count, one query "
+                       "per camera chord), as the thesis did: the laser is a delta emitter that "
+                       "nlvrl_volpath cannot hit"),
         Reference(VPM, spp=4, count_factor=2,
                   note="the most converged VPM render (2× the largest photon count): nlvrl_vrl is not "
                        "available and the laser is a delta emitter that nlvrl_volpath cannot hit"),
