@@ -13,7 +13,7 @@ pixel's K values are independent draws, compared by Welch's t-test per pixel
 import numpy as np
 import pytest
 
-from test_vrl import agree, render, vrl
+from test_vrl import agree, quadrant_means, render, vrl
 
 import nlvrl  # noqa: F401
 import mitsuba as mi
@@ -141,3 +141,18 @@ def test_atomic_lightcuts_agree_with_segment_lightcuts_and_are_barely_noisier():
     assert same, f"max |t| = {np.abs(t).max():.2f}"
     assert relative_spread(atomic) <= 1.5 * relative_spread(segment), (relative_spread(atomic),
                                                                        relative_spread(segment))
+
+
+@pytest.mark.slow
+def test_stochastic_atomic_lightcuts_are_unbiased():
+    """SALC (one random descent per cut node of the path's polyline query, each leaf on a chord
+    it picks) against brute-force segment queries, the same VRLs: Welch tests of the image
+    quadrants' means, K = 8 renders (16 spp each: the estimator is noisy per pixel)."""
+    scene = mi.load_dict(scenes.laser(**ATOMIC_LASER))
+    props = dict(LC, vrl_count=500)
+    brute, _ = green_renders(scene, vrl(**dict(props, lightcut="none"), query="segment"), spp=4)
+    stochastic, record = green_renders(scene, vrl(**dict(props, lightcut="stochastic", max_leaves=4),
+                                                  query="atomic"), spp=16)
+    assert record["mean_cut_size"] <= 4 and record["queries"] == 16 * 16 * 16
+    same, t = agree(quadrant_means(stochastic), quadrant_means(brute))
+    assert same, t

@@ -12,7 +12,7 @@ import drjit as dr
 import mitsuba as mi
 
 from nlvrl.media.phase import hg_eval, hg_max
-from nlvrl.tree import (LUMINANCE, Query, TreeLightSampler, build_tree, cluster_bound,
+from nlvrl.tree import (LUMINANCE, PolylineQuery, Query, TreeLightSampler, build_tree, cluster_bound,
                         lightcut_deterministic, lightcut_stochastic, segment_box_distance)
 from nlvrl.tree.build import METHODS
 
@@ -684,3 +684,77 @@ def test_stochastic_noise_falls_with_leaves_and_bound_importance_wins(scene):
           f"intensity importance, 1 leaf {v_intensity:.3g}")
     assert v[0] > v[1] > v[2]
     assert v[0] < v_intensity
+
+
+# ---------------------------------------------------------------- polyline queries (atomic queries)
+
+class _Chord:
+    def __init__(self, origin, direction, length, weight):
+        self.origin, self.direction, self.length, self.weight = origin, direction, length, weight
+
+
+class _Polyline:
+    """A stand-in for a camera polyline: ``chords`` camera pieces per lane with RGB weights,
+    in global arrays (the integrator keeps them in local memory)."""
+
+    def __init__(self, x, wc, s, weight, chords):
+        self.chords, self.lanes = chords, len(s) // chords
+        self.arrays = (owned(mi.Point3f, x), owned(mi.Vector3f, wc), owned(mi.Float, s), owned(mi.Color3f, weight))
+        self.count = dr.full(mi.UInt32, chords, self.lanes)
+
+    def read(self, index, active=True):
+        slot = dr.arange(mi.UInt32, self.lanes) * self.chords + mi.UInt32(index)
+        x, wc, s, weight = self.arrays
+        return _Chord(dr.gather(mi.Point3f, x, slot, active), dr.gather(mi.Vector3f, wc, slot, active),
+                      dr.gather(mi.Float, s, slot, active), dr.gather(mi.Color3f, weight, slot, active))
+
+
+def _polyline(scene, chords=3, seed=11):
+    x, wc, s = scene["query"]
+    weight = np.random.default_rng(seed).uniform(0.1, 1.0, (len(s), 3)).astype(np.float32)
+    return _Polyline(x, wc, s, weight, chords), weight
+
+
+def test_polyline_bound_is_the_weighted_sum_of_its_chords_bounds(scene):
+    """The atomic query's cluster bound: Σ_k weight_k ⊙ (each chord's bound), for every node and
+    three chords per path; so it is above the path's weighted brute-force contribution."""
+    o, d, t, phi = scene["vrls"]
+    host = build_tree(o, d, t, phi)
+    tree = host.upload()
+    polyline, weight = _polyline(scene)
+    x, wc, s = scene["query"]
+    σs, σt, g = scene["medium"]
+    query = PolylineQuery(polyline, σt)
+    lanes, chords = polyline.lanes, polyline.chords
+    node = mi.UInt32(np.arange(lanes) % host.n_nodes)
+    bound = query.cluster_bound(*tree.cluster(node), σs, σt, g).numpy().T
+    rows = np.arange(lanes * chords)
+    per_chord = tree.bound(dr_query(x[rows], wc[rows], s[rows]), mi.UInt32(np.repeat(node.numpy(), chords)),
+                           σs, σt, g).numpy().T
+    expected = (weight * per_chord).reshape(lanes, chords, 3).sum(axis=1)
+    np.testing.assert_allclose(bound, expected, rtol=2e-5)
+    # Above the truth: the weighted contributions of the node's VRLs over the path's chords.
+    under = membership(host)[node.numpy()]                              # (lanes, vrls)
+    truth = np.einsum("lkvc,lkc,lv->lc", scene["table"].reshape(lanes, chords, -1, 3),
+                      weight.reshape(lanes, chords, 3), under)
+    assert np.all(bound >= truth * (1 - 1e-4))
+
+
+def test_polyline_sample_and_pmf_agree_and_sum_to_one(scene):
+    """TreeLightSampler with a polyline query: pmf(sample(u)) is the sample's probability, and
+    Σ_i pmf(i) = 1 per path (16 paths of three chords, every VRL's pmf in one launch)."""
+    o, d, t, phi = scene["vrls"]
+    tree = build_tree(o, d, t, phi).upload()
+    polyline, weight = _polyline(scene)
+    σt = scene["medium"][1]
+    sampler = TreeLightSampler(tree, σt, "bound")
+    query = PolylineQuery(polyline, σt)
+    rng = np.random.default_rng(12)
+    vrl, p = sampler.sample(query, mi.Float(rng.random(polyline.lanes).astype(np.float32)))
+    np.testing.assert_allclose(sampler.pmf(query, vrl).numpy(), p.numpy(), rtol=1e-5)
+    paths, chords, n = 16, polyline.chords, len(t)
+    x, wc, s = scene["query"]
+    rows = (np.repeat(np.arange(paths), n)[:, None] * chords + np.arange(chords)[None]).ravel()
+    tiled = _Polyline(x[rows], wc[rows], s[rows], weight[rows], chords)
+    every = sampler.pmf(PolylineQuery(tiled, σt), mi.UInt32(np.tile(np.arange(n), paths)))
+    np.testing.assert_allclose(every.numpy().reshape(paths, n).sum(axis=1), 1, rtol=1e-4)
