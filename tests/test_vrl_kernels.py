@@ -479,3 +479,50 @@ def test_vrl_set_owns_its_memory():
     assert vrls.count == 3 and np.all(vrls.origin.numpy() == 0.0)
     with pytest.raises(ValueError, match="direction"):
         K.VRLSet.from_numpy(origin, np.ones((2, 3)), np.ones(3), np.ones((3, 3)))
+
+
+# ---------------------------------------------------------------------------
+# The atomic query's chord choice (a discrete sampler over a camera polyline)
+# ---------------------------------------------------------------------------
+
+def _camera_polyline(rng, lanes, chords):
+    """A real CameraPolyline: ``chords`` random chords per lane with random weights."""
+    from nlvrl.integrators.camera_path import CameraPolyline
+    from nlvrl.media.chords import Chord
+    polyline = CameraPolyline.empty(lanes)
+    for _ in range(chords):
+        direction = rng.normal(size=(lanes, 3))
+        direction /= np.linalg.norm(direction, axis=1)[:, None]
+        chord = Chord(origin=mi.Point3f(*rng.uniform(-1, 1, (3, lanes)).astype(np.float32)),
+                      direction=mi.Vector3f(*direction.T.astype(np.float32)),
+                      length=mi.Float(rng.uniform(0.05, 1.0, lanes).astype(np.float32)),
+                      optical_depth=dr.zeros(mi.Float, lanes), valid=dr.full(mi.Bool, True, lanes))
+        polyline.append(chord, mi.Spectrum(*rng.uniform(0.05, 1.0, (3, lanes)).astype(np.float32)))
+    return polyline
+
+
+def test_polyline_chord_choice_matches_its_pmf():
+    """Per lane (a VRL and a polyline of five chords), 4000 draws of sample_polyline_chord against
+    polyline_chord_pmf: the sample's own probability is the pmf, the pmf sums to one and is > 0
+    for every chord, and the frequencies pass a χ² test per lane (Šidák over 32 lanes, 1%)."""
+    from scipy import stats
+    rng = np.random.default_rng(21)
+    lanes, chords, draws = 32, 5, 4000
+    polyline = _camera_polyline(rng, lanes, chords)
+    y = mi.Point3f(*rng.uniform(-1, 1, (3, lanes)).astype(np.float32))
+    direction = rng.normal(size=(lanes, 3))
+    ωl = mi.Vector3f(*(direction / np.linalg.norm(direction, axis=1)[:, None]).T.astype(np.float32))
+    t = mi.Float(rng.uniform(0.1, 2.0, lanes).astype(np.float32))
+    pmf = np.array([K.polyline_chord_pmf(polyline, y, ωl, t, mi.UInt32(k)).numpy() for k in range(chords)],
+                   np.float64).T
+    np.testing.assert_allclose(pmf.sum(axis=1), 1, rtol=1e-5)
+    assert np.all(pmf > 0)
+    counts = np.zeros((lanes, chords))
+    for draw in range(draws):
+        index, _, probability = K.sample_polyline_chord(polyline, y, ωl, t,
+                                                        mi.Float(rng.random(lanes).astype(np.float32)))
+        index = index.numpy()
+        np.testing.assert_allclose(probability.numpy(), pmf[np.arange(lanes), index], rtol=1e-5)
+        counts[np.arange(lanes), index] += 1
+    p_values = stats.chisquare(counts, draws * pmf / pmf.sum(axis=1, keepdims=True), axis=1).pvalue
+    assert p_values.min() > 1 - (1 - 0.01) ** (1 / lanes), p_values.min()

@@ -350,28 +350,20 @@ def _chord_importance(origin, direction, length, weight_luminance, y, ωl, t):
     return weight_luminance * 2.0 * dr.atan(length / (2.0 * h)) / h
 
 
-def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, mode="importance", visibility=None,
-                          active=True, min_distance_clamp=0.0):
-    """One-sample estimate of Σ_k weight_k L_k: the light one VRL sends along every
-    chord of a camera path, each with its camera weight (multiply by Φ).
+def sample_polyline_chord(polyline, y, ωl, t, u, active=True):
+    """Pick one chord of a camera polyline for a VRL, with probability ∝ :func:`_chord_importance`.
 
-    A chord k is drawn with probability p_k ∝ weight × ∫ du / w² for the VRL's
-    midpoint (:func:`_chord_importance`, > 0 for every chord), by weighted
-    reservoir sampling over the polyline with ``sample_3d.z``, then the pair
-    estimate of :func:`vrl_camera_estimate` runs on it with ``sample_3d.xy``
-    and is divided by p_k. Every chord that can receive light has p_k > 0, so
-    the estimate is unbiased for the sum over chords (the expectation over k
-    of weight_k L_k / p_k is Σ_k weight_k L_k). ``polyline`` is a
-    :class:`~nlvrl.integrators.camera_path.CameraPolyline`; ``visibility`` as
-    in :func:`vrl_camera_sum`. Returns a Spectrum.
+    Weighted reservoir sampling over the chords with the single uniform
+    number ``u``, rescaled after each decision (so it stays uniform given the
+    decisions made). Every chord has importance > 0, so every chord has a
+    probability > 0. Returns ``(index, chord, probability)``;
+    :func:`polyline_chord_pmf` gives the same probability for any index.
     """
-    _check_mode(mode)
     width = _width(y, ωl, t, polyline.count)
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
     first = polyline.read(dr.zeros(mi.UInt32, width), active)
 
-    # Reservoir over the chords; the one uniform number is rescaled after each choice.
-    def body(index, u, total, chosen, chosen_importance):
+    def body(index, u, total, chosen_index, chosen, chosen_importance):
         more = active & (index < polyline.count)
         chord = polyline.read(index, more)
         importance = dr.select(more, _chord_importance(chord.origin, chord.direction, chord.length,
@@ -381,19 +373,59 @@ def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, mode="imp
         take = more & (u < share)
         u = dr.select(take, u / dr.maximum(share, 1e-30), (u - share) / dr.maximum(1.0 - share, 1e-30))
         u = dr.clip(u, 0.0, dr.one_minus_epsilon(mi.Float))
+        chosen_index = dr.select(take, index, chosen_index)
         chosen = dr.select(take, chord, chosen)
         chosen_importance = dr.select(take, importance, chosen_importance)
-        return index + 1, u, dr.select(more, total_next, total), chosen, chosen_importance
+        return index + 1, u, dr.select(more, total_next, total), chosen_index, chosen, chosen_importance
 
-    state = (dr.zeros(mi.UInt32, width), mi.Float(sample_3d.z), dr.zeros(mi.Float, width), first,
-             dr.zeros(mi.Float, width))
-    _, _, total, chosen, chosen_importance = dr.while_loop(
-        state, lambda index, u, total, chosen, chosen_importance: active & (index < polyline.count), body,
-        labels=("chord", "u", "total", "chosen", "chosen_importance"))
-    picked = active & (chosen_importance > 0)
+    state = (dr.zeros(mi.UInt32, width), mi.Float(u) + dr.zeros(mi.Float, width), dr.zeros(mi.Float, width),
+             dr.zeros(mi.UInt32, width), first, dr.zeros(mi.Float, width))
+    _, _, total, index, chosen, chosen_importance = dr.while_loop(
+        state, lambda index, *rest: active & (index < polyline.count), body,
+        labels=("chord", "u", "total", "chosen_index", "chosen", "chosen_importance"))
+    probability = dr.select(total > 0, chosen_importance / dr.maximum(total, 1e-30), 0.0)
+    return index, chosen, probability
+
+
+def polyline_chord_pmf(polyline, y, ωl, t, index, active=True):
+    """Probability that :func:`sample_polyline_chord` picks chord ``index`` (0 beyond the polyline)."""
+    width = _width(y, ωl, t, polyline.count)
+    active = mi.Bool(active) & dr.full(mi.Bool, True, width)
+    index = mi.UInt32(index)
+
+    def body(k, total, mine):
+        more = active & (k < polyline.count)
+        chord = polyline.read(k, more)
+        importance = dr.select(more, _chord_importance(chord.origin, chord.direction, chord.length,
+                                                       luminance(chord.weight), y, ωl, t), 0.0)
+        return k + 1, total + importance, dr.select(k == index, importance, mine)
+
+    _, total, mine = dr.while_loop((dr.zeros(mi.UInt32, width), dr.zeros(mi.Float, width), dr.zeros(mi.Float, width)),
+                                   lambda k, total, mine: active & (k < polyline.count), body,
+                                   labels=("chord", "total", "mine"))
+    return dr.select(total > 0, mine / dr.maximum(total, 1e-30), 0.0)
+
+
+def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, mode="importance", visibility=None,
+                          active=True, min_distance_clamp=0.0):
+    """One-sample estimate of Σ_k weight_k L_k: the light one VRL sends along every
+    chord of a camera path, each with its camera weight (multiply by Φ).
+
+    A chord k is drawn by :func:`sample_polyline_chord` with ``sample_3d.z``
+    (p_k ∝ camera weight × ∫ du / w² for the VRL's midpoint, > 0 for every
+    chord), then the pair estimate of :func:`vrl_camera_estimate` runs on it
+    with ``sample_3d.xy`` and is divided by p_k. The expectation over k of
+    weight_k L_k / p_k is Σ_k weight_k L_k, so the estimate is unbiased for the
+    sum over chords. ``polyline`` is a
+    :class:`~nlvrl.integrators.camera_path.CameraPolyline`; ``visibility`` as
+    in :func:`vrl_camera_sum`. Returns a Spectrum.
+    """
+    _check_mode(mode)
+    _, chosen, probability = sample_polyline_chord(polyline, y, ωl, t, sample_3d.z, active)
+    picked = mi.Bool(active) & (probability > 0)
     weight, U, V = _camera_pair(chosen.origin, chosen.direction, chosen.length, y, ωl, t, σs, σt, g,
                                 mi.Point2f(sample_3d.x, sample_3d.y), mode, min_distance_clamp)
-    estimate = chosen.weight * weight * (total / dr.select(picked, chosen_importance, 1.0))
+    estimate = chosen.weight * (weight / dr.select(picked, probability, 1.0))
     if visibility is not None:
         estimate = dr.select(visibility(U, V, picked & dr.any(estimate > 0)), estimate, 0.0)
     return dr.select(picked, estimate, 0.0)
