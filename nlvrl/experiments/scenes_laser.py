@@ -50,9 +50,11 @@ FULL = Experiment(
     spp_study=SppStudy(methods=("vrl_salc1", "vrl_salc10"), count=16_000, spp_values=geometric(1, 128)),
 )
 
+# 128² (4 min on 2 cores): camera chords made curved rays cheap, but at the thesis's 256²
+# the brute-force curved reference alone (32k VRLs, 4 spp, ~5 chords a ray) takes ~15 min.
 DEFAULT = replace(
     FULL,
-    resolution=(64, 64),
+    resolution=(128, 128),
     plugin_params={**FULL.plugin_params,
                    "nlvrl_vrl": {**FULL.plugin_params["nlvrl_vrl"], "volume_photons": 20_000}},
     counts={"vrl_count": geometric(1000, 8000), "volume_photons": geometric(4000, 256_000, 4)},
