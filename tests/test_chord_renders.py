@@ -49,7 +49,7 @@ LC = dict(components="multiple", vrl_count=1000, volume_photons=0, global_photon
 def test_exact_piece_reference_has_one_chord_per_bent_piece(exact_pieces):
     scene = mi.load_dict(scenes.laser(**LASER))
     _, record = green_renders(scene, vrl(**LC, **EXACT), renders=1)
-    assert record["polyline_overflows"] == 0
+    assert record["polyline_overflows"] == 0 and record["nonfinite_samples"] == 0
     assert record["chords_per_path_mean"] > 0.9 * record["pieces_per_path_mean"] > 20, record
 
 
@@ -64,6 +64,7 @@ def test_segment_lightcuts_over_chords_match_exact_pieces_per_pixel(scene_name, 
     chords_images, chords_record = green_renders(scene, vrl(**props))
     exact_images, exact_record = green_renders(scene, vrl(**props, **EXACT))
     assert chords_record["vrls"] == exact_record["vrls"]
+    assert chords_record["nonfinite_samples"] == exact_record["nonfinite_samples"] == 0
     assert chords_record["queries"] < 0.25 * exact_record["queries"], (chords_record["queries"],
                                                                          exact_record["queries"])
     lit = exact_images.mean(axis=0).ravel() > 0

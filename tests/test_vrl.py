@@ -221,8 +221,8 @@ def test_segment_and_atomic_queries_agree_on_curved_rays():
 def test_camera_rays_through_vrls_give_finite_positive_radiance(lightcut, query):
     """Camera rays that start inside the medium 0.05 before a point of a VRL (its start,
     middle or end; a third of them along the VRL itself, so the lines overlap) pass within
-    float32 rounding of it. The radiance must be finite and positive: the camera path zeroes
-    non-finite values, so a NaN in any pair would show as a black sample."""
+    float32 rounding of it. The radiance must be finite and positive (the camera path hides
+    nothing: a NaN in any pair would show here and in ``record['nonfinite_samples']``)."""
     scene = laser_box()
     integrator = mi.load_dict(vrl(components="multiple", vrl_count=500, volume_photons=1000, seed=1,
                                   lightcut=lightcut, query=query))

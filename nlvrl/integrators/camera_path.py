@@ -124,7 +124,8 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
     ``max_depth``       most specular bounces
     ==================  ==============================================================
 
-    Returns ``(radiance, polyline)``.
+    Returns ``(radiance, polyline)``. Non-finite radiance is returned as it is
+    (never hidden); :class:`PathCounters` counts it.
     """
     bsdf_context = mi.BSDFContext()
     width = dr.width(ray.o)
@@ -187,23 +188,26 @@ class PathCounters:
     """Device counters of the camera pass's polylines, for an integrator's ``record``."""
 
     def __init__(self):
-        self.paths, self.chords, self.longest, self.overflows, self.pieces = (dr.zeros(mi.UInt32, 1)
-                                                                              for _ in range(5))
+        self.paths, self.chords, self.longest, self.overflows, self.pieces, self.nonfinite = (
+            dr.zeros(mi.UInt32, 1) for _ in range(6))
 
-    def add(self, polyline, active):
+    def add(self, polyline, radiance, active):
         zero = dr.zeros(mi.UInt32, dr.width(polyline.count))
         dr.scatter_add(self.paths, zero + 1, zero, active)
+        dr.scatter_add(self.nonfinite, zero + 1, zero, mi.Bool(active) & ~dr.all(dr.isfinite(radiance)))
         dr.scatter_add(self.chords, polyline.count, zero, active)
         dr.scatter_add(self.overflows, polyline.overflows, zero, active)
         dr.scatter_add(self.pieces, polyline.pieces, zero, active)
         dr.scatter_reduce(dr.ReduceOp.Max, self.longest, polyline.count, zero, active)
 
     def summary(self):
-        """``chords_per_path_mean``, ``chords_per_path_max``, ``polyline_overflows`` and
+        """``chords_per_path_mean``, ``chords_per_path_max``, ``polyline_overflows``,
         ``pieces_per_path_mean`` (the marcher's straight pieces in the medium, which
-        queries per piece would have cost)."""
-        dr.eval(self.paths, self.chords, self.longest, self.overflows, self.pieces)
+        queries per piece would have cost) and ``nonfinite_samples`` (camera paths whose
+        radiance was NaN or infinite: a bug to report, not a value to hide)."""
+        dr.eval(self.paths, self.chords, self.longest, self.overflows, self.pieces, self.nonfinite)
         paths = int(self.paths[0])
         return {"chords_per_path_mean": int(self.chords[0]) / paths if paths else 0.0,
                 "pieces_per_path_mean": int(self.pieces[0]) / paths if paths else 0.0,
-                "chords_per_path_max": int(self.longest[0]), "polyline_overflows": int(self.overflows[0])}
+                "chords_per_path_max": int(self.longest[0]), "polyline_overflows": int(self.overflows[0]),
+                "nonfinite_samples": int(self.nonfinite[0])}

@@ -237,8 +237,12 @@ def trace_photons(scene, targets, progress=None):
     """Run the photon pass until every target is met; see the module docstring.
 
     ``progress`` (optional) is called with the number of emissions so far.
-    Raises ValueError for a scene without emitters, MemoryError when the
-    targets would not fit in memory (the estimate is in the message).
+    A map the scene cannot fill stays empty, with a warning in Mitsuba's log:
+    found before tracing where the BSDFs say so (no specular surface: no
+    caustic map; no non-specular one: no global or caustic map), else after
+    :data:`EMPTY_MAP_EMISSIONS` emissions that stored nothing in it. Raises
+    ValueError for a scene without emitters, MemoryError when the targets
+    would not fit in memory (the estimate is in the message).
     """
     if not scene.emitters():
         raise ValueError("scene: the photon pass needs at least one emitter")
@@ -250,8 +254,8 @@ def trace_photons(scene, targets, progress=None):
     albedo = medium.albedo if medium is not None else 0.0
     g = medium.g if medium is not None else 0.0
     medium_ptr = mi.MediumPtr(medium) if medium is not None else None
-    wanted = {"volume": targets.volume, "global": targets.global_surface,
-              "caustic": targets.caustic_surface, "vrls": targets.vrls}
+    wanted = _what_the_scene_can_store(scene, {"volume": targets.volume, "global": targets.global_surface,
+                                               "caustic": targets.caustic_surface, "vrls": targets.vrls})
     stored = {name: [] for name in wanted}
     counts = {name: 0 for name in wanted}
     emissions_per_map = {name: 0 for name in wanted}
@@ -263,11 +267,15 @@ def trace_photons(scene, targets, progress=None):
         if emissions >= targets.max_emissions:
             raise RuntimeError(f"photon pass: {emissions} emissions did not fill the maps "
                                f"({counts} of {wanted}); does light reach the medium/surfaces?")
+        for name in wanted:
+            if counts[name] == 0 < wanted[name] and emissions >= EMPTY_MAP_EMISSIONS:
+                # Only tracing could tell: light never reaches what this map records.
+                _warn_empty(name, f"{emissions} emissions stored none (does light reach the "
+                                  f"{'medium' if name in ('volume', 'vrls') else 'surfaces'}?)")
+                wanted[name] = 0
+        if not any(counts[n] < wanted[n] for n in wanted):
+            break
         open_maps = {n: counts[n] < wanted[n] for n in wanted}
-        starved = [n for n in wanted if open_maps[n] and counts[n] == 0 and emissions >= (1 << 20)]
-        if starved:
-            raise ValueError(f"photon targets: {emissions} emissions stored nothing in the {', '.join(starved)} "
-                             "map(s) (e.g. no diffuse surface or no medium the light reaches); set those counts to 0")
         # Buffers sized from the store rates seen so far (generous: overflow only costs a
         # retry). Photons are bounded by max_depth per emission; VRLs are not (one per
         # index face crossed without a chord tolerance).
@@ -418,6 +426,42 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     if any(rows is None for rows in records.values()):
         return None, stored
     return records, stored
+
+
+#: Emissions after which a map that has stored nothing is left empty.
+EMPTY_MAP_EMISSIONS = 1 << 16
+#: The integrator parameter behind each map, for messages.
+MAP_PARAMETERS = {"volume": "volume_photons", "global": "global_photons", "caustic": "caustic_photons",
+                  "vrls": "vrl_count"}
+
+
+def _warn_empty(name, reason):
+    mi.Log(mi.LogLevel.Warn, f"photon pass: the {name} map stays empty ({MAP_PARAMETERS[name]} ignored): {reason}")
+
+
+def _what_the_scene_can_store(scene, wanted):
+    """``wanted`` with the surface maps that the scene's BSDFs rule out set to 0 (with a warning).
+
+    Caustic photons need a specular (delta) surface and a non-specular one to
+    land on; global photons need a non-specular surface. Null BSDFs (medium
+    boundaries) are neither.
+    """
+    specular = non_specular = False
+    for shape in scene.shapes():
+        flags = shape.bsdf().flags()
+        if mi.has_flag(flags, mi.BSDFFlags.Null):
+            continue
+        specular |= mi.has_flag(flags, mi.BSDFFlags.Delta)
+        non_specular |= mi.has_flag(flags, mi.BSDFFlags.Smooth)
+    wanted = dict(wanted)
+    if wanted["caustic"] and not (specular and non_specular):
+        _warn_empty("caustic", "the scene has no specular surface" if not specular
+                    else "the scene has no non-specular surface for caustics to land on")
+        wanted["caustic"] = 0
+    if wanted["global"] and not non_specular:
+        _warn_empty("global", "the scene has no non-specular surface")
+        wanted["global"] = 0
+    return wanted
 
 
 def _exact_pieces(vertex, path_distance):

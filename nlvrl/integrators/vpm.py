@@ -43,8 +43,9 @@ sum to the whole.
 
 After a render, ``integrator.record`` holds ``trace_s``, ``build_s``,
 ``render_s``, ``total_s``, ``map_bytes``, ``emissions``, photon counts, and
-the camera polylines' ``chords_per_path_mean``, ``chords_per_path_max`` and
-``polyline_overflows``.
+the camera polylines' ``chords_per_path_mean``, ``chords_per_path_max``,
+``pieces_per_path_mean`` and ``polyline_overflows``, and ``nonfinite_samples``
+(camera samples whose radiance was NaN or infinite; they are not hidden).
 
 Example::
 
@@ -223,8 +224,10 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
         self.record = {}
         self._estimates = None
 
-    def _targets(self):
-        needs_volume = self.components in ("all", "volume", "single", "multiple")
+    def _targets(self, has_medium=True):
+        # 'all' in a scene without a medium is its surface part (a volume component is refused).
+        needs_volume = self.components in ("volume", "single", "multiple") or (self.components == "all"
+                                                                              and has_medium)
         needs_surface = self.components in ("all", "surface")
         return PhotonTargets(volume=self.volume_photons if needs_volume else 0,
                              global_surface=self.global_photons if needs_surface else 0,
@@ -236,7 +239,7 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
         self._tolerance = FootprintTolerance.along_path(sensor_of(scene, sensor), self.chord_tolerance)
         self._path_counters = PathCounters()
         needs_surface = self.components in ("all", "surface")
-        photons = trace_photons(scene, self._targets())
+        photons = trace_photons(scene, self._targets(scene_medium(scene) is not None))
         start = time.perf_counter()
         direct = (photons.volume.flags & DIRECT) != 0
         mask = {"single": direct, "multiple": ~direct}.get(self.components, np.ones_like(direct))
@@ -271,7 +274,7 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
             scene, nl_medium, ray, inside, sampler, self._tolerance, surface_estimate=surface,
             chord_estimate=chord_estimate, include_emission=self.components in ("all", "surface"),
             follow_field=self.camera_rays == "curved", max_depth=self.max_depth, active=active)
-        self._path_counters.add(polyline, active)
+        self._path_counters.add(polyline, radiance, active)
         return radiance, mi.Bool(active), []
 
     def aov_names(self):

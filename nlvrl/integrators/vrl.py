@@ -77,8 +77,9 @@ the sum over the chords.
 After a render, ``integrator.record`` holds ``trace_s``, ``build_s`` (tree
 and maps), ``render_s``, ``total_s``, ``map_bytes``, ``tree_bytes``,
 ``emissions``, ``vrls``, ``vrls_per_emission``, ``queries`` (camera chords,
-or paths for atomic queries), ``chords_per_path_mean``/``_max`` and
-``polyline_overflows`` (camera polylines), ``pair_evaluations`` (VRL–query pairs estimated) and, for
+or paths for atomic queries), ``chords_per_path_mean``/``_max``,
+``pieces_per_path_mean`` and ``polyline_overflows`` (camera polylines),
+``nonfinite_samples`` (NaN or infinite camera samples, not hidden), ``pair_evaluations`` (VRL–query pairs estimated) and, for
 lightcuts, ``mean_cut_size`` and ``mean_leaf_evaluations``, and for
 deterministic lightcuts ``cut_limit_fraction``, the fraction of queries whose
 cut reached ``max_cut``.
@@ -193,8 +194,12 @@ class VirtualRayLights(mi.SamplingIntegrator):
         sensor = sensor_of(scene, sensor)
         self._tolerance = FootprintTolerance.along_path(sensor, self.chord_tolerance)
         self._path_counters = PathCounters()
-        uses_vrls = self.components != "single"
-        uses_volume = self.components in ("all", "volume", "single", "multiple")
+        # Without a medium, 'all' and 'surface' are the surface maps alone (volume components are refused).
+        has_medium = scene_medium(scene) is not None
+        uses_vrls = self.components in ("volume", "multiple") or (self.components in ("all", "surface")
+                                                                  and has_medium)
+        uses_volume = self.components in ("volume", "single", "multiple") or (self.components == "all"
+                                                                             and has_medium)
         uses_surface = self.components in ("all", "surface")
         targets = PhotonTargets(volume=self.volume_photons if uses_volume else 0,
                                 global_surface=self.global_photons if uses_surface else 0,
@@ -362,7 +367,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
             chord_estimate=chord_estimate if uses_volume else None, path_estimate=path_estimate,
             include_emission=uses_surface, follow_field=self.camera_rays == "curved", max_depth=self.max_depth,
             active=active)
-        self._path_counters.add(polyline, active)
+        self._path_counters.add(polyline, radiance, active)
         return radiance, mi.Bool(active), []
 
     def aov_names(self):
