@@ -14,6 +14,7 @@ import os
 import pathlib
 import sys
 import time
+import traceback
 
 import nlvrl  # variant and LLVM set-up, plugin registration
 import drjit as dr
@@ -21,6 +22,7 @@ import mitsuba as mi
 import numpy as np
 
 from nlvrl import io
+from nlvrl.errors import exit_status, log_to_stderr, one_line
 from nlvrl._plugins import PLUGIN_MODULES
 
 # Shown when an integrator name is unknown; Mitsuba cannot list its plugins.
@@ -243,6 +245,10 @@ def build_parser():
     render_parser.add_argument(
         "--out", required=True, metavar="STEM",
         help="output path without extension: writes STEM.exr and STEM.png (folders are created)")
+    render_parser.add_argument(
+        "--debug", action="store_true",
+        help="on an error, print the whole traceback (by default only its root cause, in one "
+             "line; exit status 2 for bad input, 1 for other failures)")
     return parser, render_parser
 
 
@@ -254,7 +260,8 @@ def main(argv=None):
     argv : list of str, optional
         Arguments without the program name (default ``sys.argv[1:]``).
 
-    Returns the exit status; argparse exits by itself (status 2) on usage errors.
+    Returns the exit status: 0, 2 for bad input (argparse exits by itself with 2 on usage
+    errors), 1 for other failures; errors are reported by their root cause in one line.
     """
     argv = sys.argv[1:] if argv is None else list(argv)
     parser, render_parser = build_parser()
@@ -262,13 +269,16 @@ def main(argv=None):
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
+    log_to_stderr()
     try:
         record = render(args, argv)
     except UsageError as error:
         render_parser.error(str(error))
-    except (RuntimeError, ValueError, OSError) as error:
-        print(f"{render_parser.prog}: error: {error}", file=sys.stderr)
-        return 1
+    except (RuntimeError, ValueError, OSError, MemoryError) as error:
+        if args.debug:
+            traceback.print_exception(error)
+        print(f"{render_parser.prog}: error: {one_line(error)}", file=sys.stderr)
+        return exit_status(error)
     print(json.dumps(record), flush=True)
     return 0
 

@@ -130,3 +130,30 @@ def test_param_values_are_typed():
     assert [parse_value(v) for v in ("8", "-2", "0.5", "1e3", "true", "False", "sobol")] == \
         [8, -2, 0.5, 1000.0, True, False, "sobol"]
     assert isinstance(parse_value("8"), int)
+
+
+def test_an_error_raised_while_rendering_is_shown_by_its_root_cause(scene_file, tmp_path):
+    """``mi.render`` wraps a plugin's exception in 'error while performing a custom
+    differentiable operation (see above)': the CLI prints the cause in one line, exit 2 for
+    bad input (volume photons asked of a scene without a medium)."""
+    result = run_cli("render", str(scene_file), "--integrator", "nlvrl_vpm", "--resolution", "4x4",
+                     "--param", "components=volume", "--out", str(tmp_path / "x"))
+    assert result.returncode == 2, result.stderr
+    error_lines = [line for line in result.stderr.splitlines() if "error:" in line]
+    assert len(error_lines) == 1 and "medium" in error_lines[0], result.stderr
+    assert "custom differentiable operation" not in result.stderr
+    assert "Traceback" not in result.stderr
+    debug = run_cli("render", str(scene_file), "--integrator", "nlvrl_vpm", "--resolution", "4x4",
+                    "--param", "components=volume", "--out", str(tmp_path / "x"), "--debug")
+    assert debug.returncode == 2 and "Traceback" in debug.stderr
+
+
+def test_mitsuba_warnings_go_to_stderr_and_stdout_is_the_record(tmp_path):
+    """The laser tank has no diffuse surface: the photon pass warns that two maps stay empty;
+    the warnings are on stderr, stdout is exactly one JSON record."""
+    result = run_cli("render", "laser", "--integrator", "nlvrl_vpm", "--resolution", "4x4",
+                     "--param", "volume_photons=2000", "--out", str(tmp_path / "laser"))
+    assert result.returncode == 0, result.stderr
+    assert "stays empty" in result.stderr
+    record = json.loads(result.stdout)
+    assert record["integrator"] == "nlvrl_vpm"

@@ -308,7 +308,8 @@ def test_record_counts_queries_and_pairs():
 
 @pytest.mark.parametrize("key, value", [("lightcut", "greedy"), ("query", "piece"), ("sampling", "cdf"),
                                         ("min_distance_clamp", -1.0), ("error_threshold", -0.1),
-                                        ("max_leaves", 0), ("max_cut", 0), ("vrl_count", 0)])
+                                        ("max_leaves", 0), ("max_cut", 0), ("vrl_count", 0),
+                                        ("tree_method", "octree"), ("vrl_tolerance", 0.0)])
 def test_bad_properties_raise_naming_them(key, value):
     with pytest.raises(Exception, match=key):
         mi.load_dict(vrl(components="multiple", **{key: value}))

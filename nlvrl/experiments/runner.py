@@ -50,6 +50,8 @@ from typing import Mapping
 
 import drjit as dr
 import mitsuba as mi
+
+from nlvrl.errors import one_line
 import numpy as np
 from tqdm import tqdm
 
@@ -274,9 +276,7 @@ def integrator_status(integrator):
             mi.load_dict(dict(integrator))
             reason = None
         except Exception as error:  # Mitsuba raises RuntimeError; Python plugins anything
-            # The last line holds a Python plugin's own exception (after Mitsuba's traceback).
-            lines = [line.strip() for line in str(error).strip().splitlines() if line.strip()]
-            message = lines[-1] if lines else type(error).__name__
+            message = one_line(error)
             if f'Plugin "{integrator["type"]}" not found' in str(error):
                 reason = f"{integrator['type']} is not registered"
             else:

@@ -109,6 +109,7 @@ from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, pai
 from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.tree import PolylineQuery, Query, build_tree, lightcut_deterministic, lightcut_stochastic
+from nlvrl.tree.build import METHODS as TREE_METHODS
 
 PLUGIN_NAME = "nlvrl_vrl"
 PLUGIN_KIND = "integrator"
@@ -168,7 +169,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self.max_leaves = read_count(props, "max_leaves", 1)
         if self.max_cut < 1 or self.max_leaves < 1:
             raise ValueError(f"max_cut/max_leaves: must be >= 1, got {self.max_cut}/{self.max_leaves}")
-        self.tree_method = props.get("tree_method", "ploc")
+        self.tree_method = read_choice(props, "tree_method", "ploc", TREE_METHODS)
         self.visibility = bool(props.get("visibility", True))
         self.min_distance_clamp = float(props.get("min_distance_clamp", 0.0))
         if not (np.isfinite(self.min_distance_clamp) and self.min_distance_clamp >= 0):
