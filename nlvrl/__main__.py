@@ -27,6 +27,7 @@ from nlvrl._plugins import PLUGIN_MODULES
 
 # Shown when an integrator name is unknown; Mitsuba cannot list its plugins.
 BUILTIN_INTEGRATOR_EXAMPLES = ("path", "volpath", "volpathmis", "direct", "prb", "prbvolpath")
+PHOTON_PASS_INTEGRATORS = ("nlvrl_vpm", "nlvrl_vrl")  # integrators whose 'seed' seeds a photon pass
 
 
 class UsageError(ValueError):
@@ -185,6 +186,8 @@ def render(args, argv):
             raise UsageError(f"cannot write --out {stem!r}: {error}") from None
     xml_path, builder = resolve_scene(args.scene)
     params = dict(args.param)
+    if args.integrator in PHOTON_PASS_INTEGRATORS:
+        params.setdefault("seed", args.seed)   # --seed seeds the photon pass too
 
     integrator = create_integrator(args.integrator, params)
     scene = load_scene(xml_path, builder, args.resolution)
@@ -233,7 +236,9 @@ def build_parser():
         help="samples per pixel (default: the scene sampler's sample_count)")
     render_parser.add_argument(
         "--seed", type=non_negative_int, default=0, metavar="S",
-        help="seed of the sampler (default 0); equal seeds give equal images")
+        help="seed of the render (default 0): the camera sampler, and for nlvrl_vpm and nlvrl_vrl "
+             "also the photon pass unless --param seed=... sets it apart; equal seeds give equal "
+             "images")
     render_parser.add_argument(
         "--resolution", type=parse_resolution, metavar="WxH",
         help="film width x height in pixels, e.g. 256x256 (default: the scene's); the field of "

@@ -157,3 +157,22 @@ def test_mitsuba_warnings_go_to_stderr_and_stdout_is_the_record(tmp_path):
     assert "stays empty" in result.stderr
     record = json.loads(result.stdout)
     assert record["integrator"] == "nlvrl_vpm"
+
+
+def test_seed_seeds_the_photon_pass_too(tmp_path):
+    """nlvrl_vpm with --seed: equal seeds give equal images, other seeds other photon maps
+    (the image differs also where the camera sampler does not matter: the map's photons)."""
+    def mean(seed, name):
+        result = run_cli("render", "laser", "--integrator", "nlvrl_vpm", "--resolution", "8x8", "--seed", str(seed),
+                         "--param", "volume_photons=3000", "--out", str(tmp_path / name))
+        assert result.returncode == 0, result.stderr
+        return json.loads(result.stdout)
+    first, again, other = mean(1, "a"), mean(1, "b"), mean(2, "c")
+    assert first["params"]["seed"] == 1 and other["params"]["seed"] == 2
+    assert first["image_mean"] == again["image_mean"] != other["image_mean"]
+
+
+def test_volpath_warns_when_it_can_hit_no_emitter(tmp_path):
+    result = run_cli("render", "laser", "--integrator", "nlvrl_volpath", "--resolution", "4x4",
+                     "--out", str(tmp_path / "black"))
+    assert result.returncode == 0 and "delta emitter" in result.stderr, result.stderr

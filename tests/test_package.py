@@ -107,3 +107,14 @@ def test_console_script_points_at_main():
     module_name, _, function = target.partition(":")
     assert callable(getattr(importlib.import_module(module_name), function))
 
+
+
+def test_bench_figures_print_null_not_nan():
+    """JSON has no NaN: a figure without a baseline value has ratio null, and non-finite extras
+    become null."""
+    import json
+    from nlvrl.bench import Figure
+    figure = Figure("x", 1.0, "s", "none", 0.0, {"spread": float("nan"), "series": [1.0, float("inf")]})
+    assert json.loads(json.dumps(figure.as_dict(), allow_nan=False)) == {
+        "name": "x", "value": 1.0, "unit": "s", "baseline": "none", "baseline_value": 0.0, "ratio": None,
+        "spread": None, "series": [1.0, None]}

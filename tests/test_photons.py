@@ -23,6 +23,7 @@ Also: the flag split of volume photons, disjoint global and caustic maps,
 maps independent of batching and of the other maps traced, and refusals of
 bad targets and scenes.
 """
+import dataclasses
 import math
 
 import numpy as np
@@ -323,3 +324,12 @@ def test_vrls_without_a_tolerance_chain_through_many_index_faces():
     # About one piece per layer crossed (a mean free path crosses ~100): twice the depth bound.
     assert first.sum() > 2 * PhotonTargets(vrls=1).max_depth * emissions
     assert np.all(np.isfinite(vrls.length)) and np.all(vrls.length >= 0)
+
+def test_a_seed_gives_the_same_records_in_the_same_order():
+    """Records reach the device buffers through atomic counters; the pass sorts each batch's
+    by emission and value, so two passes with one seed give identical arrays."""
+    scene = _layered_cube_with_laser(np.array([0.35, 1.0, 0.0]) / np.linalg.norm([0.35, 1.0, 0.0]))
+    first, second = (trace_photons(scene, PhotonTargets(volume=20_000, vrls=20_000, seed=5)) for _ in range(2))
+    for a, b in ((first.volume, second.volume), (first.vrls, second.vrls)):
+        for x, y in zip(dataclasses.astuple(a), dataclasses.astuple(b)):
+            np.testing.assert_array_equal(x, y)

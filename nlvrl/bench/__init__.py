@@ -9,6 +9,7 @@ apart as ``compile_s``.
 """
 import dataclasses
 import importlib
+import math
 import pkgutil
 import statistics
 import time
@@ -34,11 +35,24 @@ class Figure:
 
     @property
     def ratio(self):
-        return self.value / self.baseline_value if self.baseline_value else float("nan")
+        """value / baseline_value, or None (JSON null) without a baseline value."""
+        return self.value / self.baseline_value if self.baseline_value else None
 
     def as_dict(self):
-        return {"name": self.name, "value": self.value, "unit": self.unit, "baseline": self.baseline,
-                "baseline_value": self.baseline_value, "ratio": self.ratio, **self.extra}
+        return _finite_or_null({"name": self.name, "value": self.value, "unit": self.unit,
+                                "baseline": self.baseline, "baseline_value": self.baseline_value,
+                                "ratio": self.ratio, **self.extra})
+
+
+def _finite_or_null(value):
+    """``value`` with every NaN or infinite float replaced by None: JSON has no NaN."""
+    if isinstance(value, dict):
+        return {key: _finite_or_null(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_null(item) for item in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 @dataclasses.dataclass(frozen=True)

@@ -22,7 +22,7 @@ def main(argv=None):
         parser.error(f"unknown benchmark(s) {', '.join(unknown)}; known: {', '.join(sorted(benchmarks))}")
     for name in names:
         for figure in benchmarks[name]():
-            print(json.dumps(figure.as_dict()), flush=True)
+            print(json.dumps(figure.as_dict(), allow_nan=False), flush=True)
     return 0
 
 

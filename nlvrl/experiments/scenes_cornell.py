@@ -47,11 +47,11 @@ FULL = Experiment(
 # Caustic photons must hit the small glass sphere first: here about 650 emissions
 # each (1000 caustic photons: 0.65M emissions, ~10 s). The smaller presets trace
 # none, so VPM and VRL miss the sphere's caustic that the reference has.
-# VRL renders here cost 1–3 µs per pixel and VRL, even with stochastic
-# lightcuts (measured at 48×48, 2 shared cores), hence the small film.
+# 64² since camera paths are chords (156 index cells per ray become ~6 chords):
+# the whole preset took 1.5 min at 32², so a film four times larger fits the budget.
 DEFAULT = replace(
     FULL,
-    resolution=(32, 32),
+    resolution=(64, 64),
     references=tuple(replace(r, spp=1024) for r in FULL.references),
     plugin_params={**FULL.plugin_params,
                    "nlvrl_vpm": {**FULL.plugin_params["nlvrl_vpm"], "global_photons": 50_000,

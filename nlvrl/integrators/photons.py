@@ -28,7 +28,8 @@ Every emission draws its random numbers from its own stream, keyed by
 (``seed``, emission number), so a photon path does not depend on how the
 emissions were batched: with one seed, a map holds the same records whichever
 other maps are traced along (``nlvrl_vpm``'s ``volume`` and ``surface``
-components add up to ``all`` exactly).
+components add up to ``all`` exactly), and in the same order (sorted by
+emission, then by value), so renders are deterministic for a seed.
 """
 import dataclasses
 import os
@@ -309,6 +310,7 @@ def trace_photons(scene, targets, progress=None):
                 cumulative = np.cumsum(per_lane)
                 used = batch_size if cumulative[-1] < needed else int(np.searchsorted(cumulative, needed)) + 1
                 rows = rows[lanes < used]
+                rows = rows[_emission_order(rows)]
                 stored[name].append(rows)
                 counts[name] += len(rows)
                 emissions_per_map[name] = emissions - batch_size + used
@@ -433,6 +435,15 @@ EMPTY_MAP_EMISSIONS = 1 << 16
 #: The integrator parameter behind each map, for messages.
 MAP_PARAMETERS = {"volume": "volume_photons", "global": "global_photons", "caustic": "caustic_photons",
                   "vrls": "vrl_count"}
+
+
+def _emission_order(rows):
+    """The permutation that sorts a batch's records by emission (the last column), then by
+    all their values. The device appends records through atomic counters, in an order that
+    changes from run to run; sorted, a map is a function of the seed alone (so are the
+    renders that use it, e.g. the pair random numbers a VRL's index picks)."""
+    keys = tuple(rows[:, k] for k in reversed(range(rows.shape[1] - 1)))
+    return np.lexsort(keys + (rows[:, -1],))
 
 
 def _warn_empty(name, reason):

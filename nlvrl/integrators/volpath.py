@@ -120,6 +120,10 @@ class NonlinearVolpath(mi.SamplingIntegrator):
                                                         interact, refract)
             return state, next_dir, keep
 
+        if scene.emitters() and all(mi.has_flag(e.flags(), mi.EmitterFlags.Delta) for e in scene.emitters()):
+            mi.Log(mi.LogLevel.Warn, f"{PLUGIN_NAME}: every emitter of the scene is a delta emitter (a laser, "
+                                     "a point or spot light), which paths without next-event estimation never "
+                                     "hit: the image is black; use nlvrl_vpm or nlvrl_vrl")
         inside = starts_inside(medium, nl_medium, width)
         state = PathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width))
         state, _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event, state,

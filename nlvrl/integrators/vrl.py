@@ -89,7 +89,6 @@ Example::
     mi.render(scene, integrator=mi.load_dict({'type': 'nlvrl_vrl', 'vrl_count': 16000,
               'lightcut': 'deterministic', 'components': 'multiple'}))
 """
-import dataclasses
 import time
 
 import drjit as dr
@@ -116,21 +115,6 @@ PLUGIN_KIND = "integrator"
 SAMPLING = ("importance", "uniform")
 QUERIES = ("segment", "atomic")
 LIGHTCUTS = ("none", "deterministic", "stochastic")
-
-
-def canonical_order(vrls):
-    """The VRLs sorted by all their fields.
-
-    The photon pass stores records through atomic counters, so their order
-    changes from run to run while the set does not. A VRL's index picks its
-    pair random numbers (:func:`~nlvrl.integrators.vrl_kernels.pair_samples`)
-    and its place in the light tree: sorting makes a render a function of the
-    seeds alone, and lets renders that differ only in ``lightcut``/``query``
-    use the same numbers per pair.
-    """
-    order = np.lexsort((*vrls.power.T, vrls.length, *vrls.direction.T, *vrls.origin.T))
-    return dataclasses.replace(vrls, origin=vrls.origin[order], direction=vrls.direction[order],
-                               length=vrls.length[order], power=vrls.power[order])
 
 
 SURFACE_QUERY = 0xFFFFFFFF  # query_seed key of a path's surface query (chords count from 0)
@@ -221,7 +205,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         vrls = tree = None
         tree_bytes = 0
         if uses_vrls and photons.vrls.count:
-            v = canonical_order(photons.vrls)
+            v = photons.vrls
             vrls = VRLSet.from_numpy(v.origin, v.direction, v.length, v.power)
             if self.lightcut != "none":
                 host_tree = build_tree(v.origin, v.direction, v.length, v.power, method=self.tree_method,

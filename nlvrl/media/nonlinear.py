@@ -107,7 +107,11 @@ def field_from_properties(props):
         for key in ("ior_bottom", "ior_top", "ior_res"):
             if key not in keys:
                 raise ValueError(f"{PLUGIN_NAME}: a layered field needs '{key}' (or 'ior_values')")
-        return LayeredField.linear(float(props["ior_bottom"]), float(props["ior_top"]), int(props["ior_res"]), lo, hi, axis)
+        resolution = props["ior_res"]
+        if isinstance(resolution, bool) or int(resolution) != resolution or resolution < 1:
+            raise ValueError(f"{PLUGIN_NAME}: 'ior_res' must be an integer >= 1 (layers along ior_axis), "
+                             f"got {resolution}")
+        return LayeredField.linear(float(props["ior_bottom"]), float(props["ior_top"]), int(resolution), lo, hi, axis)
     if ior_type == "grid":
         if "ior_grid" not in keys:
             raise ValueError(f"{PLUGIN_NAME}: a grid field needs 'ior_grid' (tensor [z, y, x] or gridvolume)")
