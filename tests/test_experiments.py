@@ -358,3 +358,14 @@ def test_stability_quick_writes_findings_and_charts(tmp_path):
         line = next(line for line in findings.splitlines() if f"**{study.name}**" in line)
         runnable = [p for p in study.experiment.points() if runner.integrator_status(p.integrator) is None]
         assert rows_of(out / study.name) if runnable else "skipped" in line and "not registered" in line
+
+
+def test_the_equal_time_finding_compares_only_points_within_the_target():
+    """A method whose fastest point took 10× the target time cannot win the equal-time finding;
+    it is named as having no point within the target."""
+    from nlvrl.experiments.charts import finding
+    chosen = {"VRL LC": {"rmse": 0.02, "total_s": 0.16}, "VRL SLC 10": {"rmse": 0.01, "total_s": 1.54},
+              "VPM": {"rmse": 0.03, "total_s": 0.1}}
+    line = finding(0.165, chosen)
+    assert "lowest RMSE is VRL LC's" in line and "next is VPM" in line
+    assert "VRL SLC 10: no point at or below the target time" in line

@@ -359,16 +359,20 @@ def equal_time_table(rows):
 
 
 def finding(target, chosen):
-    """One line: who has the lowest error at equal time, and by how much."""
-    ranked = sorted(((r["rmse"], name) for name, r in chosen.items() if math.isfinite(r["rmse"])))
+    """One line: who has the lowest error at equal time, and by how much. Only points at or
+    below the target compete; methods whose fastest point is slower are named apart."""
+    in_time = {name: r for name, r in chosen.items() if r["total_s"] <= target * (1 + 1e-9)}
+    too_slow = sorted(set(chosen) - set(in_time))
+    ranked = sorted(((r["rmse"], name) for name, r in in_time.items() if math.isfinite(r["rmse"])))
+    slow_note = (f" ({', '.join(too_slow)}: no point at or below the target time)" if too_slow else "")
     if not ranked:
-        return "no finished point has an error yet."
+        return "no finished point within the target time has an error yet" + slow_note + "."
     best_rmse, best = ranked[0]
     line = f"at ≈{target:.3g} s the lowest RMSE is {best}'s ({best_rmse:.3g})"
     if len(ranked) > 1:
         runner_up_rmse, runner_up = ranked[1]
         line += f"; next is {runner_up} ({runner_up_rmse:.3g}, ×{runner_up_rmse / best_rmse:.2g})"
-    return line + "."
+    return line + slow_note + "."
 
 
 def summary_markdown(results):

@@ -47,11 +47,11 @@ FULL = Experiment(
 # Caustic photons must hit the small glass sphere first: here about 650 emissions
 # each (1000 caustic photons: 0.65M emissions, ~10 s). The smaller presets trace
 # none, so VPM and VRL miss the sphere's caustic that the reference has.
-# 64² since camera paths are chords (156 index cells per ray become ~6 chords):
-# the whole preset took 1.5 min at 32², so a film four times larger fits the budget.
+# 128² since camera paths are chords (156 index cells per ray become ~6 chords):
+# the whole preset took 1.5 min at 32² and 2.2 min at 64² (photon passes dominate).
 DEFAULT = replace(
     FULL,
-    resolution=(64, 64),
+    resolution=(128, 128),
     references=tuple(replace(r, spp=1024) for r in FULL.references),
     plugin_params={**FULL.plugin_params,
                    "nlvrl_vpm": {**FULL.plugin_params["nlvrl_vpm"], "global_photons": 50_000,

@@ -42,11 +42,11 @@ FULL = Experiment(
     spp_study=SppStudy(methods=("vrl_salc1", "vrl_salc10"), count=8000, spp_values=geometric(1, 128)),
 )
 
-# 128×64 since camera paths are chords (455 index layers per ray become ~5 chords at
-# this size): the preset took 2.2 min at 64×32.
+# 256×128 since camera paths are chords (455 index layers per ray become ~7 chords at
+# this size): the preset took 2.2 min at 64×32 and 2.4 min at 128×64 (photon passes dominate).
 DEFAULT = replace(
     FULL,
-    resolution=(128, 64),
+    resolution=(256, 128),
     references=tuple(replace(r, spp=256) for r in FULL.references),
     plugin_params={**FULL.plugin_params,
                    "nlvrl_vrl": {**FULL.plugin_params["nlvrl_vrl"], "volume_photons": 20_000}},
