@@ -369,3 +369,12 @@ def test_the_equal_time_finding_compares_only_points_within_the_target():
     line = finding(0.165, chosen)
     assert "lowest RMSE is VRL LC's" in line and "next is VPM" in line
     assert "VRL SLC 10: no point at or below the target time" in line
+
+
+def test_an_unwritable_out_is_refused_before_any_work():
+    import subprocess
+    import sys
+    result = subprocess.run([sys.executable, "-m", "nlvrl.experiments", "laser", "--quick", "--out",
+                             "/proc/nlvrl-cannot-write-here"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert "cannot write --out" in result.stderr and "Traceback" not in result.stderr

@@ -7,8 +7,10 @@ failed or nothing could run (no reference can be made), 2 for bad arguments
 """
 import argparse
 import dataclasses
+import os
 import pathlib
 import sys
+import tempfile
 
 import nlvrl  # noqa: F401  (variant, LLVM path and plugins before anything else)
 from nlvrl.experiments import SCENE_EXPERIMENTS, charts, load_experiment, runner, stability
@@ -144,6 +146,21 @@ def check_all_methods(names):
         raise runner.UnknownNameError(f"unknown method(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
 
 
+def unwritable(folder):
+    """None if ``folder`` can be created and written, else the reason; leaves nothing behind
+    (a scratch folder is made and removed in its nearest existing ancestor)."""
+    ancestor = pathlib.Path(folder).absolute()
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        return f"{str(ancestor)!r} is not a folder"
+    try:
+        os.rmdir(tempfile.mkdtemp(dir=ancestor, prefix=".nlvrl-write-test-"))
+    except OSError as error:
+        return error.strerror or str(error)
+    return None
+
+
 def main(argv=None):
     """Entry point; returns the exit status (argparse exits 2 by itself on bad options)."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -162,6 +179,10 @@ def main(argv=None):
     else:
         name = pathlib.Path(args.target).stem if is_file else args.target
         jobs = [(args.target, args.out or pathlib.Path("results") / name)]
+    for _, out in ([] if args.list else jobs):
+        problem = unwritable(out)
+        if problem:  # before any work: a long sweep must not end at an unwritable folder
+            parser.error(f"cannot write --out {str(out)!r}: {problem}")
     status = 0
     try:
         if args.target == "all" and args.methods:
