@@ -378,3 +378,33 @@ def test_an_unwritable_out_is_refused_before_any_work():
                              "/proc/nlvrl-cannot-write-here"], capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert "cannot write --out" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_sweep_keeps_the_rows_and_resume_finishes_it(tmp_path):
+    """SIGINT to a running ``laser --quick`` once two rows exist: exit 130, the rows kept and
+    complete, the summary written; ``--resume`` then renders only the rest, no row twice."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    out = tmp_path / "laser"
+    command = [sys.executable, "-m", "nlvrl.experiments", "laser", "--quick", "--out", str(out), "--no-progress"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    results = out / "results.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline and process.poll() is None:
+        if results.is_file() and len(results.read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.1)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=300)
+    assert process.returncode == 130, stderr
+    kept = [json.loads(line) for line in results.read_text().splitlines()]
+    assert 2 <= len(kept) and (out / "summary.md").is_file()
+    total = len(json.loads((out / "config.json").read_text())["points"])
+    assert len(kept) < total, "the sweep finished before the interrupt: the test saw nothing"
+    resumed = subprocess.run(command + ["--resume"], capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr
+    keys = [json.loads(line)["key"] for line in results.read_text().splitlines()]
+    assert len(keys) == len(set(keys)) == total

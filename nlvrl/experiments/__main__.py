@@ -125,9 +125,14 @@ def run_scene(name, args, out, argv, strict=True):
         print(f"{experiment.name}: none of --methods {','.join(args.methods)} belongs here; skipped",
               file=sys.stderr)
         return 0
-    report = runner.run_experiment(experiment, out, preset=args.preset, resume=args.resume,
-                                   overwrite=args.overwrite, methods=methods, argv=argv,
-                                   progress=not args.no_progress)
+    try:
+        report = runner.run_experiment(experiment, out, preset=args.preset, resume=args.resume,
+                                       overwrite=args.overwrite, methods=methods, argv=argv,
+                                       progress=not args.no_progress)
+    except KeyboardInterrupt:
+        if (pathlib.Path(out) / runner.RESULTS_FILE).is_file():
+            charts.draw_all(out)   # the charts and summary of what finished
+        raise
     paths = charts.draw_all(out)
     print(f"{experiment.name}: {len(report.rendered)} rendered, {report.skipped_done} already done, "
           f"{len(report.unavailable)} method(s) skipped, {len(report.failed)} failed; "
@@ -201,7 +206,8 @@ def main(argv=None):
     except ValueError as error:  # experiment file or preset problems
         parser.error(str(error))
     except KeyboardInterrupt:
-        print(f"{parser.prog}: interrupted; finished points are saved: rerun with --resume", file=sys.stderr)
+        print(f"{parser.prog}: interrupted; finished points, charts and summary are saved: rerun with "
+              "--resume", file=sys.stderr)
         return 130
     return status
 

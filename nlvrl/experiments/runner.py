@@ -43,7 +43,9 @@ import math
 import os
 import pathlib
 import shutil
+import signal
 import sys
+import threading
 import time
 import uuid
 from typing import Mapping
@@ -313,8 +315,59 @@ class Render:
     record: dict        # the integrator's record (empty when it has none)
 
 
+class Interrupt:
+    """Ctrl-C during a sweep, as a request rather than an exception in the middle of a render.
+
+    The first SIGINT asks the sweep to stop: the render under way is discarded
+    (Mitsuba cancels a render that a SIGINT reaches, so its image may be
+    incomplete) and :func:`render_point` raises KeyboardInterrupt once it
+    returns, so that finished results stay and the caller writes its
+    summary. A second SIGINT exits at once with status 130.
+
+    ``mi.render`` leaves its own C-level SIGINT handler installed after it
+    returns (measured with Mitsuba 3.9.1: Python's handler is still named by
+    ``signal.getsignal``, yet a later SIGINT reaches Mitsuba's, which cancels
+    the finished integrator and crashes the process), so :meth:`reinstall`
+    puts this handler back after every render.
+    """
+    requested = False
+    active = False
+
+    def __enter__(self):
+        Interrupt.requested = False
+        Interrupt.active = threading.current_thread() is threading.main_thread()
+        if Interrupt.active:
+            self.previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if Interrupt.active:
+            signal.signal(signal.SIGINT, self.previous)
+            Interrupt.active = False
+        return False
+
+    @staticmethod
+    def reinstall():
+        if Interrupt.active:
+            signal.signal(signal.SIGINT, Interrupt._handle)
+
+    @staticmethod
+    def _handle(signum, frame):
+        if Interrupt.requested:
+            os._exit(130)
+        Interrupt.requested = True
+        print("interrupted: stopping after the current render (which is discarded); Ctrl-C again quits at once",
+              file=sys.stderr, flush=True)
+
+
 def render_point(point, scene_cache):
-    """Render ``point``; the wall time covers ``mi.render`` up to finished kernels."""
+    """Render ``point``; the wall time covers ``mi.render`` up to finished kernels.
+
+    Raises KeyboardInterrupt, before or after the render, once :class:`Interrupt`
+    has a request: an interrupted render is never returned.
+    """
+    if Interrupt.requested:
+        raise KeyboardInterrupt
     start = time.perf_counter()
     scene = scene_cache.get(point)
     integrator = mi.load_dict(dict(point.integrator))
@@ -325,6 +378,9 @@ def render_point(point, scene_cache):
     dr.eval(image)
     dr.sync_thread()
     wall_s = time.perf_counter() - start
+    Interrupt.reinstall()
+    if Interrupt.requested:
+        raise KeyboardInterrupt
     record = getattr(integrator, "record", None)
     record = json_ready(dict(record)) if isinstance(record, Mapping) else {}
     return Render(image=io.as_image(image), wall_s=wall_s, load_s=load_s, record=record)
@@ -525,8 +581,16 @@ def run_experiment(experiment, out, *, preset="default", resume=False, overwrite
 
     Returns a :class:`RunReport`. Raises :class:`OutputFolderError` for a
     folder it must not write into, :class:`NoReferenceError` when no
-    reference can be made, :class:`UnknownNameError` for unknown methods.
+    reference can be made, :class:`UnknownNameError` for unknown methods,
+    KeyboardInterrupt after a Ctrl-C (:class:`Interrupt`: the rows finished
+    so far are kept).
     """
+    with Interrupt():
+        return _run_experiment(experiment, out, preset, resume, overwrite, methods, argv, progress, log,
+                               reference_dir)
+
+
+def _run_experiment(experiment, out, preset, resume, overwrite, methods, argv, progress, log, reference_dir):
     log = log or (lambda message: tqdm.write(message, file=sys.stderr))
     wanted = select_methods(experiment, methods)
     folder = OutputFolder(out, identity_of(experiment, preset), resume=resume, overwrite=overwrite,
