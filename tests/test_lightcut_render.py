@@ -83,9 +83,10 @@ def promise_excess(images, reference, threshold=ERROR_THRESHOLD):
     return excess, stats.t.isf(SIGNIFICANCE / mean.size, renders - 1), difference
 
 
-def deterministic(scene, threshold):
-    """K deterministic-lightcut renders (render seeds 0 … K − 1) with uncut-short cuts, and a record."""
-    renders = [green(scene, k, lightcut="deterministic", error_threshold=threshold, max_cut=2048)
+def deterministic(scene, threshold, max_cut=2048):
+    """K deterministic-lightcut renders (render seeds 0 … K − 1), by default with uncut-short
+    cuts, and a record."""
+    renders = [green(scene, k, lightcut="deterministic", error_threshold=threshold, max_cut=max_cut)
                for k in range(DETERMINISTIC_RENDERS)]
     return np.array([image for image, _ in renders]), renders[0][1]
 
@@ -109,11 +110,14 @@ def test_deterministic_lightcut_matches_brute_force_per_pixel(scene, brute_force
 
 
 @pytest.mark.slow
-def test_the_per_pixel_test_sees_a_looser_threshold(scene, brute_force):
-    """Lightcuts run at ε = 0.6 (cuts 2× smaller; pixel errors up to ~6% of the mean) fail
-    the ε = 0.02 test above by standard errors to spare (measured excess 7.5 against the
-    critical 5.4): that test could fail."""
-    images, _ = deterministic(scene, 0.6)
+def test_the_per_pixel_test_sees_lightcuts_that_break_their_promise(scene, brute_force):
+    """Lightcuts stopped at 128 nodes (every cut ends before its bounds are below ε; pixel
+    errors up to ~36% of the mean) fail the ε = 0.02 test above by standard errors to spare
+    (measured excess 8.9 against the critical 5.4): that test could fail. (A looser ε alone
+    barely changes these cuts: with VRLs as whole flights most of a cut is leaves; ε = 1
+    measured an excess of only 4.9.)"""
+    images, record = deterministic(scene, ERROR_THRESHOLD, max_cut=128)
+    assert record["cut_limit_fraction"] == 1
     excess, critical, _ = promise_excess(images, brute_force[0][:DETERMINISTIC_RENDERS])
     assert excess.max() > critical
 

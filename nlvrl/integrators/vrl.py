@@ -330,16 +330,15 @@ class VirtualRayLights(mi.SamplingIntegrator):
                     # points on the side of the surface that the camera sees light it (the
                     # kernel's |n·ωi| is two-sided, the BSDF is not).
                     camera_side = dr.dot(si.to_world(si.wi), si.n)
-                    visible = segment_visibility(scene) if self.visibility else None
                     # Shadow rays start just off the surface on V's side (si.spawn_ray_to
                     # inside this nested loop makes Dr.Jit 1.5 emit invalid LLVM IR).
                     offset = si.n * (1e-4 * scene_radius(scene, 1.0, "relative"))
 
                     def response(ωi, V, pair_mask):
                         facing = dr.dot(ωi, si.n) * camera_side > 0
-                        if visible is not None:
+                        if visibility is not None:
                             origin = si.p + dr.select(dr.dot(ωi, si.n) > 0, offset, -offset)
-                            facing &= visible(origin, V, pair_mask & facing)
+                            facing &= visibility(origin, V, pair_mask & facing)
                         return dr.select(facing, mi.Spectrum(1.0), mi.Spectrum(0.0))
                     incident = vrl_surface_sum(si.p, si.n, vrls, nl_medium.sigma_s, nl_medium.sigma_t, nl_medium.g,
                                                query_seed(lane_seed, SURFACE_QUERY), self.sampling, response, mask,
