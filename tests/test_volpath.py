@@ -70,7 +70,8 @@ def test_the_z_test_has_the_power_to_see_a_wrong_albedo(ours):
     assert result.rejected_count > 20
 
 
-@pytest.mark.parametrize("key, value", [("max_depth", 0), ("max_depth", -2), ("rr_depth", 0), ("max_pieces", 0)])
+@pytest.mark.parametrize("key, value", [("max_depth", 0), ("max_depth", -2), ("rr_depth", 0), ("max_pieces", 0),
+                                        ("max_depth", 2.5), ("rr_depth", 1.5)])
 def test_bad_integrator_properties_raise_naming_them(key, value):
     with pytest.raises(RuntimeError, match=key):
         mi.load_dict({"type": "nlvrl_volpath", key: value})
@@ -78,7 +79,9 @@ def test_bad_integrator_properties_raise_naming_them(key, value):
 
 def test_max_depth_one_shows_only_directly_visible_emitters():
     scene = cornell_with_big_light()
-    image = np.array(mi.render(scene, integrator=mi.load_dict({"type": "nlvrl_volpath", "max_depth": 1}), spp=16))
+    integrator = mi.load_dict({"type": "nlvrl_volpath", "max_depth": 1})
+    image = np.array(mi.render(scene, integrator=integrator, spp=16))
+    assert integrator.record["nonfinite_samples"] == 0 and integrator.record["render_s"] > 0
     lit = image.sum(axis=-1) > 0
     # Only the top rows of this view see the light; all other pixels are black.
     assert lit[:3].any() and not lit[6:].any()

@@ -5,6 +5,7 @@ import sys
 
 import nlvrl  # noqa: F401  (variant and LLVM set-up)
 from nlvrl.bench import load_all
+from nlvrl.errors import log_to_stderr
 
 
 def main(argv=None):
@@ -16,6 +17,7 @@ def main(argv=None):
     parser.add_argument("names", nargs="+", metavar="NAME",
                         help=f"benchmarks to run, or 'all'; known: {', '.join(sorted(benchmarks))}")
     args = parser.parse_args(argv)
+    log_to_stderr()   # stdout carries only this command's output
     names = sorted(benchmarks) if args.names == ["all"] else args.names
     unknown = [n for n in names if n not in benchmarks]
     if unknown:

@@ -15,6 +15,7 @@ import tempfile
 import nlvrl  # noqa: F401  (variant, LLVM path and plugins before anything else)
 from nlvrl.experiments import SCENE_EXPERIMENTS, charts, load_experiment, runner, stability
 from nlvrl.__main__ import non_negative_int
+from nlvrl.errors import log_to_stderr
 
 TARGETS = (*SCENE_EXPERIMENTS, "all", "stability")
 
@@ -171,6 +172,7 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    log_to_stderr()   # stdout carries only this command's output
     is_file = args.target.endswith(".py")
     if args.target not in TARGETS and not is_file:
         parser.error(f"unknown target {args.target!r}; known: {', '.join(TARGETS)}, or an experiment .py file")

@@ -21,6 +21,10 @@ whose emitters can be hit, and it is the reference the other nlvrl
 integrators are judged against there; delta emitters (``nlvrl_laser``, point
 lights) are invisible to it.
 
+After a render, ``integrator.record`` holds ``render_s``, ``total_s`` and
+``nonfinite_samples`` (camera samples whose radiance was NaN or infinite:
+they are returned as they are, never hidden).
+
 Example::
 
     mi.render(scene, integrator=mi.load_dict({'type': 'nlvrl_volpath', 'max_depth': 32}), spp=256)
@@ -30,6 +34,7 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
+from nlvrl.integrators.common import render_with_prepass
 from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_sample
@@ -38,18 +43,25 @@ PLUGIN_NAME = "nlvrl_volpath"
 PLUGIN_KIND = "integrator"
 
 
+def _integer(props, key, default):
+    value = props.get(key, default)
+    if isinstance(value, bool) or int(value) != value:
+        raise ValueError(f"{key}: must be an integer, got {value}")
+    return int(value)
+
+
 def read_depth(props, key, default):
     """An integer depth property: -1 (unbounded) or >= 1."""
-    value = int(props.get(key, default))
+    value = _integer(props, key, default)
     if value == 0 or value < -1:
         raise ValueError(f"{key}: must be -1 (unbounded) or >= 1, got {value}")
     return 2**31 - 1 if value == -1 else value
 
 
 def read_positive_int(props, key, default):
-    value = int(props.get(key, default))
+    value = _integer(props, key, default)
     if value < 1:
-        raise ValueError(f"{key}: must be >= 1, got {value}")
+        raise ValueError(f"{key}: must be an integer >= 1, got {value}")
     return value
 
 
@@ -67,6 +79,20 @@ class NonlinearVolpath(mi.SamplingIntegrator):
         self.max_depth = read_depth(props, "max_depth", 64)
         self.rr_depth = read_positive_int(props, "rr_depth", 5)
         self.max_pieces = read_positive_int(props, "max_pieces", 100_000)
+        self.record = {}
+        self._nonfinite = None  # device counter of the render under way
+
+    def prepare(self, scene, sensor=0):
+        """No pre-pass; resets the record and its non-finite sample counter."""
+        self.record = {"trace_s": 0.0, "build_s": 0.0}
+        self._nonfinite = dr.zeros(mi.UInt32, 1)
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        return render_with_prepass(self, scene, sensor, seed, spp, develop, evaluate)
+
+    def after_camera_pass(self):
+        dr.eval(self._nonfinite)
+        self.record["nonfinite_samples"] = int(self._nonfinite[0])
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         nl_medium = scene_medium(scene)
@@ -128,7 +154,10 @@ class NonlinearVolpath(mi.SamplingIntegrator):
         state = PathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width))
         state, _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event, state,
                                  max_pieces=self.max_pieces, active=active)
-        radiance = dr.select(dr.isfinite(state.radiance), state.radiance, 0.0)
+        radiance = state.radiance
+        if self._nonfinite is not None:
+            nonfinite = mi.Bool(active) & ~dr.all(dr.isfinite(radiance))
+            dr.scatter_add(self._nonfinite, dr.ones(mi.UInt32, width), dr.zeros(mi.UInt32, width), nonfinite)
         return radiance, mi.Bool(active), []
 
     def aov_names(self):
