@@ -11,6 +11,7 @@ import nlvrl  # noqa: F401
 import mitsuba as mi
 
 from nlvrl import scenes
+from nlvrl.media.nonlinear import scene_medium
 
 BOX = {"bbox_min": [-1, -1, -1], "bbox_max": [1, 1, 1]}
 
@@ -44,7 +45,7 @@ BAD_MEDIA = [
     ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": -4, **BOX}, "ior_res"),
     ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": 2.5, **BOX}, "ior_res"),
     ({"ior_bottom": 1.0, "ior_top": 0.9, **BOX}, "ior_res"),
-    ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": 4}, "bbox_min"),
+    ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": 4, "bbox_min": [0, 0, 0]}, "bbox_max"),
     ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": 4, "bbox_min": [0, 0, 0], "bbox_max": [1, 0, 1]}, "bbox"),
     ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": 4, "ior_axis": "w", **BOX}, "ior_axis"),
     ({"ior_type": "quadratic", **BOX}, "ior_type"),
@@ -128,3 +129,32 @@ def test_grazing_rays_and_rays_on_faces_stay_finite():
     np.testing.assert_allclose(np.linalg.norm(events.direction[recorded], axis=1), 1.0, atol=1e-5)
     assert not np.any(np.isnan(events.length[recorded]))
     assert np.all(events.length[recorded & (events.kind == FACE)] >= 0)
+
+
+def _medium_in_cube(scale, **box):
+    return mi.load_dict({"type": "scene",
+                         "fog": {"type": "nlvrl_nonlinear", "ior_bottom": 1.0, "ior_top": 1.2, "ior_res": 8, **box},
+                         "boundary": {"type": "cube", "to_world": mi.ScalarTransform4f().scale(scale),
+                                      "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}})
+
+
+def test_the_field_box_defaults_to_the_boundary_shape():
+    field = scene_medium(_medium_in_cube(2.0)).field
+    np.testing.assert_allclose(field.bbox_min, [-2, -2, -2], atol=1e-5)
+    np.testing.assert_allclose(field.bbox_max, [2, 2, 2], atol=1e-5)
+
+
+def test_a_box_smaller_than_the_boundary_shape_warns(capfd):
+    scene = _medium_in_cube(2.0, bbox_min=[-1, -1, -1], bbox_max=[1, 1, 1])
+    from nlvrl.errors import log_to_stderr
+    log_to_stderr()
+    scene_medium(scene)
+    assert "do not cover the medium's boundary shape" in capfd.readouterr().err
+
+
+def test_a_field_without_box_or_boundary_shape_is_refused_naming_the_box():
+    scene = mi.load_dict({"type": "scene", "fog": {"type": "nlvrl_nonlinear", "ior_bottom": 1.0, "ior_top": 1.2,
+                                                    "ior_res": 8},
+                          "sensor": {"type": "perspective", "medium": {"type": "ref", "id": "fog"}}})
+    with pytest.raises(ValueError, match="bbox_min"):
+        scene_medium(scene)

@@ -83,7 +83,9 @@ class NonlinearVolpath(mi.SamplingIntegrator):
         self._nonfinite = None  # device counter of the render under way
 
     def prepare(self, scene, sensor=0):
-        """No pre-pass; resets the record and its non-finite sample counter."""
+        """No pre-pass: binds the scene's medium (its field's box), resets the record and its
+        non-finite sample counter."""
+        scene_medium(scene)
         self.record = {"trace_s": 0.0, "build_s": 0.0}
         self._nonfinite = dr.zeros(mi.UInt32, 1)
 

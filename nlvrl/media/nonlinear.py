@@ -12,8 +12,9 @@ phase              phase      isotropic  ``isotropic`` or ``hg`` child
 ior_type           string     (auto)     ``constant``, ``layered``, ``grid`` or ``smooth``;
                                          inferred from the keys below when omitted
 ior                float      1.0        the index of a ``constant`` field
-bbox_min/bbox_max  point      —          box the field covers (required unless constant);
-                                         make it the medium's boundary shape
+bbox_min/bbox_max  point      (shape's)  box the field covers; by default the bounding
+                                         box of the shapes whose interior is this medium
+                                         (a warning when a given box does not cover them)
 ior_bottom/top     float      —          ``layered``: index of the first and last cell
 ior_res            int        —          ``layered``: number of cells along ``ior_axis``
 ior_values         tensor     —          ``layered``: per-cell indices (instead of the three above)
@@ -75,8 +76,11 @@ def _array_property(props, key):
         raise ValueError(f"{PLUGIN_NAME}: '{key}' must be a TensorXf or a volume, got {type(value).__name__}") from None
 
 
-def field_from_properties(props):
-    """Build the index field named by the ``ior_*`` properties."""
+def field_from_properties(props, box=None):
+    """Build the index field named by the ``ior_*`` properties (a mapping).
+
+    ``box`` ``(min, max)`` is used when the properties give no ``bbox_min``/``bbox_max``.
+    """
     keys = set(props.keys())
     ior_type = props.get("ior_type", None)
     if ior_type is None:
@@ -90,8 +94,14 @@ def field_from_properties(props):
         if not (math.isfinite(ior) and ior > 0):
             raise ValueError(f"{PLUGIN_NAME}: 'ior' must be finite and > 0, got {ior}")
         return ConstantField(ior)
-    if "bbox_min" not in keys or "bbox_max" not in keys:
-        raise ValueError(f"{PLUGIN_NAME}: ior_type {ior_type!r} needs 'bbox_min' and 'bbox_max'")
+    if ("bbox_min" in keys) != ("bbox_max" in keys):
+        raise ValueError(f"{PLUGIN_NAME}: give both 'bbox_min' and 'bbox_max', or neither (the box of the "
+                         "medium's boundary shape)")
+    if "bbox_min" not in keys:
+        if box is None:
+            raise ValueError(f"{PLUGIN_NAME}: ior_type {ior_type!r} needs 'bbox_min' and 'bbox_max', or a "
+                             "boundary shape whose interior is this medium")
+        props = {**{key: props[key] for key in keys}, "bbox_min": box[0], "bbox_max": box[1]}
     lo, hi = np.array(props["bbox_min"], float), np.array(props["bbox_max"], float)
     if ior_type == "layered":
         axis = props.get("ior_axis", "y")
@@ -134,9 +144,45 @@ class NonlinearMedium(mi.Medium):
         self.albedo = _finite_float(props, "albedo", 0.8, minimum=0.0, maximum=1.0)
         self.sigma_s = self.sigma_t * self.albedo
         self.g = phase_g(self.phase_function())
-        self.field = field_from_properties(props)
+        # The field's properties, kept to build it once the boundary shape's box is known
+        # (scene_medium); a unit box checks every one of them now, before any work.
+        self._field_props = {key: props[key] for key in props.keys() if key.startswith(("ior", "bbox"))}
+        self._field = field_from_properties(self._field_props, box=((0, 0, 0), (1, 1, 1)))
+        self._bound = "bbox_min" in self._field_props or isinstance(self._field, ConstantField)
+        self._bound_scenes = set()   # scenes bind() has seen (it warns once per scene)
         self.m_is_homogeneous = True
         self.m_has_spectral_extinction = False
+
+    @property
+    def field(self):
+        """The refractive-index field (:mod:`nlvrl.media.fields`)."""
+        if not self._bound:
+            raise RuntimeError(f"{PLUGIN_NAME}: the field's box comes from the medium's boundary shape; "
+                               "get the medium through nlvrl.media.nonlinear.scene_medium(scene)")
+        return self._field
+
+    def bind(self, scene):
+        """Take the field's box from the shapes whose interior is this medium when none was
+        given; warn when a given box does not cover them. Called by :func:`scene_medium`."""
+        boxes = [shape.bbox() for shape in scene.shapes() if shape.interior_medium() is self]
+        if not boxes:
+            if not self._bound:
+                raise ValueError(f"{PLUGIN_NAME}: no 'bbox_min'/'bbox_max' and no shape whose interior is "
+                                 "this medium to take the box from")
+            return
+        lo = np.min([np.array(b.min, float) for b in boxes], axis=0)
+        hi = np.max([np.array(b.max, float) for b in boxes], axis=0)
+        if not self._bound:
+            self._field = field_from_properties(self._field_props, box=(lo.tolist(), hi.tolist()))
+            self._bound = True
+        elif "bbox_min" in self._field_props:
+            given_lo = np.array(self._field_props["bbox_min"], float)
+            given_hi = np.array(self._field_props["bbox_max"], float)
+            slack = 1e-4 * max(float(np.max(np.abs(np.concatenate([lo, hi])))), 1.0)
+            if np.any(given_lo > lo + slack) or np.any(given_hi < hi - slack):
+                mi.Log(mi.LogLevel.Warn, f"{PLUGIN_NAME}: bbox_min/bbox_max {given_lo.tolist()}–{given_hi.tolist()} "
+                                         f"do not cover the medium's boundary shape ({lo.tolist()}–{hi.tolist()}); "
+                                         "outside the box the index is that of the nearest cell")
 
     def get_majorant(self, mei, active=True):
         return mi.UnpolarizedSpectrum(self.sigma_t)
@@ -176,7 +222,12 @@ def scene_medium(scene):
         found.append(sensor_medium)
     if len(found) > 1:
         raise ValueError(f"scene: nlvrl integrators support one {PLUGIN_NAME} medium per scene, found {len(found)}")
-    return found[0] if found else None
+    if not found:
+        return None
+    if id(scene) not in found[0]._bound_scenes:
+        found[0].bind(scene)
+        found[0]._bound_scenes.add(id(scene))
+    return found[0]
 
 
 def starts_inside(ray_medium, medium, width):
