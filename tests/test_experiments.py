@@ -154,6 +154,10 @@ def test_cornell_quick_writes_charts_summary_and_provenance(cornell_quick):
     assert provenance["plugin"] == "nlvrl_volpath" and provenance["spp"] == 256
     assert provenance["seed"] == REFERENCE_SEED_OFFSET and provenance["wall_s"] > 0
     assert (cornell_quick / provenance["exr"]).is_file()
+    # Its own noise, from two independent halves, is recorded and held against the methods' errors.
+    best = min(r["rmse"] for r in rows_of(cornell_quick) if r["role"] == "sweep")
+    assert 0 < provenance["noise_rmse"] < best
+    assert "the reference's own noise" in summary and "the best method's RMSE" in summary
     config = json.loads((cornell_quick / "config.json").read_text())
     assert config["preset"] == "quick"
     assert config["experiment"] == scenes_cornell.QUICK.to_dict()
@@ -263,14 +267,14 @@ def test_fake_sweep_reads_records_and_scores_per_camera_ray_model(fake_quick, fa
 
 def test_interrupted_run_resumes_without_repeating_points(fake_file, tmp_path, monkeypatch):
     out = tmp_path / "run"
-    # Renders: the curved and linear references, the first series' untimed warm-up and its
-    # first point, then the interruption during the second point.
-    spy = RenderSpy(monkeypatch, interrupt_at=5)
+    # Renders: the curved and linear references (two independent halves each), the first
+    # series' untimed warm-up and its first point, then the interruption during the second point.
+    spy = RenderSpy(monkeypatch, interrupt_at=7)
     assert main([str(fake_file), "--quick", "--out", str(out), "--no-progress"]) == 130
     first = [p.key() for p in spy.points]
-    assert [p.role for p in spy.points] == ["reference", "reference", "sweep", "sweep"]
-    assert first[2] == first[3]  # warm-up, then the timed render
-    assert [r["key"] for r in rows_of(out)] == first[3:]
+    assert [p.role for p in spy.points] == ["reference"] * 4 + ["sweep", "sweep"]
+    assert first[4] == first[5]  # warm-up, then the timed render
+    assert [r["key"] for r in rows_of(out)] == first[5:]
 
     resumed = RenderSpy(monkeypatch)
     assert main([str(fake_file), "--quick", "--out", str(out), "--resume", "--no-progress"]) == 0

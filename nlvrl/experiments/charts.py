@@ -375,6 +375,24 @@ def finding(target, chosen):
     return line + slow_note + "."
 
 
+def reference_noise_lines(results):
+    """Per camera-ray model, whether the reference's own noise (the RMSE of its mean, from its two
+    independent halves) is below a third of the best method's RMSE, as a converged reference's must be."""
+    lines = []
+    for mode, provenance in sorted(results.references.items()):
+        noise = provenance.get("noise_rmse")
+        errors = [r["rmse"] for r in results.sweep_rows()
+                  if r["camera_rays"] == mode and r["rmse"] is not None and math.isfinite(r["rmse"])]
+        if noise is None or not errors:
+            continue
+        best = min(errors)
+        verdict = ("below a third of" if noise < best / 3 else
+                   "NOT below a third of (errors near it are partly the reference's)")
+        lines.append(f"- {mode} camera rays: the reference's own noise {noise:.3g} RMSE is {verdict} the best "
+                     f"method's RMSE {best:.3g}")
+    return lines
+
+
 def summary_markdown(results):
     """The whole summary.md text."""
     experiment = results.experiment
@@ -389,6 +407,7 @@ def summary_markdown(results):
     if results.references:
         lines += [f"- {mode} camera rays: {runner.describe_reference(p)}" for mode, p in
                   sorted(results.references.items())]
+        lines += reference_noise_lines(results)
     else:
         lines.append("- none made yet; the candidates, best first (the first whose integrator is "
                      "registered is used):")

@@ -443,9 +443,11 @@ def now():
 def describe_reference(provenance):
     """One line: which reference, how it was made."""
     count = f", {provenance['count_param']}={provenance['count']}" if provenance.get("count") else ""
+    noise = (f", its own noise {provenance['noise_rmse']:.3g} RMSE (two halves)"
+             if provenance.get("noise_rmse") is not None else "")
     return (f"{provenance['label']} ({provenance['plugin']}{count}, {provenance['spp']} spp, seed "
             f"{provenance['seed']}, camera rays {provenance['camera_rays']}), rendered in "
-            f"{provenance['wall_s']:.1f} s at {provenance['finished_at']}"
+            f"{provenance['wall_s']:.1f} s at {provenance['finished_at']}{noise}"
             + (f" — {provenance['note']}" if provenance.get("note") else ""))
 
 
@@ -477,16 +479,38 @@ def ensure_reference(folder, point, note, scene_cache, log=print):
         image, _ = io.read_exr(exr_path)
         log(f"reference (cached): {describe_reference(provenance)}")
         return image, provenance
-    log(f"rendering the reference: {point.label}, {point.spp} spp ...")
-    result = render_point(point, scene_cache)
-    provenance = {**point_fields(point), **timing_fields(result), "record": result.record, "note": note,
+    log(f"rendering the reference: {point.label}, {point.spp} spp, as two independent halves ...")
+    halves = [render_point(half, scene_cache) for half in reference_halves(point)]
+    image = (halves[0].image.astype(np.float64) + halves[1].image) / 2
+    timing = timing_fields(halves[0])
+    for key in ("wall_s", "total_s", "render_s", "trace_s", "build_s"):
+        values = [h.record.get(key) if key != "wall_s" else h.wall_s for h in halves]
+        if all(isinstance(v, (int, float)) for v in values):
+            timing[key] = float(sum(values))
+    provenance = {**point_fields(point), **timing, "record": halves[0].record, "note": note,
+                  # Independent halves: E|h1 − h2|² is twice a half's error, four times their mean's.
+                  "noise_rmse": metrics.rmse(halves[0].image, halves[1].image) / 2,
                   "finished_at": now(), "nlvrl": nlvrl.__version__, "mitsuba": mi.__version__,
                   "variant": mi.variant(), "exr": f"reference/{point.stem}.exr",
                   "png": f"reference/{point.stem}.png"}
-    io.save_render(stem, result.image, json_ready(provenance))
+    image = image.astype(np.float32)
+    io.save_render(stem, image, json_ready(provenance))
     write_json_atomic(provenance_path, provenance)
     log(f"reference: {describe_reference(provenance)}")
-    return result.image, provenance
+    return image, provenance
+
+
+def reference_halves(point):
+    """Two renders whose mean is the reference: half the spp each, other render seeds, and for
+    seeded integrators other pre-pass seeds (a VRL or photon set's own noise must be halved too)."""
+    halves = []
+    for k in (0, 1):
+        integrator = dict(point.integrator)
+        if "seed" in integrator:
+            integrator["seed"] = int(integrator["seed"]) + k
+        halves.append(dataclasses.replace(point, spp=max(point.spp // 2, 1), seed=point.seed + 7 * k,
+                                          integrator=integrator))
+    return halves
 
 
 def record_references(folder, provenances):

@@ -23,7 +23,7 @@ import mitsuba as mi
 
 from nlvrl.media import chords, marcher
 
-POLYLINE_CAPACITY = 16  # chords kept per camera path (the shipped scenes need at most 23 at 1024 px)
+POLYLINE_CAPACITY = 24  # chords kept per camera path (the mirage needs up to 23 at its full 1024×512)
 
 
 @functools.lru_cache(maxsize=None)
