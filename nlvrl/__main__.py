@@ -14,7 +14,6 @@ import os
 import pathlib
 import sys
 import time
-import traceback
 
 import nlvrl  # variant and LLVM set-up, plugin registration
 import drjit as dr
@@ -22,7 +21,7 @@ import mitsuba as mi
 import numpy as np
 
 from nlvrl import io
-from nlvrl.errors import exit_status, log_to_stderr, one_line
+from nlvrl.errors import log_to_stderr, report
 from nlvrl._plugins import PLUGIN_MODULES
 
 # Shown when an integrator name is unknown; Mitsuba cannot list its plugins.
@@ -280,10 +279,7 @@ def main(argv=None):
     except UsageError as error:
         render_parser.error(str(error))
     except (RuntimeError, ValueError, OSError, MemoryError) as error:
-        if args.debug:
-            traceback.print_exception(error)
-        print(f"{render_parser.prog}: error: {one_line(error)}", file=sys.stderr)
-        return exit_status(error)
+        return report(render_parser.prog, error, args.debug)
     print(json.dumps(record), flush=True)
     return 0
 

@@ -7,6 +7,7 @@ last line of its own. :func:`root_cause` follows the chain to its start and
 :func:`one_line` gives that exception's last non-empty line.
 """
 import sys
+import traceback
 
 
 def root_cause(error):
@@ -51,3 +52,12 @@ def is_bad_input(error):
     """Whether the root cause is bad input: a ValueError, also one that ``mi.load_dict``
     reported inside its own RuntimeError (its last line names it)."""
     return isinstance(root_cause(error), ValueError) or one_line(error).startswith("ValueError")
+
+
+def report(prog, error, debug=False):
+    """Print ``error`` for a command line: its root cause in one line, after the whole
+    traceback when ``debug``. Returns the exit status (:func:`exit_status`)."""
+    if debug:
+        traceback.print_exception(error)
+    print(f"{prog}: error: {one_line(error)}", file=sys.stderr)
+    return exit_status(error)

@@ -333,3 +333,26 @@ def test_a_seed_gives_the_same_records_in_the_same_order():
     for a, b in ((first.volume, second.volume), (first.vrls, second.vrls)):
         for x, y in zip(dataclasses.astuple(a), dataclasses.astuple(b)):
             np.testing.assert_array_equal(x, y)
+
+
+def test_maps_the_scene_cannot_fill_stay_empty_at_once():
+    """The layered cube has no surface at all: caustic and global maps are ruled out before
+    tracing (under a second, nothing emitted for them); the volume map is filled as asked."""
+    import time
+    scene = _layered_cube_with_laser((0.0, 1.0, 0.0))
+    start = time.perf_counter()
+    photons = trace_photons(scene, PhotonTargets(global_surface=100_000, caustic_surface=10_000, seed=1))
+    assert time.perf_counter() - start < 1.0
+    assert photons.global_surface.count == photons.caustic_surface.count == photons.emissions == 0
+    filled = trace_photons(scene, PhotonTargets(volume=5000, global_surface=100_000, caustic_surface=10_000, seed=1))
+    assert filled.volume.count >= 5000 and filled.global_surface.count == 0
+
+
+def test_a_map_that_tracing_finds_unreachable_stops_early():
+    """A laser that misses the medium: the volume map stays empty after EMPTY_MAP_EMISSIONS
+    emissions (and a batch), not after 2^20."""
+    from nlvrl.integrators.photons import EMPTY_MAP_EMISSIONS
+    scene = _layered_cube_with_laser((1.0, 0.0, 0.0))   # from (0, -3, 0) along +x: below the cube
+    photons = trace_photons(scene, PhotonTargets(volume=10_000, seed=1))
+    assert photons.volume.count == 0
+    assert EMPTY_MAP_EMISSIONS <= photons.emissions <= 2 * EMPTY_MAP_EMISSIONS

@@ -15,7 +15,7 @@ import tempfile
 import nlvrl  # noqa: F401  (variant, LLVM path and plugins before anything else)
 from nlvrl.experiments import SCENE_EXPERIMENTS, charts, load_experiment, runner, stability
 from nlvrl.__main__ import non_negative_int
-from nlvrl.errors import log_to_stderr
+from nlvrl.errors import log_to_stderr, report
 
 TARGETS = (*SCENE_EXPERIMENTS, "all", "stability")
 
@@ -90,6 +90,9 @@ def build_parser():
     parser.add_argument("--list", action="store_true",
                         help="print the methods and points of the preset and exit without rendering")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--debug", action="store_true",
+                        help="on an error, print the whole traceback (by default its root cause in one "
+                             "line; exit status 2 for bad input, 1 for other failures)")
     return parser
 
 
@@ -207,6 +210,8 @@ def main(argv=None):
         parser.error(str(error))
     except ValueError as error:  # experiment file or preset problems
         parser.error(str(error))
+    except (RuntimeError, OSError, MemoryError) as error:
+        return report(parser.prog, error, args.debug)
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted; finished points, charts and summary are saved: rerun with "
               "--resume", file=sys.stderr)

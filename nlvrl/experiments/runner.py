@@ -675,7 +675,7 @@ def _run_experiment(experiment, out, preset, resume, overwrite, methods, argv, p
                 result = render_point(point, scene_cache)
                 scores = score(result.image, images[point.camera_rays])
             except Exception as error:  # a broken integrator must not stop the sweep
-                report.failed[point.key()] = f"{point.series} n={point.count} spp={point.spp}: {error}"
+                report.failed[point.key()] = f"{point.series} n={point.count} spp={point.spp}: {one_line(error)}"
                 log(f"{experiment.name}: FAILED {report.failed[point.key()]}")
                 continue
             row = {**point_fields(point), **scores, **timing_fields(result), "run_id": run_id,

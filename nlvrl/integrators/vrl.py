@@ -167,7 +167,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self.surface_radius = read_radius(props, "surface_radius", 0.01)
         self.radius_units = read_choice(props, "radius_units", "relative", RADIUS_UNITS)
         self.max_depth = read_depth(props, "max_depth", 32)
-        self.seed = int(props.get("seed", 0))
+        self.seed = read_count(props, "seed", 0)
         if self.components != "single" and self.vrl_count == 0:
             raise ValueError(f"vrl_count: components={self.components!r} needs VRLs (> 0)")
         self.record = {}
