@@ -154,7 +154,7 @@ def random_unit(rng, n):
 
 def owned(dtype, array):
     """A Dr.Jit array that owns a float32 copy of ``array`` ((n,) or (n, 3)): arrays that alias numpy
-    memory defeat the kernel cache (DESIGN.md §5), which made every call here compile afresh."""
+    memory defeat the kernel cache (docs/design.md §3), which made every call here compile afresh."""
     a = np.asarray(array, np.float32)
     value = (dtype(*a.T) if a.ndim == 2 else dtype(a)) + dr.opaque(dtype, 0)
     dr.eval(value)

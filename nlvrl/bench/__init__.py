@@ -24,7 +24,7 @@ class Figure:
     """One measured figure and the baseline it is compared with.
 
     ``baseline_value`` is measured in the same run where possible; when the
-    baseline is a published number (DESIGN.md, the thesis), ``baseline`` says so.
+    baseline is a published number (docs/design.md, the thesis), ``baseline`` says so.
     """
     name: str
     value: float

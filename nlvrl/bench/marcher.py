@@ -6,10 +6,10 @@ where named):
 - ``marcher.layered_steps``: cell steps (FACE events) per second of
   :func:`nlvrl.media.marcher.march` through the laser tank's 1×640×1 field
   (σt = 0, mirrors and boundary intersected as usual), random rays inside the
-  box; against DESIGN.md §5's 370 M/s for a bare layered Snell/TIR loop, and
+  box; against docs/design.md §3's 370 M/s for a bare layered Snell/TIR loop, and
   in ``extra`` against such a bare loop timed in the same run.
 - ``marcher.grid64_steps``: the same through a 64³ grid whose every face is
-  an index change; against DESIGN.md §5's 145 M/s, and a bare DDA loop timed
+  an index change; against docs/design.md §3's 145 M/s, and a bare DDA loop timed
   in the same run.
 - ``volpath.constant_vs_mitsuba``: ``nlvrl_volpath`` on the constant-index
   Cornell box against Mitsuba's ``volpath`` on the same scene and spp
@@ -234,7 +234,7 @@ def marcher_benchmarks():
     origins, directions = _random_rays(box_min, box_max, RAYS)
     rate, faces, timing = _face_rate(scene, origins, directions)
     bare = _bare_layered_rate(field.values_np, box_min[1], box_max[1], box_max[0], RAYS)
-    yield Figure("marcher.layered_steps", rate / 1e6, "M steps/s", "DESIGN.md §5 bare layered loop (published)",
+    yield Figure("marcher.layered_steps", rate / 1e6, "M steps/s", "docs/design.md §3 bare layered loop (published)",
                  DESIGN_LAYERED_STEPS / 1e6,
                  {"faces": faces, "rays": RAYS, "compile_s": timing.compile_s,
                   "bare_loop_same_run": bare / 1e6, "ratio_to_bare_same_run": rate / bare})
@@ -244,7 +244,7 @@ def marcher_benchmarks():
     origins, directions = _random_rays([-1, -1, -1], [1, 1, 1], RAYS)
     rate, faces, timing = _face_rate(scene, origins, directions)
     bare = _bare_grid_rate(values, RAYS)
-    yield Figure("marcher.grid64_steps", rate / 1e6, "M steps/s", "DESIGN.md §5 64³ grid loop (published)",
+    yield Figure("marcher.grid64_steps", rate / 1e6, "M steps/s", "docs/design.md §3 64³ grid loop (published)",
                  DESIGN_GRID64_STEPS / 1e6,
                  {"faces": faces, "rays": RAYS, "compile_s": timing.compile_s,
                   "bare_loop_same_run": bare / 1e6, "ratio_to_bare_same_run": rate / bare})

@@ -5,7 +5,7 @@ RGB flux 0.1–1), 1k to 128k of them, built by both methods ('lbvh', Karras
 2012; 'ploc', agglomerative after Walter et al. 2008). Figures:
 
 - build seconds (median of repeats) against the thesis's C++ greedy O(n²)
-  build on this machine (DESIGN.md §4) where it was measured;
+  build on this machine (docs/design.md §4) where it was measured;
 - n log n scaling: CPU seconds / (n log₂ n), relative to the same method's 1k
   figure (1 = exactly n log n; the thesis's own build reaches 1900 at 64k);
 - tree bytes per VRL against the thesis's LC map (4.88 MiB for 16k VRLs,
@@ -23,7 +23,7 @@ from nlvrl.bench import Figure, benchmark, time_call_with_cpu
 from nlvrl.tree.build import METHODS, build_tree
 
 COUNTS = (1_000, 4_000, 16_000, 64_000, 128_000)
-THESIS = "thesis C++ greedy build (DESIGN.md §4)"
+THESIS = "thesis C++ greedy build (docs/design.md §4)"
 THESIS_BUILD_S = {1_000: 0.011, 4_000: 0.23, 16_000: 11.1, 64_000: 278.0}
 THESIS_MAP_BYTES_PER_VRL = 4.88 * 2 ** 20 / 16_000
 VRL_LIST_BYTES = 40   # origin, direction, length, Φ as float32
@@ -57,7 +57,7 @@ def tree_build():
                              dict(extra, thesis_same_ratio=_thesis_scaling(n)))
         tree = build_tree(*vrls)
         yield Figure(f"tree_bytes per VRL {n}", tree.nbytes / n, "B/VRL",
-                     "thesis LC map (tree + VRL list), 16k VRLs (DESIGN.md §4)", THESIS_MAP_BYTES_PER_VRL,
+                     "thesis LC map (tree + VRL list), 16k VRLs (docs/design.md §4)", THESIS_MAP_BYTES_PER_VRL,
                      dict(vrls=n, nodes=tree.n_nodes, tree_bytes=tree.nbytes,
                           with_vrl_list_bytes_per_vrl=tree.nbytes / n + VRL_LIST_BYTES, max_depth=tree.max_depth))
 
@@ -93,7 +93,7 @@ def tree_cut():
     direction = np.vstack([ndc, np.ones(ndc.shape[1])])
     direction /= np.linalg.norm(direction, axis=0)
     origin = np.array([0.5, 0.5, 0.0])[:, None] + 0.0 * direction
-    # Owned copies: arrays aliasing numpy memory defeat the kernel cache (DESIGN.md §5).
+    # Owned copies: arrays aliasing numpy memory defeat the kernel cache (docs/design.md §3).
     query = Query(*(dtype(value) + dr.opaque(dtype, 0) for dtype, value in
                     ((mi.Point3f, origin), (mi.Vector3f, direction), (mi.Float, 1.0 / direction[2]))))
     dr.eval(query)

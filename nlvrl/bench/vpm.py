@@ -1,7 +1,7 @@
 """Photon pass and ``nlvrl_vpm`` benchmarks: ``python -m nlvrl.bench vpm``.
 
 All in the laser tank (``scenes.laser()``: index 1.0 → 0.95 in 640 layers,
-σt = 0.0025, albedo 0.25), volume photons only, as DESIGN.md §4's Table 1.
+σt = 0.0025, albedo 0.25), volume photons only, as docs/design.md §4's Table 1.
 Figures, each with its baseline:
 
 - ``vpm.trace_rate_curved``: volume photons stored per second by
@@ -157,14 +157,14 @@ def vpm_benchmarks():
                  {"emissions_per_s": photons.emissions / curved.median_s,
                   "straight_emissions_per_s": straight_photons.emissions / straight.median_s,
                   "cpu_s": curved_cpu, "straight_cpu_s": straight_cpu, "compile_s": curved.compile_s})
-    yield Figure("vpm.trace_100k_vs_thesis", curved.median_s, "s", "thesis C++ on this machine (DESIGN.md §4)",
+    yield Figure("vpm.trace_100k_vs_thesis", curved.median_s, "s", "thesis C++ on this machine (docs/design.md §4)",
                  THESIS_TRACE_S, {"photons": photons.volume.count, "emissions": photons.emissions,
                                   "thesis_8_cores_s": THESIS_TRACE_8_CORES_S, "cpu_s": curved_cpu})
 
     # Gather at Table 1's size: 256², 1 spp, 100k photons.
     linear, linear_kernel, compile_s, integrator = _gather(curved_scene, THESIS_PHOTONS, camera_rays="linear")
     curved_render, curved_kernel, _, _ = _gather(curved_scene, THESIS_PHOTONS, camera_rays="curved")
-    yield Figure("vpm.render_256_vs_thesis", linear, "s", "thesis C++ on this machine (DESIGN.md §4)",
+    yield Figure("vpm.render_256_vs_thesis", linear, "s", "thesis C++ on this machine (docs/design.md §4)",
                  THESIS_RENDER_S, {"camera_rays": "linear", "kernel_s": linear_kernel,
                                    "curved_camera_rays_s": curved_render, "curved_kernel_s": curved_kernel,
                                    "thesis_8_cores_s": THESIS_RENDER_8_CORES_S,
@@ -172,7 +172,7 @@ def vpm_benchmarks():
     record = integrator.record
     grid = integrator._estimates.volume_grid
     yield Figure("vpm.map_bytes_per_photon", record["map_bytes"] / record["volume_photons"], "B/photon",
-                 "thesis C++ map, 10.7 MiB for 100k photons (DESIGN.md §4)", THESIS_MAP_BYTES / THESIS_PHOTONS,
+                 "thesis C++ map, 10.7 MiB for 100k photons (docs/design.md §4)", THESIS_MAP_BYTES / THESIS_PHOTONS,
                  {"map_bytes": record["map_bytes"], "photons": record["volume_photons"],
                   "grid_cells": int(grid.resolution.prod()), "entries_per_photon": dr.width(grid.entries) / grid.count})
 

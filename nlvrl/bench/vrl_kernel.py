@@ -3,7 +3,7 @@
 256² camera pieces against a few thousand random VRLs in a unit medium box,
 every pair estimated (the brute-force VRL cost). Figures: pair estimates per
 second with importance and uniform sampling, against the microbenchmark
-figure of DESIGN.md §5 (470 M pairs/s) and against a minimal loop measured in
+figure of docs/design.md §3 (470 M pairs/s) and against a minimal loop measured in
 the same run — same loop, same gathers, only a distance per pair — which says
 what the sampling and the integrand cost on top of memory traffic. Each figure
 also carries the CPU seconds per call: on a shared machine the wall time
@@ -68,7 +68,7 @@ def vrl_kernel():
         extra = dict(pieces=dr.width(x), vrls=vrls.count, median_s=timing.median_s, compile_s=timing.compile_s,
                      cpu_s=cpu, pairs_per_cpu_s=pairs / cpu)
         yield Figure(f"vrl_camera_sum {mode} pair estimates", rate, "pairs/s",
-                     "DESIGN.md §5 microbenchmark", 470e6, extra)
+                     "docs/design.md §3 microbenchmark", 470e6, extra)
         yield Figure(f"vrl_camera_sum {mode} vs distance-only pair loop", rate, "pairs/s",
                      "distance-only pair loop, same run", baseline_rate,
                      dict(extra, baseline_median_s=baseline.median_s, baseline_cpu_s=baseline_cpu,

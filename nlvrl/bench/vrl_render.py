@@ -1,8 +1,8 @@
 """``nlvrl_vrl`` render times on the laser tank, brute force and lightcuts.
 
-The thesis's Table 1 set-up (DESIGN.md §4): ``scenes.laser`` at 256², 1 spp,
+The thesis's Table 1 set-up (docs/design.md §4): ``scenes.laser`` at 256², 1 spp,
 16k VRLs (chords within the default ``chord_tolerance``), multiple scattering only, seed 0. Baselines
-are the thesis's C++ code built and run on this machine (DESIGN.md §4) and,
+are the thesis's C++ code built and run on this machine (docs/design.md §4) and,
 for lightcuts, nlvrl's own brute force (``lightcut='none'``) measured in the
 same run on the same pixels.
 
@@ -44,7 +44,7 @@ PROPS = dict(type="nlvrl_vrl", components="multiple", vrl_count=VRL_COUNT, seed=
 FULL = (0, 0, RESOLUTION, RESOLUTION)                 # crop: offset x, offset y, width, height
 STRIP = (RESOLUTION // 2 - 1, 0, 2, RESOLUTION)
 WARM_UP = (RESOLUTION // 2 - 2, RESOLUTION // 2 - 2, 4, 4)
-CPP = "thesis C++ code on this machine, 256², 16k VRLs (DESIGN.md §4)"
+CPP = "thesis C++ code on this machine, 256², 16k VRLs (docs/design.md §4)"
 CPP_LC_LINEAR_S = 25.0
 CPP_SLC_LINEAR_S = 6.9
 CPP_LC_CURVED_S = 28.4 * 60

@@ -1,4 +1,4 @@
-"""Cornell-box sweeps (DESIGN.md §4, thesis §9.1): the box filled with a
+"""Cornell-box sweeps (docs/design.md §4, thesis §9.1): the box filled with a
 medium whose index falls from 1.0 (bottom) to 0.75 (top), a glass sphere and
 an area light.
 

@@ -1,4 +1,4 @@
-"""Laser-tank sweeps (DESIGN.md §4, thesis §9.2, Table 1, Figs. 12–15): a
+"""Laser-tank sweeps (docs/design.md §4, thesis §9.2, Table 1, Figs. 12–15): a
 green laser bent downwards by an index falling from 1.0 (bottom) to 0.95
 (top) in 640 layers, reflected by a mirror floor and wall.
 

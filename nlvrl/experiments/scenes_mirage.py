@@ -1,4 +1,4 @@
-"""Mirage sweeps (DESIGN.md §4, thesis §9.3, Figs. 16–17): a thin fog
+"""Mirage sweeps (docs/design.md §4, thesis §9.3, Figs. 16–17): a thin fog
 (σt = 0.002, albedo 0.9) in an atmosphere whose index falls from 1.03
 (bottom) to 1.0 (top) in 2400 layers, lit by a sky; curved camera rays show
 an inverted copy of the horizon (superior mirage).

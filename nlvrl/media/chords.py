@@ -40,7 +40,7 @@ import mitsuba as mi
 from nlvrl.media import marcher
 
 MAX_TURNING = math.pi / 4   # radians of total turning after which a chord closes regardless
-DEFAULT_CHORD_TOLERANCE = 0.25  # fraction of a pixel footprint (measured choice: docs/design.md)
+DEFAULT_CHORD_TOLERANCE = 0.25  # fraction of a pixel footprint (measured choice: docs/design.md §5)
 
 
 @dataclasses.dataclass

@@ -1,4 +1,4 @@
-"""The seed scenes as ``mi.load_dict`` dictionaries (DESIGN.md §4, thesis §9).
+"""The seed scenes as ``mi.load_dict`` dictionaries (docs/design.md §4, thesis §9).
 
 Each builder takes keyword overrides: ``resolution`` (width, height), ``spp``,
 ``medium`` (dict merged into the medium's properties: ``sigma_t``, ``albedo``,

@@ -10,7 +10,7 @@ U = x + u ω_c, V = y_i + v ω_i, w = |U − V| (visibility ignored; there is
 no transmittance along the VRL, whose sampled length already holds it). Let h be
 the distance between the camera piece and the cluster's box. Two bounds:
 
-``basic`` (DESIGN.md §3, after Vibert et al. 2019): every point V of the
+``basic`` (docs/design.md §6, after Vibert et al. 2019): every point V of the
 cluster is at least h away from the piece, so ∫0^s du / w² ≤ (2/h) atan(s / 2h),
 the value for V at distance h opposite the piece's middle. (Proof by
 rearrangement: for such V the set {u : w(u) < ρ} is an interval of length at

@@ -34,7 +34,7 @@ the query passes through keeps a finite weight. ``nlvrl.bench.tree`` and
 The cut lives in a per-lane binary max-heap in local memory
 (``dr.alloc_local``) keyed by the bound's luminance; leaves sit in it with key
 −1, so they are never split. All loop state is created at full width (see
-DESIGN.md §5, the local-array pitfall). ``mode`` is passed to every loop:
+docs/design.md §3, the local-array pitfall). ``mode`` is passed to every loop:
 ``'symbolic'`` (default) or ``'evaluated'`` to debug, as in ``drjit/dda.py``.
 """
 import dataclasses
@@ -51,7 +51,7 @@ MODES = ("symbolic", "evaluated")
 
 
 def _owned(dtype, array):
-    """A Dr.Jit copy that owns its memory: ``dtype(numpy)`` may alias the numpy buffer (DESIGN.md §5)."""
+    """A Dr.Jit copy that owns its memory: ``dtype(numpy)`` may alias the numpy buffer (docs/design.md §3)."""
     value = dtype(np.ascontiguousarray(array).ravel()) + dr.opaque(dtype, 0)
     dr.eval(value)
     return value
