@@ -29,10 +29,13 @@ FULL = Experiment(
     methods=(VPM, replace(VRL_BRUTE, camera_rays=("linear",)), VRL_LC, vrl_slc(1), vrl_slc(10), VRL_ALC,
              vrl_salc(1), vrl_salc(10)),
     references=(
+        # 1M volume photons for the light VRLs cannot carry: with the methods' 20k, that part's
+        # noise (0.0027 RMSE, measured from two halves) was 0.7 of the best method's error.
         Reference(VRL_BRUTE, spp=4, count_factor=4,
+                  per_camera_rays={mode: {"volume_photons": 1_000_000} for mode in ("linear", "curved")},
                   note="the most converged VRL render (brute force, 4× the largest VRL count, one query "
-                       "per camera chord), as the thesis did: the laser is a delta emitter that "
-                       "nlvrl_volpath cannot hit"),
+                       "per camera chord, 1M volume photons), as the thesis did: the laser is a delta "
+                       "emitter that nlvrl_volpath cannot hit"),
         Reference(VPM, spp=4, count_factor=2,
                   note="the most converged VPM render (2× the largest photon count): nlvrl_vrl is not "
                        "available and the laser is a delta emitter that nlvrl_volpath cannot hit"),
@@ -68,6 +71,8 @@ QUICK = replace(
     plugin_params={**DEFAULT.plugin_params,
                    "nlvrl_vrl": {**DEFAULT.plugin_params["nlvrl_vrl"], "volume_photons": 5000}},
     counts={"vrl_count": (1000, 4000), "volume_photons": (10_000, 40_000)},
+    references=tuple(replace(r, per_camera_rays={mode: {"volume_photons": 40_000} for mode in ("linear", "curved")})
+                     if r.method is VRL_BRUTE else r for r in DEFAULT.references),
     spp_study=replace(DEFAULT.spp_study, count=1000, spp_values=(1, 4)),
 )
 
