@@ -403,7 +403,7 @@ def test_ctrl_c_stops_the_sweep_keeps_the_rows_and_resume_finishes_it(tmp_path):
         time.sleep(0.1)
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=300)
-    assert process.returncode == 130, stderr
+    assert process.returncode == 130, stderr[-3000:]
     kept = [json.loads(line) for line in results.read_text().splitlines()]
     assert 2 <= len(kept) and (out / "summary.md").is_file()
     total = len(json.loads((out / "config.json").read_text())["points"])

@@ -44,6 +44,7 @@ BAD_MEDIA = [
     ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": 0, **BOX}, "ior_res"),
     ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": -4, **BOX}, "ior_res"),
     ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": 2.5, **BOX}, "ior_res"),
+    ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": float("nan"), **BOX}, "ior_res"),
     ({"ior_bottom": 1.0, "ior_top": 0.9, **BOX}, "ior_res"),
     ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": 4, "bbox_min": [0, 0, 0]}, "bbox_max"),
     ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": 4, "bbox_min": [0, 0, 0], "bbox_max": [1, 0, 1]}, "bbox"),

@@ -71,7 +71,7 @@ def test_the_z_test_has_the_power_to_see_a_wrong_albedo(ours):
 
 
 @pytest.mark.parametrize("key, value", [("max_depth", 0), ("max_depth", -2), ("rr_depth", 0), ("max_pieces", 0),
-                                        ("max_depth", 2.5), ("rr_depth", 1.5)])
+                                        ("max_depth", 2.5), ("rr_depth", 1.5), ("max_pieces", float("nan"))])
 def test_bad_integrator_properties_raise_naming_them(key, value):
     with pytest.raises(RuntimeError, match=key):
         mi.load_dict({"type": "nlvrl_volpath", key: value})

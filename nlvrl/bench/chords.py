@@ -43,11 +43,11 @@ def chords():
         yield Figure(f"chords laser 256² {name} curved render", curved.render_s, "s",
                      f"{name} with linear camera rays, same run", linear.render_s, extra)
 
+    scene = mi.load_dict(scenes.mirage(resolution=MIRAGE_RESOLUTION, fog=True, spp=1))
+    warm = mi.load_dict(scenes.mirage(resolution=(8, 4), fog=True, spp=1))
     for vrl_count in (4000, 16_000):
-        scene = mi.load_dict(scenes.mirage(resolution=MIRAGE_RESOLUTION, fog=True, spp=1))
         props = dict(type="nlvrl_vrl", vrl_count=vrl_count, lightcut="deterministic", components="all",
                      global_photons=0, caustic_photons=0, seed=0)
-        warm = mi.load_dict(scenes.mirage(resolution=(8, 4), fog=True, spp=1))
         mi.render(warm, integrator=mi.load_dict(props), spp=1)
         integrator = mi.load_dict(props)
         start = time.perf_counter()

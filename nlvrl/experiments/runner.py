@@ -53,7 +53,7 @@ from typing import Mapping
 import drjit as dr
 import mitsuba as mi
 
-from nlvrl.errors import one_line
+from nlvrl.errors import one_line, root_cause
 import numpy as np
 from tqdm import tqdm
 
@@ -374,11 +374,19 @@ def render_point(point, scene_cache):
     load_s = time.perf_counter() - start
     dr.sync_thread()
     start = time.perf_counter()
-    image = mi.render(scene, integrator=integrator, spp=point.spp, seed=point.seed)
-    dr.eval(image)
-    dr.sync_thread()
+    try:
+        image = mi.render(scene, integrator=integrator, spp=point.spp, seed=point.seed)
+        dr.eval(image)
+        dr.sync_thread()
+    except Exception as error:
+        # A Ctrl-C that Python saw inside the render arrives wrapped by drjit.custom.
+        if isinstance(root_cause(error), KeyboardInterrupt):
+            Interrupt.requested = True
+            raise KeyboardInterrupt from error
+        raise
+    finally:
+        Interrupt.reinstall()
     wall_s = time.perf_counter() - start
-    Interrupt.reinstall()
     if Interrupt.requested:
         raise KeyboardInterrupt
     record = getattr(integrator, "record", None)

@@ -370,12 +370,13 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
         # Virtual ray lights: the chords of the path in the medium, with the power at their start.
         if open_maps["vrls"]:
             path.vrl_chords, before, at, opened = chords.advance(path.vrl_chords, event, vrl_tolerance)
-            for stream, chord in enumerate((before, at)):
-                # ``before`` keeps the power of its start; a chord opened here has today's.
-                if stream == 1:
-                    path.vrl_power = dr.select(opened, path.power, path.vrl_power)
+
+            def store_vrl(chord, stream):
                 buffers["vrls"].append(_flatten(chord.origin, chord.direction, chord.length, path.vrl_power, lane),
                                        chord.valid, stream)
+            store_vrl(before, 0)   # with the power at its start
+            path.vrl_power = dr.select(opened, path.power, path.vrl_power)
+            store_vrl(at, 1)       # a chord opened here has today's power
 
         # Volume photons at medium scattering; the albedo decides survival.
         scatter = kind == marcher.SCATTER

@@ -38,31 +38,22 @@ from nlvrl.integrators.common import render_with_prepass
 from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_sample
+from nlvrl.params import read_integer
 
 PLUGIN_NAME = "nlvrl_volpath"
 PLUGIN_KIND = "integrator"
 
 
-def _integer(props, key, default):
-    value = props.get(key, default)
-    if isinstance(value, bool) or int(value) != value:
-        raise ValueError(f"{key}: must be an integer, got {value}")
-    return int(value)
-
-
 def read_depth(props, key, default):
     """An integer depth property: -1 (unbounded) or >= 1."""
-    value = _integer(props, key, default)
+    value = read_integer(props, key, default)
     if value == 0 or value < -1:
         raise ValueError(f"{key}: must be -1 (unbounded) or >= 1, got {value}")
     return 2**31 - 1 if value == -1 else value
 
 
 def read_positive_int(props, key, default):
-    value = _integer(props, key, default)
-    if value < 1:
-        raise ValueError(f"{key}: must be an integer >= 1, got {value}")
-    return value
+    return read_integer(props, key, default, minimum=1)
 
 
 @dataclasses.dataclass
@@ -83,9 +74,13 @@ class NonlinearVolpath(mi.SamplingIntegrator):
         self._nonfinite = None  # device counter of the render under way
 
     def prepare(self, scene, sensor=0):
-        """No pre-pass: binds the scene's medium (its field's box), resets the record and its
-        non-finite sample counter."""
+        """No pre-pass: binds the scene's medium (its field's box), warns when no emitter can
+        be hit, resets the record and its non-finite sample counter."""
         scene_medium(scene)
+        if scene.emitters() and all(mi.has_flag(e.flags(), mi.EmitterFlags.Delta) for e in scene.emitters()):
+            mi.Log(mi.LogLevel.Warn, f"{PLUGIN_NAME}: every emitter of the scene is a delta emitter (a laser, "
+                                     "a point or spot light), which paths without next-event estimation never "
+                                     "hit: the image is black; use nlvrl_vpm or nlvrl_vrl")
         self.record = {"trace_s": 0.0, "build_s": 0.0}
         self._nonfinite = dr.zeros(mi.UInt32, 1)
 
@@ -148,10 +143,6 @@ class NonlinearVolpath(mi.SamplingIntegrator):
                                                         interact, refract)
             return state, next_dir, keep
 
-        if scene.emitters() and all(mi.has_flag(e.flags(), mi.EmitterFlags.Delta) for e in scene.emitters()):
-            mi.Log(mi.LogLevel.Warn, f"{PLUGIN_NAME}: every emitter of the scene is a delta emitter (a laser, "
-                                     "a point or spot light), which paths without next-event estimation never "
-                                     "hit: the image is black; use nlvrl_vpm or nlvrl_vrl")
         inside = starts_inside(medium, nl_medium, width)
         state = PathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width))
         state, _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event, state,

@@ -66,6 +66,7 @@ from nlvrl.integrators.volpath import read_depth
 from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_eval
+from nlvrl.params import read_integer
 
 PLUGIN_NAME = "nlvrl_vpm"
 PLUGIN_KIND = "integrator"
@@ -82,10 +83,7 @@ def read_choice(props, key, default, choices):
 
 
 def read_count(props, key, default):
-    value = props.get(key, default)
-    if isinstance(value, bool) or int(value) != value or value < 0:
-        raise ValueError(f"{key}: must be an integer >= 0, got {value}")
-    return int(value)
+    return read_integer(props, key, default, minimum=0)
 
 
 def read_radius(props, key, default):
@@ -193,6 +191,12 @@ def _colour_array(values):
     return out
 
 
+def wants_volume_photons(components, has_medium):
+    """Whether ``components`` take light from volume photons. ``all`` in a scene without a
+    medium is its surface part; a volume component there is the photon pass's to refuse."""
+    return components in ("volume", "single", "multiple") or (components == "all" and has_medium)
+
+
 def scene_radius(scene, value, units):
     if units == "absolute":
         return value
@@ -225,9 +229,7 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
         self._estimates = None
 
     def _targets(self, has_medium=True):
-        # 'all' in a scene without a medium is its surface part (a volume component is refused).
-        needs_volume = self.components in ("volume", "single", "multiple") or (self.components == "all"
-                                                                              and has_medium)
+        needs_volume = wants_volume_photons(self.components, has_medium)
         needs_surface = self.components in ("all", "surface")
         return PhotonTargets(volume=self.volume_photons if needs_volume else 0,
                              global_surface=self.global_photons if needs_surface else 0,

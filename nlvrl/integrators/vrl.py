@@ -101,7 +101,7 @@ from nlvrl.integrators.common import render_with_prepass
 from nlvrl.integrators.photons import AFTER_MEDIUM, DIRECT, PhotonTargets, trace_photons
 from nlvrl.integrators.volpath import read_depth
 from nlvrl.integrators.vpm import (CAMERA_RAYS, COMPONENTS, RADIUS_UNITS, PhotonEstimates, read_choice,
-                                   read_count, read_radius, scene_radius)
+                                   read_count, read_radius, scene_radius, wants_volume_photons)
 from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, pair_samples_3d, sum_over_vrls,
                                            vrl_camera_estimate, vrl_camera_sum, vrl_polyline_estimate,
                                            vrl_surface_sum)
@@ -179,12 +179,11 @@ class VirtualRayLights(mi.SamplingIntegrator):
         sensor = sensor_of(scene, sensor)
         self._tolerance = FootprintTolerance.along_path(sensor, self.chord_tolerance)
         self._path_counters = PathCounters()
-        # Without a medium, 'all' and 'surface' are the surface maps alone (volume components are refused).
+        # Without a medium, 'all' and 'surface' take no VRLs (volume components are refused).
         has_medium = scene_medium(scene) is not None
         uses_vrls = self.components in ("volume", "multiple") or (self.components in ("all", "surface")
                                                                   and has_medium)
-        uses_volume = self.components in ("volume", "single", "multiple") or (self.components == "all"
-                                                                             and has_medium)
+        uses_volume = wants_volume_photons(self.components, has_medium)
         uses_surface = self.components in ("all", "surface")
         targets = PhotonTargets(volume=self.volume_photons if uses_volume else 0,
                                 global_surface=self.global_photons if uses_surface else 0,

@@ -350,6 +350,13 @@ def _chord_importance(origin, direction, length, weight_luminance, y, ωl, t):
     return weight_luminance * 2.0 * dr.atan(length / (2.0 * h)) / h
 
 
+def _polyline_slot(polyline, index, active, y, ωl, t):
+    """Chord ``index`` of the polyline and its importance for the VRL (0 where inactive)."""
+    chord = polyline.read(index, active)
+    importance = _chord_importance(chord.origin, chord.direction, chord.length, luminance(chord.weight), y, ωl, t)
+    return chord, dr.select(active, importance, 0.0)
+
+
 def sample_polyline_chord(polyline, y, ωl, t, u, active=True):
     """Pick one chord of a camera polyline for a VRL, with probability ∝ :func:`_chord_importance`.
 
@@ -365,9 +372,7 @@ def sample_polyline_chord(polyline, y, ωl, t, u, active=True):
 
     def body(index, u, total, chosen_index, chosen, chosen_importance):
         more = active & (index < polyline.count)
-        chord = polyline.read(index, more)
-        importance = dr.select(more, _chord_importance(chord.origin, chord.direction, chord.length,
-                                                       luminance(chord.weight), y, ωl, t), 0.0)
+        chord, importance = _polyline_slot(polyline, index, more, y, ωl, t)
         total_next = total + importance
         share = importance / dr.maximum(total_next, 1e-30)
         take = more & (u < share)
@@ -395,9 +400,7 @@ def polyline_chord_pmf(polyline, y, ωl, t, index, active=True):
 
     def body(k, total, mine):
         more = active & (k < polyline.count)
-        chord = polyline.read(k, more)
-        importance = dr.select(more, _chord_importance(chord.origin, chord.direction, chord.length,
-                                                       luminance(chord.weight), y, ωl, t), 0.0)
+        _, importance = _polyline_slot(polyline, k, more, y, ωl, t)
         return k + 1, total + importance, dr.select(k == index, importance, mine)
 
     _, total, mine = dr.while_loop((dr.zeros(mi.UInt32, width), dr.zeros(mi.Float, width), dr.zeros(mi.Float, width)),

@@ -60,7 +60,6 @@ class ChordState:
     end: mi.Point3f             # end of its last piece
     length: mi.Float            # arc length so far
     optical_depth: mi.Float     # optical depth before S
-    distance: mi.Float          # the caller's path distance at S (e.g. from the camera)
     turning: mi.Float           # total turning of its pieces
     last_direction: mi.Vector3f  # direction of its last piece
     cap_axis: mi.Vector3f       # allowed chord directions: within cap_radius of cap_axis
@@ -71,7 +70,7 @@ class ChordState:
     def empty(width):
         return ChordState(origin=dr.zeros(mi.Point3f, width), end=dr.zeros(mi.Point3f, width),
                           length=dr.zeros(mi.Float, width), optical_depth=dr.zeros(mi.Float, width),
-                          distance=dr.zeros(mi.Float, width), turning=dr.zeros(mi.Float, width),
+                          turning=dr.zeros(mi.Float, width),
                           last_direction=dr.zeros(mi.Vector3f, width), cap_axis=dr.zeros(mi.Vector3f, width),
                           cap_radius=dr.full(mi.Float, math.pi, width), open=dr.zeros(mi.Bool, width))
 
@@ -126,8 +125,8 @@ def advance(state, event, tolerance, distance=0.0):
     ``event``         marcher.MarchEvent        the piece just marched
     ``tolerance``     callable                  ``tolerance(vertex, path_distance) ->
                                                 Float``: the tube radius allowed at a piece
-                                                end (path_distance: ``distance`` at the
-                                                chord's start plus its arc length so far)
+                                                end (path_distance: ``distance`` plus the
+                                                piece's length)
     ``distance``      Float                     the caller's path distance at the event's
                                                 origin (e.g. travelled from the camera)
     ================  ========================  =========================================
@@ -143,8 +142,11 @@ def advance(state, event, tolerance, distance=0.0):
     end = dr.fma(event.direction, length, event.origin)
 
     # Does the piece fit the open chord: its end within the cap, turning within bounds?
+    # (A chord's pieces are contiguous, so the path distance at the piece's end is one
+    # number whichever chord it joins.)
+    end_tolerance = tolerance(end, distance + length)
     turn = angle_between(state.last_direction, event.direction)
-    vertex_axis, vertex_radius = _vertex_cap(state.origin, end, tolerance(end, state.distance + state.length + length))
+    vertex_axis, vertex_radius = _vertex_cap(state.origin, end, end_tolerance)
     fits = ((angle_between(vertex_axis, state.cap_axis) <= state.cap_radius)
             & (state.turning + turn <= MAX_TURNING))
     close_before = state.open & ~(in_medium & fits)
@@ -155,10 +157,9 @@ def advance(state, event, tolerance, distance=0.0):
 
     # Start a chord at this piece where none is open now.
     opened = in_medium & (~state.open | close_before)
-    first_axis, first_radius = _vertex_cap(event.origin, end, tolerance(end, distance + length))
+    first_axis, first_radius = _vertex_cap(event.origin, end, end_tolerance)
     state.origin = dr.select(opened, event.origin, state.origin)
     state.optical_depth = dr.select(opened, event.optical_depth, state.optical_depth)
-    state.distance = dr.select(opened, distance, state.distance)
     state.turning = dr.select(opened, 0.0, dr.select(in_medium, state.turning + turn, state.turning))
     state.length = dr.select(opened, length, dr.select(in_medium, state.length + length, state.length))
     joined_axis, joined_radius = _intersect_caps(state.cap_axis, state.cap_radius, vertex_axis, vertex_radius)

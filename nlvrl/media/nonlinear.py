@@ -48,6 +48,7 @@ import numpy as np
 
 from nlvrl.media.fields import ConstantField, GridField, LayeredField, SmoothField
 from nlvrl.media.phase import phase_g
+from nlvrl.params import read_integer
 
 PLUGIN_NAME = "nlvrl_nonlinear"
 PLUGIN_KIND = "medium"
@@ -117,11 +118,8 @@ def field_from_properties(props, box=None):
         for key in ("ior_bottom", "ior_top", "ior_res"):
             if key not in keys:
                 raise ValueError(f"{PLUGIN_NAME}: a layered field needs '{key}' (or 'ior_values')")
-        resolution = props["ior_res"]
-        if isinstance(resolution, bool) or int(resolution) != resolution or resolution < 1:
-            raise ValueError(f"{PLUGIN_NAME}: 'ior_res' must be an integer >= 1 (layers along ior_axis), "
-                             f"got {resolution}")
-        return LayeredField.linear(float(props["ior_bottom"]), float(props["ior_top"]), int(resolution), lo, hi, axis)
+        resolution = read_integer(props, "ior_res", None, minimum=1)
+        return LayeredField.linear(float(props["ior_bottom"]), float(props["ior_top"]), resolution, lo, hi, axis)
     if ior_type == "grid":
         if "ior_grid" not in keys:
             raise ValueError(f"{PLUGIN_NAME}: a grid field needs 'ior_grid' (tensor [z, y, x] or gridvolume)")
