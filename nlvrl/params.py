@@ -12,3 +12,12 @@ def read_integer(props, key, default, minimum=None):
         bound = f" >= {minimum}" if minimum is not None else ""
         raise ValueError(f"{key}: must be an integer{bound}, got {value}")
     return int(value)
+
+
+def read_choice(props, key, default, choices):
+    """``props[key]`` (or ``default``), which must be one of ``choices``; a ValueError naming
+    ``key`` and the allowed values otherwise."""
+    value = props.get(key, default)
+    if value not in choices:
+        raise ValueError(f"{key}: unknown value {value!r}; allowed: {', '.join(choices)}")
+    return value

@@ -414,12 +414,18 @@ def test_camera_sum_equals_per_pair_estimates(mode):
     np.testing.assert_allclose(K.vrl_camera_sum(*args, mode=mode, loop_mode="evaluated").numpy(), total, rtol=1e-5)
 
 
+def as_connection(visible, σt=0.7):
+    """A connection (V, U, active) -> Float: e^{−σt w}, as the kernel's default, where
+    ``visible(U, V, active)`` and 0 elsewhere."""
+    return lambda V, U, active: dr.select(visible(U, V, active), dr.exp(-σt * dr.norm(U - V)), 0.0)
+
+
 def test_camera_sum_visibility_callback():
     pieces, vrl = degenerate_scene_arrays(np.random.default_rng(8))
     vrls = K.VRLSet.from_numpy(*vrl)
     visible = lambda U, V, active: V.y < 0.2  # noqa: E731  (a stand-in for a scene)
     total = K.vrl_camera_sum(mi.Point3f(pieces[0].T), mi.Vector3f(pieces[1].T), mi.Float(pieces[2]), vrls,
-                             0.4, 0.7, 0.2, 3, visibility=visible).numpy()
+                             0.4, 0.7, 0.2, 3, connection=as_connection(visible)).numpy()
     np.testing.assert_allclose(total, per_pair_sum(pieces, vrl, 3, "importance", visible), rtol=1e-4)
 
 
@@ -435,7 +441,7 @@ def test_camera_sum_scene_ray_test_inside_the_loop():
     pieces, vrl = degenerate_scene_arrays(np.random.default_rng(9))
     vrls = K.VRLSet.from_numpy(*vrl)
     total = K.vrl_camera_sum(mi.Point3f(pieces[0].T), mi.Vector3f(pieces[1].T), mi.Float(pieces[2]), vrls,
-                             0.4, 0.7, 0.2, 5, visibility=visible).numpy()
+                             0.4, 0.7, 0.2, 5, connection=as_connection(visible)).numpy()
     unoccluded = per_pair_sum(pieces, vrl, 5, "importance")
     np.testing.assert_allclose(total, per_pair_sum(pieces, vrl, 5, "importance", visible), rtol=1e-4)
     assert np.all(total <= unoccluded * (1 + 1e-5)) and np.any(total < 0.99 * unoccluded)

@@ -22,6 +22,7 @@ import drjit as dr
 import mitsuba as mi
 
 from nlvrl.media import chords, marcher
+from nlvrl.media.radiance import camera_carries_index, crossing_factor, squared_index
 
 POLYLINE_CAPACITY = 24  # chords kept per camera path (the mirage needs up to 23 at its full 1024×512)
 
@@ -76,6 +77,7 @@ class CameraPathState:
     radiance: mi.Spectrum
     throughput: mi.Spectrum
     travelled: mi.Float         # path length from the camera to the current piece
+    index_weight: mi.Float      # the camera path's w of nlvrl.media.radiance (1 unless it carries one)
     chords: chords.ChordState
     polyline: CameraPolyline
 
@@ -124,6 +126,11 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
     ``max_depth``       most specular bounces
     ==================  ==============================================================
 
+    Under the ``basic`` radiance model the camera path carries the index weight w
+    of :mod:`nlvrl.media.radiance`: it multiplies the chord weights and the surface
+    estimates (whose photons and connections hold the 1/ñ²), and directly seen
+    emitters get w/ñ² at their point.
+
     Returns ``(radiance, polyline)``. Non-finite radiance is returned as it is
     (never hidden); :class:`PathCounters` counts it.
     """
@@ -131,13 +138,16 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
     width = dr.width(ray.o)
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
     sigma_t = float(medium.sigma_t) if medium is not None else 0.0
+    carries_index = camera_carries_index(medium)
+    medium_ptr = mi.MediumPtr(medium) if medium is not None else None
 
     def on_event(event, state, sampler):
-        # Chords: the weight at a chord's start is the throughput (unchanged since,
-        # as surfaces end chords) times the transmittance of the path before it.
+        # Chords: the weight at a chord's start is the throughput and the index
+        # weight (unchanged since, as surfaces end chords) times the transmittance
+        # of the path before it.
         state.chords, before, at, _ = chords.advance(state.chords, event, tolerance, state.travelled)
         for chord in (before, at):
-            state.polyline.append(chord, state.throughput * dr.exp(-chord.optical_depth))
+            state.polyline.append(chord, state.throughput * (state.index_weight * dr.exp(-chord.optical_depth)))
         finite_length = dr.select(dr.isfinite(event.length), event.length, 0.0)
         state.travelled += finite_length
         state.polyline.pieces += mi.UInt32(event.inside & (finite_length > 0))
@@ -145,10 +155,14 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
         surface = event.kind == marcher.SURFACE
         escape = event.kind == marcher.ESCAPE
         si = event.si
-        camera_tr_end = state.throughput * dr.exp(-event.optical_depth - dr.select(event.inside, sigma_t * finite_length, 0.0))
+        camera_tr_end = state.throughput * (state.index_weight * dr.exp(
+            -event.optical_depth - dr.select(event.inside, sigma_t * finite_length, 0.0)))
         if include_emission:
             emitter = si.emitter(scene, surface | escape)
-            state.radiance += camera_tr_end * emitter.eval(si, surface | escape)
+            emitted = emitter.eval(si, surface | escape)
+            if carries_index:
+                emitted /= squared_index(medium, dr.select(surface, si.p, event.origin), event.inside)
+            state.radiance += camera_tr_end * emitted
         bsdf = si.bsdf()
         specular = surface & ~mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
         diffuse = surface & ~specular
@@ -156,11 +170,18 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
             state.radiance += dr.select(diffuse, camera_tr_end * surface_estimate(si, diffuse), 0.0)
         bs, weight = bsdf.sample(bsdf_context, si, sampler.next_1d(specular), sampler.next_2d(specular), specular)
         state.throughput = dr.select(specular, state.throughput * weight, state.throughput)
+        next_dir = si.to_world(bs.wo)
+        if carries_index:
+            state.index_weight *= crossing_factor(
+                medium, medium_ptr, event, dr.select(event.kind == marcher.PASS, event.direction, next_dir))
         keep = ~surface | (specular & (event.depth + 1 < max_depth) & dr.any(weight > 0))
-        return state, si.to_world(bs.wo), keep
+        return state, next_dir, keep
 
+    index_weight = (squared_index(medium, ray.o, inside) if carries_index
+                    else dr.ones(mi.Float, width))
     state = CameraPathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width),
-                            travelled=dr.zeros(mi.Float, width), chords=chords.ChordState.empty(width),
+                            travelled=dr.zeros(mi.Float, width), index_weight=index_weight,
+                            chords=chords.ChordState.empty(width),
                             polyline=CameraPolyline.empty(width))
     state, _ = marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, state,
                              sample_scattering=False, follow_field=follow_field, active=active)

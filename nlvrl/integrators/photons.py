@@ -19,7 +19,10 @@ origin on a disc covering the scene), follow curved paths through
   face. Without a tolerance every index face that bends the path ends a VRL.
 
 Stored powers are flux per emission: each map's powers are divided by the
-number of emissions it took to fill it. Paths are analog: scattering
+number of emissions it took to fill it. In a medium whose index varies they
+also carry the radiance model's index weights (:mod:`nlvrl.media.radiance`):
+photon powers are divided by ñ² where they are stored and, under ``plain``,
+multiplied by the light path's weight w, as VRL powers are. Paths are analog: scattering
 survives with probability equal to the albedo, surfaces by their reflectance,
 so stored powers stay near the emitted power. Everything is vectorised over
 photons in batches; no Python code runs per photon.
@@ -42,6 +45,7 @@ import numpy as np
 from nlvrl.media import chords, marcher
 from nlvrl.media.nonlinear import scene_medium
 from nlvrl.media.phase import hg_sample
+from nlvrl.media.radiance import crossing_factor, light_carries_index, rescales, squared_index
 
 # Flags of volume photons.
 DIRECT, CAUSTIC, AFTER_MEDIUM = 1, 2, 4
@@ -169,6 +173,7 @@ class _PathState:
     previous_medium: mi.Bool
     vrl_chords: chords.ChordState
     vrl_power: mi.Spectrum
+    index_weight: mi.Float      # the light path's w of nlvrl.media.radiance (1 unless it carries one)
 
 
 class _Buffer:
@@ -362,6 +367,14 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     max_depth = int(targets.max_depth)
     # Photons carry flux: adjoint BSDFs (no 1/η² radiance scaling at refraction).
     bsdf_context = mi.BSDFContext(mi.TransportMode.Importance)
+    stores_index = rescales(medium)
+    light_index = light_carries_index(medium)
+
+    def at_store(path, point, inside):
+        """A photon's stored power: flux, w (plain) and 1/ñ² where it is stored."""
+        if not stores_index:
+            return path.power
+        return path.power * (path.index_weight / squared_index(medium, point, inside))
 
     def on_event(event, path, sampler):
         kind = event.kind
@@ -375,7 +388,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
                 buffers["vrls"].append(_flatten(chord.origin, chord.direction, chord.length, path.vrl_power, lane),
                                        chord.valid, stream)
             store_vrl(before, 0)   # with the power at its start
-            path.vrl_power = dr.select(opened, path.power, path.vrl_power)
+            path.vrl_power = dr.select(opened, path.power * path.index_weight, path.vrl_power)
             store_vrl(at, 1)       # a chord opened here has today's power
 
         # Volume photons at medium scattering; the albedo decides survival.
@@ -384,7 +397,8 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
                  | dr.select(path.specular_seen & ~path.diffuse_seen & (path.medium_events == 0), CAUSTIC, 0)
                  | dr.select(path.previous_medium, AFTER_MEDIUM, 0))
         if open_maps["volume"]:
-            buffers["volume"].append(_flatten(end, event.direction, path.power, mi.Float(flags), lane), scatter)
+            buffers["volume"].append(_flatten(end, event.direction, at_store(path, end, True), mi.Float(flags), lane),
+                                     scatter)
         phase_dir, _ = hg_sample(g, event.direction, sampler.next_2d(scatter))
         survives_scatter = sampler.next_1d(scatter) < albedo
         path.medium_events = dr.select(scatter, path.medium_events + 1, path.medium_events)
@@ -396,7 +410,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
         specular_only = ~mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
         store_surface = surface & ~specular_only
         is_caustic = path.specular_seen & ~path.diffuse_seen & (path.medium_events == 0)
-        surface_record = _flatten(si.p, event.direction, path.power, si.n,
+        surface_record = _flatten(si.p, event.direction, at_store(path, si.p, event.inside), si.n,
                                   dr.select(path.previous_medium, 1.0, 0.0), lane)
         if open_maps["caustic"]:
             buffers["caustic"].append(surface_record, store_surface & is_caustic)
@@ -413,6 +427,9 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
         path.previous_medium = dr.select(scatter, True, dr.select(surface, False, path.previous_medium))
 
         next_dir = dr.select(scatter, phase_dir, si.to_world(bs.wo))
+        if light_index:
+            path.index_weight *= crossing_factor(medium, medium_ptr, event,
+                                                          dr.select(kind == marcher.PASS, event.direction, next_dir))
         keep = ((~scatter | survives_scatter) & (~surface | survives_surface)
                 & ((~scatter & ~surface) | (event.depth + 1 < max_depth)))
         return path, next_dir, keep
@@ -420,7 +437,9 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     path = _PathState(power=mi.Spectrum(weight), medium_events=dr.zeros(mi.UInt32, batch_size),
                       diffuse_seen=dr.zeros(mi.Bool, batch_size), specular_seen=dr.zeros(mi.Bool, batch_size),
                       previous_medium=dr.zeros(mi.Bool, batch_size), vrl_chords=chords.ChordState.empty(batch_size),
-                      vrl_power=dr.zeros(mi.Spectrum, batch_size))
+                      vrl_power=dr.zeros(mi.Spectrum, batch_size),
+                      index_weight=(squared_index(medium, ray.o, inside) if light_index
+                                    else dr.ones(mi.Float, batch_size)))
     marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, path)
     records, stored = {}, {}
     for name, buffer in buffers.items():

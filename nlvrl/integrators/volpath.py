@@ -21,6 +21,10 @@ whose emitters can be hit, and it is the reference the other nlvrl
 integrators are judged against there; delta emitters (``nlvrl_laser``, point
 lights) are invisible to it.
 
+Paths conserve plain radiance by construction; under the medium's ``basic``
+radiance model each emitter's light gets the path's index weight w/ñ² at the
+emitter (:mod:`nlvrl.media.radiance`), which makes it basic radiance.
+
 After a render, ``integrator.record`` holds ``render_s``, ``total_s`` and
 ``nonfinite_samples`` (camera samples whose radiance was NaN or infinite:
 they are returned as they are, never hidden).
@@ -38,6 +42,7 @@ from nlvrl.integrators.common import render_with_prepass
 from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_sample
+from nlvrl.media.radiance import camera_carries_index, crossing_factor, squared_index
 from nlvrl.params import read_integer
 
 PLUGIN_NAME = "nlvrl_volpath"
@@ -60,6 +65,7 @@ def read_positive_int(props, key, default):
 class PathState:
     radiance: mi.Spectrum    # L collected so far
     throughput: mi.Spectrum  # β of the path
+    index_weight: mi.Float   # w of nlvrl.media.radiance (1 unless the path carries one)
 
 
 class NonlinearVolpath(mi.SamplingIntegrator):
@@ -98,6 +104,8 @@ class NonlinearVolpath(mi.SamplingIntegrator):
         max_depth, rr_depth = self.max_depth, self.rr_depth
         width = dr.width(ray.o)
         bsdf_context = mi.BSDFContext()
+        carries_index = camera_carries_index(nl_medium)
+        medium_ptr = mi.MediumPtr(nl_medium) if nl_medium is not None else None
 
         def interact(event, state, sampler):
             # Emission reached by this piece (surface emitters or the environment).
@@ -106,6 +114,9 @@ class NonlinearVolpath(mi.SamplingIntegrator):
             reaches_emitter = (event.kind == marcher.SURFACE) | (event.kind == marcher.ESCAPE)
             emitter = event.si.emitter(scene, reaches_emitter & counts)
             emitted = emitter.eval(event.si, reaches_emitter & counts)
+            if carries_index:
+                at = dr.select(event.kind == marcher.SURFACE, event.si.p, event.origin)
+                emitted *= state.index_weight / squared_index(nl_medium, at, event.inside)
             state.radiance += state.throughput * emitted
 
             # Medium scattering: the albedo weights, the phase function is sampled exactly.
@@ -122,6 +133,8 @@ class NonlinearVolpath(mi.SamplingIntegrator):
             surface_dir = event.si.to_world(bs.wo)
 
             next_dir = dr.select(scatter, phase_dir, surface_dir)
+            if carries_index:
+                state.index_weight *= crossing_factor(nl_medium, medium_ptr, event, next_dir)
             bounced = scatter | surface
             keep = ~bounced | ((path_length < max_depth) & dr.any(state.throughput != 0.0))
 
@@ -133,18 +146,25 @@ class NonlinearVolpath(mi.SamplingIntegrator):
             keep &= ~roulette | alive_rr
             return state, next_dir, keep, sampler
 
-        def refract(event, state, sampler):
+        def cross_or_refract(event, state, sampler):
+            if carries_index:
+                state.index_weight *= crossing_factor(nl_medium, medium_ptr, event, event.direction)
             return state, mi.Vector3f(event.direction), dr.ones(mi.Bool, dr.width(event.kind)), sampler
 
         def on_event(event, state, sampler):
-            # Index faces (most pieces of a curved path) need none of the work
-            # above. The sampler is returned so that its state leaves the branch.
-            state, next_dir, keep, sampler = dr.if_stmt((event, state, sampler), event.kind != marcher.FACE,
-                                                        interact, refract)
+            # Index faces and null boundaries (most pieces of a curved path) need
+            # none of the work above. The sampler is returned so that its state
+            # leaves the branch.
+            passes = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
+            state, next_dir, keep, sampler = dr.if_stmt((event, state, sampler), ~passes,
+                                                        interact, cross_or_refract)
             return state, next_dir, keep
 
         inside = starts_inside(medium, nl_medium, width)
-        state = PathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width))
+        index_weight = (squared_index(nl_medium, ray.o, inside) if carries_index
+                        else dr.ones(mi.Float, width))
+        state = PathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width),
+                          index_weight=index_weight)
         state, _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event, state,
                                  max_pieces=self.max_pieces, active=active)
         radiance = state.radiance

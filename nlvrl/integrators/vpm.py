@@ -66,20 +66,13 @@ from nlvrl.integrators.volpath import read_depth
 from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_eval
-from nlvrl.params import read_integer
+from nlvrl.params import read_choice, read_integer
 
 PLUGIN_NAME = "nlvrl_vpm"
 PLUGIN_KIND = "integrator"
 COMPONENTS = ("all", "volume", "single", "multiple", "surface")
 CAMERA_RAYS = ("curved", "linear")
 RADIUS_UNITS = ("relative", "absolute")
-
-
-def read_choice(props, key, default, choices):
-    value = props.get(key, default)
-    if value not in choices:
-        raise ValueError(f"{key}: unknown value {value!r}; allowed: {', '.join(choices)}")
-    return value
 
 
 def read_count(props, key, default):

@@ -27,8 +27,11 @@ max_cut             int     1024        ``deterministic``: most nodes in a cut; 
                                         (``record['cut_limit_fraction']`` says how often)
 max_leaves          int     1           ``stochastic``: leaf evaluations per query
 tree_method         string  ploc        light-tree build (:func:`nlvrl.tree.build_tree`)
-visibility          bool    true        test visibility between the camera point and the
-                                        VRL point (straight shadow ray)
+visibility          bool    true        connections see the scene
+                                        (:mod:`nlvrl.media.connections`): surfaces block,
+                                        the medium's boundary does not, transmittance only
+                                        inside the medium; false: every connection is
+                                        taken to lie in the medium with nothing between
 min_distance_clamp  float   0           floor of the VRL–camera and VRL–surface distance
                                         w in 1/w² (scene units; 0 = off). Bounds the
                                         w → 0 spikes but biases the image darker: in a
@@ -106,6 +109,7 @@ from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, pai
                                            vrl_camera_estimate, vrl_camera_sum, vrl_polyline_estimate,
                                            vrl_surface_sum)
 from nlvrl.media.chords import FootprintTolerance
+from nlvrl.media.connections import straight_connection
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.tree import PolylineQuery, Query, build_tree, lightcut_deterministic, lightcut_stochastic
 from nlvrl.tree.build import METHODS as TREE_METHODS
@@ -126,13 +130,6 @@ def query_seed(lane_seed, key):
     a curved path would draw the same numbers for each VRL, so their estimates would
     be correlated and the sum over chords would average less noise away."""
     return lane_seed ^ ((mi.UInt32(key) + 1) * 0x9E3779B9)
-
-
-def segment_visibility(scene):
-    """``visible(A, B, active) -> Bool``: no surface between the points (straight shadow ray)."""
-    def visible(a, b, active):
-        return ~scene.ray_test(mi.Ray3f(a, b - a, 1.0 - 1e-4, 0.0, []), active)
-    return visible
 
 
 class VirtualRayLights(mi.SamplingIntegrator):
@@ -256,33 +253,31 @@ class VirtualRayLights(mi.SamplingIntegrator):
         dr.scatter_add(leaves, result.leaf_evaluations, mi.UInt32(0), active)
         return mi.Spectrum(result.estimate)
 
-    def _chord_query(self, medium, visibility, vrls, tree, lane_seed, sampler, origin, direction, length, active):
+    def _chord_query(self, medium, connection, vrls, tree, lane_seed, sampler, origin, direction, length, active):
         """Radiance from all VRLs into one camera chord per lane (segment queries)."""
         σs, σt, g = medium.sigma_s, medium.sigma_t, medium.g
         dr.scatter_inc(self._counters[0], mi.UInt32(0), active)
         if tree is None:
             return vrl_camera_sum(origin, direction, length, vrls, σs, σt, g, lane_seed, self.sampling,
-                                  visibility, active, self.min_distance_clamp)
+                                  connection, active, self.min_distance_clamp)
 
         def leaf_estimate(vrl_index, mask):
             y, ωl, t, Φ = vrls.gather(vrl_index, mask)
-            estimate, U, V = vrl_camera_estimate(origin, direction, length, y, ωl, t, Φ, σs, σt, g,
+            estimate, _, _ = vrl_camera_estimate(origin, direction, length, y, ωl, t, Φ, σs, σt, g,
                                                  pair_samples(lane_seed, vrl_index), self.sampling, mask,
-                                                 self.min_distance_clamp)
-            if visibility is not None:
-                estimate = dr.select(visibility(U, V, mask & dr.any(estimate > 0)), estimate, 0.0)
+                                                 self.min_distance_clamp, connection)
             return estimate
 
         return self._cut(medium, tree, Query(mi.Point3f(origin), mi.Vector3f(direction), mi.Float(length)),
                          leaf_estimate, sampler, active)
 
-    def _path_query(self, medium, visibility, vrls, tree, lane_seed, sampler, polyline, active):
+    def _path_query(self, medium, connection, vrls, tree, lane_seed, sampler, polyline, active):
         """Radiance from all VRLs into a whole camera polyline, weights included (atomic queries)."""
         σs, σt, g = medium.sigma_s, medium.sigma_t, medium.g
         dr.scatter_inc(self._counters[0], mi.UInt32(0), active)
 
         def pair(y, ωl, t, samples, mask):
-            return vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, samples, self.sampling, visibility,
+            return vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, samples, self.sampling, connection,
                                          mask, self.min_distance_clamp)
         if tree is None:
             return sum_over_vrls(dr.width(polyline.count), vrls, lane_seed, pair, pair_samples_3d, active)
@@ -305,20 +300,20 @@ class VirtualRayLights(mi.SamplingIntegrator):
         uses_surface = self.components in ("all", "surface")
         has_vrls = vrls is not None and nl_medium is not None
 
-        visibility = segment_visibility(scene) if self.visibility else None
+        connection = straight_connection(scene, nl_medium, self.visibility) if has_vrls else None
         queries_vrls = has_vrls and self.components != "single"
 
         def chord_estimate(slot, index, sampler, mask):
             total = estimates.beam(slot.origin, slot.direction, slot.length, mask)
             if queries_vrls and self.query == "segment":
-                total += self._chord_query(nl_medium, visibility, vrls, tree, query_seed(lane_seed, index), sampler,
+                total += self._chord_query(nl_medium, connection, vrls, tree, query_seed(lane_seed, index), sampler,
                                            slot.origin, slot.direction, slot.length, mask)
             return total
 
         path_estimate = None
         if queries_vrls and self.query == "atomic":
             def path_estimate(polyline, sampler, mask):
-                return self._path_query(nl_medium, visibility, vrls, tree, lane_seed, sampler, polyline, mask)
+                return self._path_query(nl_medium, connection, vrls, tree, lane_seed, sampler, polyline, mask)
 
         surface = None
         if uses_surface:
@@ -329,19 +324,20 @@ class VirtualRayLights(mi.SamplingIntegrator):
                     # points on the side of the surface that the camera sees light it (the
                     # kernel's |n·ωi| is two-sided, the BSDF is not).
                     camera_side = dr.dot(si.to_world(si.wi), si.n)
-                    # Shadow rays start just off the surface on V's side (si.spawn_ray_to
+                    # Connections end just off the surface on V's side (si.spawn_ray_to
                     # inside this nested loop makes Dr.Jit 1.5 emit invalid LLVM IR).
                     offset = si.n * (1e-4 * scene_radius(scene, 1.0, "relative"))
 
-                    def response(ωi, V, pair_mask):
-                        facing = dr.dot(ωi, si.n) * camera_side > 0
-                        if visibility is not None:
-                            origin = si.p + dr.select(dr.dot(ωi, si.n) > 0, offset, -offset)
-                            facing &= visibility(origin, V, pair_mask & facing)
-                        return dr.select(facing, mi.Spectrum(1.0), mi.Spectrum(0.0))
+                    def surface_connection(V, X, pair_mask):
+                        towards_v = dr.dot(V - X, si.n)
+                        facing = pair_mask & (towards_v * camera_side > 0)
+                        end = X + dr.select(towards_v > 0, offset, -offset)
+                        weight = (connection(V, end, facing) if connection is not None
+                                  else dr.exp(-nl_medium.sigma_t * dr.norm(end - V)))
+                        return dr.select(facing, weight, 0.0)
                     incident = vrl_surface_sum(si.p, si.n, vrls, nl_medium.sigma_s, nl_medium.sigma_t, nl_medium.g,
-                                               query_seed(lane_seed, SURFACE_QUERY), self.sampling, response, mask,
-                                               self.min_distance_clamp)
+                                               query_seed(lane_seed, SURFACE_QUERY), self.sampling, None, mask,
+                                               self.min_distance_clamp, connection=surface_connection)
                     total += incident * si.bsdf().eval_diffuse_reflectance(si, mask) / dr.pi
                 return total
 

@@ -13,10 +13,15 @@ towards the camera through x is
     U = x + u ωc,  V = y + v ωl,  w = |U − V|,  ω = (U − V)/w,
     cos θv = ωl·ω  (scattering at V),  cos θu = ω·(−ωc)  (scattering at U),
 
-with f = :func:`nlvrl.media.phase.hg_eval`. Transmittance before x and the
-visibility of V from U are the caller's. A surface point X with normal n gets
-the one-dimensional version Φ ∫0^t σs f(cos θv) e^{−σt w} |n·ωi| / w² dv
-(ωi = (V − X)/w, the caller multiplies by the BSDF).
+with f = :func:`nlvrl.media.phase.hg_eval`. Transmittance before x is the
+caller's. A surface point X with normal n gets the one-dimensional version
+Φ ∫0^t σs f(cos θv) e^{−σt w} |n·ωi| / w² dv (ωi = (V − X)/w, the caller
+multiplies by the BSDF). Every estimate takes an optional ``connection(V, B,
+active) -> Float``: the weight of the straight path from V to B = U or X. It
+replaces e^{−σt w}, and adds visibility, the parts outside the medium and
+the radiance model's index factor
+(:func:`nlvrl.media.connections.straight_connection`). None means
+e^{−σt w}: the connection lies in the medium, with nothing between.
 
 There is no transmittance e^{−σt v} along the VRL: nlvrl's VRLs are the pieces
 photon paths actually travelled, ending at sampled scattering points, so the
@@ -243,7 +248,14 @@ def _distance_floor2(size2, min_distance_clamp):
     return dr.maximum(floor2, min_distance_clamp * min_distance_clamp)
 
 
-def _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp):
+def _connection_weight(connection, V, B, σt, distance, active):
+    """e^{−σt w} (connection None) or the connection's weight, for lanes ``active``."""
+    if connection is None:
+        return dr.exp(-σt * distance)
+    return connection(V, B, active)
+
+
+def _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp, connection=None, active=True):
     """Scalar part of the camera estimate (multiply by Φ) and the points U, V."""
     d = y - x
     if mode == "importance":
@@ -265,12 +277,13 @@ def _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, mode, min_distance_c
     inv_w = dr.rsqrt(w2)
     ω = diff * inv_w
     f = hg_eval(g, dr.dot(ωl, ω)) * hg_eval(g, -dr.dot(ω, ωc))
-    weight = σs * σs * f * dr.exp(-σt * (u + w2 * inv_w)) * (inv_w * inv_w) * inv_pdf
+    weight = σs * σs * f * dr.exp(-σt * u) * (inv_w * inv_w) * inv_pdf
+    weight *= _connection_weight(connection, V, U, σt, w2 * inv_w, mi.Bool(active) & (weight > 0))
     return weight, U, V
 
 
 def vrl_camera_estimate(x, ωc, s, y, ωl, t, Φ, σs, σt, g, sample_2d, mode="importance",
-                        active=True, min_distance_clamp=0.0):
+                        active=True, min_distance_clamp=0.0, connection=None):
     """One-sample estimate of the radiance L one VRL sends along a camera piece.
 
     ==================  ===============  =========================================
@@ -287,20 +300,21 @@ def vrl_camera_estimate(x, ωc, s, y, ωl, t, Φ, σs, σt, g, sample_2d, mode="
     active              Bool             lanes to evaluate (others return 0)
     min_distance_clamp  float            w² ≥ clamp² (0 = off; biased when on,
                                          bounds the 1/w² spikes)
+    connection          callable/None    weight of the path V → U (module
+                                         docstring); None: e^{−σt w}
     ==================  ===============  =========================================
 
     Returns ``(estimate, U, V)``: a Spectrum whose expectation is L (without
-    transmittance before x and without visibility) and the sampled points
-    U = x + u ωc, V = y + v ωl, for the caller's visibility test.
+    transmittance before x) and the sampled points U = x + u ωc, V = y + v ωl.
     """
     _check_mode(mode)
     weight, U, V = _camera_pair(mi.Point3f(x), mi.Vector3f(ωc), mi.Float(s), mi.Point3f(y),
                                 mi.Vector3f(ωl), mi.Float(t), σs, σt, g, mi.Point2f(sample_2d),
-                                mode, min_distance_clamp)
+                                mode, min_distance_clamp, connection, active)
     return dr.select(active, mi.Spectrum(Φ) * weight, 0.0), U, V
 
 
-def _surface_pair(X, n, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp):
+def _surface_pair(X, n, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp, connection=None, active=True):
     """Scalar part of the surface estimate (multiply by Φ), ωi and V."""
     if mode == "importance":
         Δp, De2 = _equiangular_frame(y, ωl, t, X)
@@ -314,13 +328,13 @@ def _surface_pair(X, n, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp
     w2 = dr.maximum(dr.squared_norm(diff), _distance_floor2(t * t + dr.squared_norm(y - X), min_distance_clamp))
     inv_w = dr.rsqrt(w2)
     ωi = diff * inv_w
-    weight = (σs * hg_eval(g, -dr.dot(ωl, ωi)) * dr.exp(-σt * (w2 * inv_w)) * dr.abs(dr.dot(n, ωi))
-              * (inv_w * inv_w) * inv_pdf)
+    weight = σs * hg_eval(g, -dr.dot(ωl, ωi)) * dr.abs(dr.dot(n, ωi)) * (inv_w * inv_w) * inv_pdf
+    weight *= _connection_weight(connection, V, X, σt, w2 * inv_w, mi.Bool(active) & (weight > 0))
     return weight, ωi, V
 
 
 def vrl_surface_estimate(X, n, y, ωl, t, Φ, σs, σt, g, sample_1d, mode="importance",
-                         active=True, min_distance_clamp=0.0):
+                         active=True, min_distance_clamp=0.0, connection=None):
     """One-sample estimate of the VRL light reaching a surface point X (normal n).
 
     Estimates Φ ∫0^t σs f(cos θv) e^{−σt w} |n·ωi| / w² dv, the
@@ -328,11 +342,12 @@ def vrl_surface_estimate(X, n, y, ωl, t, Φ, σs, σt, g, sample_1d, mode="impo
     the VRL, 'uniform' uniformly. Other parameters as :func:`vrl_camera_estimate`.
 
     Returns ``(weight, ωi, V)``: a Spectrum, the unit direction from X towards
-    V (evaluate the BSDF for it) and V, for the caller's visibility test.
+    V (evaluate the BSDF for it) and V.
     """
     _check_mode(mode)
     weight, ωi, V = _surface_pair(mi.Point3f(X), mi.Vector3f(n), mi.Point3f(y), mi.Vector3f(ωl),
-                                  mi.Float(t), σs, σt, g, mi.Float(sample_1d), mode, min_distance_clamp)
+                                  mi.Float(t), σs, σt, g, mi.Float(sample_1d), mode, min_distance_clamp,
+                                  connection, active)
     return dr.select(active, mi.Spectrum(Φ) * weight, 0.0), ωi, V
 
 
@@ -409,7 +424,7 @@ def polyline_chord_pmf(polyline, y, ωl, t, index, active=True):
     return dr.select(total > 0, mine / dr.maximum(total, 1e-30), 0.0)
 
 
-def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, mode="importance", visibility=None,
+def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, mode="importance", connection=None,
                           active=True, min_distance_clamp=0.0):
     """One-sample estimate of Σ_k weight_k L_k: the light one VRL sends along every
     chord of a camera path, each with its camera weight (multiply by Φ).
@@ -420,17 +435,16 @@ def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, mode="imp
     with ``sample_3d.xy`` and is divided by p_k. The expectation over k of
     weight_k L_k / p_k is Σ_k weight_k L_k, so the estimate is unbiased for the
     sum over chords. ``polyline`` is a
-    :class:`~nlvrl.integrators.camera_path.CameraPolyline`; ``visibility`` as
-    in :func:`vrl_camera_sum`. Returns a Spectrum.
+    :class:`~nlvrl.integrators.camera_path.CameraPolyline`; ``connection`` as
+    in :func:`vrl_camera_estimate`. Returns a Spectrum.
     """
     _check_mode(mode)
     _, chosen, probability = sample_polyline_chord(polyline, y, ωl, t, sample_3d.z, active)
     picked = mi.Bool(active) & (probability > 0)
-    weight, U, V = _camera_pair(chosen.origin, chosen.direction, chosen.length, y, ωl, t, σs, σt, g,
-                                mi.Point2f(sample_3d.x, sample_3d.y), mode, min_distance_clamp)
+    weight, _, _ = _camera_pair(chosen.origin, chosen.direction, chosen.length, y, ωl, t, σs, σt, g,
+                                mi.Point2f(sample_3d.x, sample_3d.y), mode, min_distance_clamp, connection,
+                                picked & dr.any(chosen.weight > 0))
     estimate = chosen.weight * (weight / dr.select(picked, probability, 1.0))
-    if visibility is not None:
-        estimate = dr.select(visibility(U, V, picked & dr.any(estimate > 0)), estimate, 0.0)
     return dr.select(picked, estimate, 0.0)
 
 
@@ -545,7 +559,7 @@ def _width(*values):
     return max(dr.width(v) for v in values)
 
 
-def vrl_camera_sum(x, ωc, s, vrls, σs, σt, g, seed, mode="importance", visibility=None,
+def vrl_camera_sum(x, ωc, s, vrls, σs, σt, g, seed, mode="importance", connection=None,
                    active=True, min_distance_clamp=0.0, loop_mode="symbolic"):
     """Σ over all VRLs of :func:`vrl_camera_estimate`, for a batch of camera pieces.
 
@@ -559,9 +573,9 @@ def vrl_camera_sum(x, ωc, s, vrls, σs, σt, g, seed, mode="importance", visibi
                                                  (see :func:`lane_seeds`); pair i of
                                                  a lane uses ``pair_samples(seed, i)``
     mode               str                       'importance' or 'uniform'
-    visibility         callable or None          ``visibility(U, V, active) -> Bool``
-                                                 per pair inside the loop (e.g.
-                                                 ``scene.ray_test``); None: no test
+    connection         callable or None          ``connection(V, U, active) -> Float``
+                                                 per pair inside the loop (see
+                                                 :func:`vrl_camera_estimate`)
     active             Bool                      lanes to evaluate
     min_distance_clamp float                     see :func:`vrl_camera_estimate`
     loop_mode          str                       'symbolic' or 'evaluated' (debug)
@@ -576,21 +590,21 @@ def vrl_camera_sum(x, ωc, s, vrls, σs, σt, g, seed, mode="importance", visibi
     active = mi.Bool(active)
 
     def pair(y, ωl, t, sample, active):
-        weight, U, V = _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp)
-        if visibility is not None:
-            weight = dr.select(visibility(U, V, active & (weight > 0)), weight, 0.0)
+        weight, _, _ = _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp,
+                                    connection, active)
         return dr.select(active, weight, 0.0)
 
     return sum_over_vrls(_width(x, ωc, s), vrls, seed, pair, active=active, loop_mode=loop_mode)
 
 
 def vrl_surface_sum(X, n, vrls, σs, σt, g, seed, mode="importance", response=None,
-                    active=True, min_distance_clamp=0.0, loop_mode="symbolic"):
+                    active=True, min_distance_clamp=0.0, loop_mode="symbolic", connection=None):
     """Σ over all VRLs of :func:`vrl_surface_estimate`, for a batch of surface points.
 
     ``response(ωi, V, active) -> Spectrum`` is evaluated per pair inside the
-    loop and multiplies the weight: the BSDF value for ωi times the visibility
-    of V, say. None returns the bare incident weight. Pair i of a lane uses
+    loop and multiplies the weight: the BSDF value for ωi, say. None returns
+    the bare incident weight. ``connection(V, X, active) -> Float`` weighs the
+    path from V to X (:func:`vrl_camera_estimate`). Pair i of a lane uses
     ``pair_samples(seed, i).x``. Other parameters as :func:`vrl_camera_sum`.
     """
     _check_mode(mode)
@@ -598,7 +612,8 @@ def vrl_surface_sum(X, n, vrls, σs, σt, g, seed, mode="importance", response=N
     active = mi.Bool(active)
 
     def pair(y, ωl, t, sample, active):
-        weight, ωi, V = _surface_pair(X, n, y, ωl, t, σs, σt, g, sample.x, mode, min_distance_clamp)
+        weight, ωi, V = _surface_pair(X, n, y, ωl, t, σs, σt, g, sample.x, mode, min_distance_clamp,
+                                      connection, active)
         weight = dr.select(active, weight, 0.0)
         return weight if response is None else weight * response(ωi, V, active & (weight > 0))
 

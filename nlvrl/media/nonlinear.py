@@ -27,7 +27,15 @@ ior_gradient_n2    vector     (0,0,0)    ``smooth``: ∇(n²) of the linear fiel
 ior_n2_grid        tensor or  —          ``smooth``: n² at grid corners ``[z, y, x]`` (trilinear)
                    volume
 ior_step           float      1% of box  ``smooth``: arc length of each ray-equation step
+radiance           string     basic      ``basic``: radiance / n² is conserved along rays
+                                         (the refractive transfer equation, as Mitsuba's
+                                         dielectrics); ``plain``: radiance is (the thesis)
 =================  =========  =========  ================================================
+
+Every nlvrl integrator follows the ``radiance`` model
+(:mod:`nlvrl.media.radiance`): in a non-absorbing medium lit by walls of
+radiance Le at index n_e, ``basic`` gives L = Le·n(x)²/n_e² and ``plain``
+gives L = Le. In a constant-index medium the two agree.
 
 Mitsuba's own integrators see a homogeneous medium (they ignore the index),
 which makes the constant-index case a direct reference for nlvrl's
@@ -48,7 +56,8 @@ import numpy as np
 
 from nlvrl.media.fields import ConstantField, GridField, LayeredField, SmoothField
 from nlvrl.media.phase import phase_g
-from nlvrl.params import read_integer
+from nlvrl.media.radiance import RADIANCE_MODELS
+from nlvrl.params import read_choice, read_integer
 
 PLUGIN_NAME = "nlvrl_nonlinear"
 PLUGIN_KIND = "medium"
@@ -142,6 +151,7 @@ class NonlinearMedium(mi.Medium):
         self.albedo = _finite_float(props, "albedo", 0.8, minimum=0.0, maximum=1.0)
         self.sigma_s = self.sigma_t * self.albedo
         self.g = phase_g(self.phase_function())
+        self.radiance = read_choice(props, "radiance", "basic", RADIANCE_MODELS)
         # The field's properties, kept to build it once the boundary shape's box is known
         # (scene_medium); a unit box checks every one of them now, before any work.
         self._field_props = {key: props[key] for key in props.keys() if key.startswith(("ior", "bbox"))}
@@ -201,7 +211,7 @@ class NonlinearMedium(mi.Medium):
 
     def to_string(self):
         return (f"NonlinearMedium[sigma_t={self.sigma_t}, albedo={self.albedo}, g={self.g}, "
-                f"field={type(self.field).__name__}]")
+                f"field={type(self.field).__name__}, radiance={self.radiance}]")
 
 
 def scene_medium(scene):

@@ -1,0 +1,98 @@
+"""Straight connections through the scene as it is: the one function behind
+every VRL–camera and VRL–surface connection.
+
+A connection runs from a point V in the medium (on a VRL) to a point B (a
+camera point, or just off a surface). Its weight is the product of three
+things:
+- **visibility**: 0 when a surface with a BSDF lies between;
+- **transmittance** exp(−σt ℓ), where ℓ is the length of the connection
+  inside the medium. A connection may leave the medium (a floor below a
+  hanging cube, two boxes of one medium) and come back;
+- **the radiance model's index factor** (:mod:`nlvrl.media.radiance`):
+  under ``plain``, ñ²(after)/ñ²(before) at each boundary the connection
+  crosses; in both models, 1/ñ²(B).
+
+Null-BSDF surfaces (the medium's boundary) are transparent. Each of them
+ends one straight segment, and the side the connection leaves it on
+(Mitsuba's ``target_medium``) says whether the next segment lies in the
+medium. A connection that would cross more than :data:`MAX_CROSSINGS` null
+surfaces counts as blocked. Tests cover the floor and the two-box cases
+against Mitsuba's ``volpath``.
+"""
+import drjit as dr
+import mitsuba as mi
+
+from nlvrl.media import radiance
+
+MAX_CROSSINGS = 16
+_END_MARGIN = 1e-4   # the segment stops this fraction short of B (B may lie on a surface)
+_STEP_OVER = 1e-5    # past a null surface, relative to the scene's extent
+
+
+def straight_connection(scene, medium, see_scene=True):
+    """``connection(V, B, active) -> Float``: the weight of the straight path from V (in
+    ``medium``) to B; see the module docstring.
+
+    ``see_scene=False`` assumes that the path lies in the medium with nothing between:
+    e^{−σt |B − V|} and 1/ñ²(B), and None where that is plain e^{−σt |B − V|} (the
+    kernels' own default).
+    """
+    sigma_t = float(medium.sigma_t)
+    rescales = radiance.rescales(medium)
+    if not see_scene:
+        if not rescales:
+            return None
+
+        def assumed_inside(V, B, active):
+            return dr.exp(-sigma_t * dr.norm(mi.Point3f(B) - mi.Point3f(V))) / radiance.squared_index(medium, B, True)
+        return assumed_inside
+    medium_ptr = mi.MediumPtr(medium)
+    light_side = radiance.light_carries_index(medium)
+    box = scene.bbox()
+    step_over = _STEP_OVER * max(float(dr.max(dr.abs(box.min))), float(dr.max(dr.abs(box.max))), 1.0)
+
+    def connection(V, B, active):
+        V, B = mi.Point3f(V), mi.Point3f(B)
+        diff = B - V
+        distance = dr.norm(diff)
+        direction = diff / dr.maximum(distance, 1e-30)
+        width = dr.width(distance)
+        walking = mi.Bool(active) & (distance > 0) & dr.full(mi.Bool, True, width)
+        state = (mi.Point3f(V), distance * (1.0 - _END_MARGIN), dr.full(mi.Bool, True, width),
+                 dr.zeros(mi.Float, width), dr.ones(mi.Float, width), mi.Bool(walking), mi.Bool(walking),
+                 dr.zeros(mi.UInt32, width))
+
+        def step(origin, remaining, inside, inside_length, factor, visible, walking, crossings):
+            ray = mi.Ray3f(origin, direction)
+            ray.maxt = dr.maximum(remaining, 0.0)
+            si = scene.ray_intersect(ray, mi.RayFlags.Minimal, False, walking)
+            hit = walking & si.is_valid()
+            travelled = dr.select(hit, si.t, remaining)
+            inside_length += dr.select(walking & inside, travelled, 0.0)
+            null = hit & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+            visible &= ~(hit & ~null)
+            after = si.target_medium(direction) == medium_ptr
+            if light_side:
+                n = medium.field.index_at(si.p)
+                ratio = dr.select(after, n * n, 1.0) / dr.select(inside, n * n, 1.0)
+                factor = dr.select(null, factor * ratio, factor)
+            inside_length += dr.select(null & after, step_over, 0.0)   # the step over the surface
+            inside = dr.select(null, after, inside)
+            crossings = dr.select(null, crossings + 1, crossings)
+            visible &= crossings <= MAX_CROSSINGS
+            walking = null & (crossings <= MAX_CROSSINGS) & (remaining - travelled > step_over)
+            origin = dr.select(null, dr.fma(direction, step_over, si.p), origin)
+            remaining = remaining - travelled - step_over
+            return origin, remaining, inside, inside_length, factor, visible, walking, crossings
+
+        _, _, inside, inside_length, factor, visible, _, _ = dr.while_loop(
+            state, lambda *s: s[6], step,
+            labels=("origin", "remaining", "inside", "inside_length", "factor", "visible", "walking",
+                    "crossings"))
+        inside_length += dr.select(inside, distance * _END_MARGIN, 0.0)
+        weight = dr.exp(-sigma_t * inside_length) * factor
+        if rescales:
+            weight /= radiance.squared_index(medium, B, inside)
+        return dr.select(visible, weight, 0.0)
+
+    return connection
