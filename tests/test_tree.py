@@ -12,7 +12,8 @@ import drjit as dr
 import mitsuba as mi
 
 from nlvrl.media.phase import hg_eval, hg_max
-from nlvrl.tree import (LUMINANCE, PolylineQuery, Query, TreeLightSampler, build_tree, cluster_bound,
+from nlvrl.luminance import LUMINANCE
+from nlvrl.tree import (DeviceLightTree, PolylineQuery, Query, TreeLightSampler, build_tree, cluster_bound,
                         lightcut_deterministic, lightcut_stochastic, segment_box_distance)
 from nlvrl.tree.build import METHODS
 
@@ -305,10 +306,10 @@ def test_representatives_follow_intensity():
     assert np.array_equal(same[0].rep, same[1].rep)
 
 
-def test_upload_owns_its_memory_and_keeps_every_field():
+def test_the_device_tree_owns_its_memory_and_keeps_every_field():
     rng = np.random.default_rng(2)
     tree = build_tree(*random_vrls(rng, 10))
-    device = tree.upload()
+    device = DeviceLightTree.from_tree(tree)
     nodes = dr.arange(mi.UInt32, tree.n_nodes)
     before = [a.numpy().copy() for a in device.cluster(nodes)]
     for got, want in zip(before, (tree.bbox_min, tree.bbox_max, tree.power, tree.intensity, tree.length_max)):
@@ -516,7 +517,7 @@ def test_deterministic_lightcut_meets_its_error_promise(scene, method, eps):
     Each split costs one leaf evaluation: evaluations = cut size.
     """
     o, d, t, phi = scene["vrls"]
-    tree = build_tree(o, d, t, phi, method=method).upload()
+    tree = DeviceLightTree.from_tree(build_tree(o, d, t, phi, method=method))
     result = lightcut_deterministic(tree, dr_query(*scene["query"]), *scene["medium"],
                                     _table_estimate(scene["table"]), error_threshold=eps, max_cut=256)
     estimate, cut = luminance(result.estimate.numpy().T), result.cut_size.numpy()
@@ -566,8 +567,8 @@ def test_cut_fraction_falls_with_vrl_count():
         vrls = photon_paths(rng, n, sigma_t=medium[1])
         leaf = gauss_estimate(vrls, query, *medium)
         for method in METHODS:
-            result = lightcut_deterministic(build_tree(*vrls, method=method).upload(), query, *medium, leaf,
-                                            max_cut=2048)
+            tree = DeviceLightTree.from_tree(build_tree(*vrls, method=method))
+            result = lightcut_deterministic(tree, query, *medium, leaf, max_cut=2048)
             fractions[n, method] = np.median(result.cut_size.numpy()) / n
     print("\nmedian cut / n: " + ", ".join(f"{n} {m}: {f:.3f}" for (n, m), f in fractions.items()))
     for method in METHODS:
@@ -577,7 +578,7 @@ def test_cut_fraction_falls_with_vrl_count():
 
 def test_lightcut_modes_agree_and_inactive_lanes_are_zero(scene):
     o, d, t, phi = scene["vrls"]
-    tree = build_tree(o, d, t, phi).upload()
+    tree = DeviceLightTree.from_tree(build_tree(o, d, t, phi))
     x, wc, s = (a[:32] for a in scene["query"])
     active = mi.Bool(np.arange(32) % 5 != 0)
     leaf = _table_estimate(scene["table"][:32])
@@ -601,7 +602,7 @@ def test_tiny_trees_are_exact(n):
     stochastic estimate with max_leaves ≥ n does too; pmf(sample) holds at the root-leaf tree."""
     rng = np.random.default_rng(n)
     o, d, t, phi = random_vrls(rng, n)
-    tree = build_tree(o, d, t, phi).upload()
+    tree = DeviceLightTree.from_tree(build_tree(o, d, t, phi))
     x, wc, s = random_vrls(rng, 8)[:3]
     table = rng.random((8, n, 3))
     leaf = _table_estimate(table)
@@ -627,7 +628,7 @@ def test_sample_and_pmf_agree_and_sum_to_one(scene, importance):
     and every VRL with a non-zero contribution has a non-zero probability (so 1/pmf weighting is
     unbiased exactly, not only in the Z-test below)."""
     o, d, t, phi = scene["vrls"]
-    tree = build_tree(o, d, t, phi).upload()
+    tree = DeviceLightTree.from_tree(build_tree(o, d, t, phi))
     x, wc, s = scene["query"]
     q, n = len(s), len(t)
     sampler = TreeLightSampler(tree, scene["medium"][1], importance)
@@ -642,7 +643,7 @@ def test_sample_and_pmf_agree_and_sum_to_one(scene, importance):
 
 def _stochastic_samples(scene, max_leaves, importance, spp, queries=slice(0, 48)):
     o, d, t, phi = scene["vrls"]
-    tree = build_tree(o, d, t, phi).upload()
+    tree = DeviceLightTree.from_tree(build_tree(o, d, t, phi))
     x, wc, s = (a[queries] for a in scene["query"])
     table = scene["table"][queries]
     q = len(s)
@@ -720,7 +721,7 @@ def test_polyline_bound_is_the_weighted_sum_of_its_chords_bounds(scene):
     three chords per path; so it is above the path's weighted brute-force contribution."""
     o, d, t, phi = scene["vrls"]
     host = build_tree(o, d, t, phi)
-    tree = host.upload()
+    tree = DeviceLightTree.from_tree(host)
     polyline, weight = _polyline(scene)
     x, wc, s = scene["query"]
     σs, σt, g = scene["medium"]
@@ -744,7 +745,7 @@ def test_polyline_sample_and_pmf_agree_and_sum_to_one(scene):
     """TreeLightSampler with a polyline query: pmf(sample(u)) is the sample's probability, and
     Σ_i pmf(i) = 1 per path (16 paths of three chords, every VRL's pmf in one launch)."""
     o, d, t, phi = scene["vrls"]
-    tree = build_tree(o, d, t, phi).upload()
+    tree = DeviceLightTree.from_tree(build_tree(o, d, t, phi))
     polyline, weight = _polyline(scene)
     σt = scene["medium"][1]
     sampler = TreeLightSampler(tree, σt, "bound")

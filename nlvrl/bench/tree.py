@@ -83,8 +83,7 @@ def tree_cut():
     sum over all VRLs of the same estimates (:func:`nlvrl.integrators.vrl_kernels.vrl_camera_sum`)."""
     import mitsuba as mi
     from nlvrl.integrators.vrl_kernels import VRLSet, lane_seeds, pair_samples, vrl_camera_estimate, vrl_camera_sum
-    from nlvrl.tree.bound import Query
-    from nlvrl.tree.traverse import lightcut_deterministic
+    from nlvrl.tree import DeviceLightTree, Query, lightcut_deterministic
 
     vrls = random_vrls(CUT_VRLS, seed=3)
     device_vrls = VRLSet.from_numpy(*vrls)
@@ -107,7 +106,7 @@ def tree_cut():
     brute, brute_cpu = time_call_with_cpu(lambda: dr.eval(vrl_camera_sum(query.origin, query.direction, query.length,
                                                              device_vrls, *CUT_MEDIUM, seed=7)), repeats=3)
     for method in METHODS:
-        tree = build_tree(*vrls, method=method).upload()
+        tree = DeviceLightTree.from_tree(build_tree(*vrls, method=method))
         result = []
 
         def cut():

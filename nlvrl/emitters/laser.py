@@ -30,9 +30,10 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl.luminance import LUMINANCE
+
 PLUGIN_NAME = "nlvrl_laser"
 PLUGIN_KIND = "emitter"
-REC709_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
 def wavelength_to_rgb(wavelength_nm):
@@ -48,7 +49,7 @@ def wavelength_to_rgb(wavelength_nm):
 
 def _unit_luminance(rgb, key):
     rgb = np.asarray(rgb, float).reshape(3)
-    luminance = float(REC709_LUMINANCE @ rgb)
+    luminance = float(LUMINANCE @ rgb)
     if not np.all(np.isfinite(rgb)) or np.any(rgb < 0) or luminance <= 0:
         raise ValueError(f"{PLUGIN_NAME}: '{key}' must give a non-negative colour with luminance > 0, got {rgb.tolist()}")
     return rgb / luminance

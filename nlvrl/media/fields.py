@@ -29,14 +29,12 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl._device import owned
+
 AXES = {"x": 0, "y": 1, "z": 2}
 
-
-def _owned(dr_type, values):
-    """A Dr.Jit array that owns its memory (``mi.Float(numpy)`` may alias it)."""
-    array = dr_type(np.ascontiguousarray(values)) + dr.opaque(dr_type, 0)
-    dr.eval(array)
-    return array
+# integrators/photon_grid.py still imports this name; it goes once that imports nlvrl._device.
+_owned = owned
 
 
 def _check_index_values(values, name):
@@ -162,8 +160,8 @@ class LayeredField(IndexField):
             runs[:, going_up, 1] = values[beyond]
             runs[:, going_up, 2] = values
             runs[:, going_up, 3] = beyond
-        self.values = _owned(mi.Float, values.astype(np.float32))
-        self.runs = _owned(mi.Float, runs.astype(np.float32).ravel())
+        self.values = owned(mi.Float, values.astype(np.float32))
+        self.runs = owned(mi.Float, runs.astype(np.float32).ravel())
         self.is_constant = changes.size == 0
 
     @classmethod
@@ -226,7 +224,7 @@ class GridField(IndexField):
         self.resolution_xyz = np.array(values.shape[::-1])
         self.cell_size = (self.bbox_max - self.bbox_min) / self.resolution_xyz
         self.values_np = values
-        self.values = _owned(mi.Float, values.astype(np.float32).ravel())
+        self.values = owned(mi.Float, values.astype(np.float32).ravel())
         self.is_constant = bool(np.all(values == values.flat[0]))
         self.max_cells = int(max_cells_per_piece or self.resolution_xyz.sum() + 3)
 
@@ -351,7 +349,7 @@ class SmoothField(IndexField):
                 raise ValueError(f"n2_grid: need a 3-D array [z, y, x] with >= 2 samples per axis, got {grid.shape}")
             _check_index_values(np.sqrt(np.maximum(grid, 0)) * (grid > 0) + (grid <= 0) * -1, "n2_grid")
             self.grid_shape_zyx = grid.shape
-            self.n2 = _owned(mi.Float, grid.astype(np.float32).ravel())
+            self.n2 = owned(mi.Float, grid.astype(np.float32).ravel())
             self.gradient = None
         else:
             _check_index_values([n0], "n0")

@@ -49,8 +49,8 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
+from ..luminance import luminance
 from ..media.phase import hg_max
-from .build import LUMINANCE
 
 #: Relative and scene-scale slack that keeps float32 rounding from pushing
 #: the computed distance above the true one (2^-24 is float32's epsilon).
@@ -135,12 +135,6 @@ class PolylineQuery:
             geo, reach = piece.importance(bmin, bmax, power, intensity, length_max, mask)
             return mi.Color3f(luminance(weight) * geo * dr.exp(-self.sigma_t * reach))
         return self._sum(term, active)[0], dr.zeros(mi.Float, self.width)
-
-
-def luminance(c):
-    """Rec. 709 luminance of an RGB value (the weights of :data:`nlvrl.tree.build.LUMINANCE`)."""
-    r, g, b = (float(w) for w in LUMINANCE)   # Python floats: numpy scalars would promote to Float64
-    return r * c[0] + g * c[1] + b * c[2]
 
 
 def point_box_distance(p, bmin, bmax):

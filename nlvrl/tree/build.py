@@ -32,8 +32,7 @@ import dataclasses
 
 import numpy as np
 
-#: Rec. 709 luminance weights: the scalar "intensity" of an RGB quantity.
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+from ..luminance import LUMINANCE
 
 METHODS = ("lbvh", "ploc")
 
@@ -102,9 +101,8 @@ class LightTree:
                    if isinstance(getattr(self, f.name), np.ndarray))
 
     def upload(self):
-        """The tree as Dr.Jit arrays of the current Mitsuba variant (see
-        :class:`nlvrl.tree.traverse.DeviceLightTree`)."""
-        from .traverse import DeviceLightTree
+        """``DeviceLightTree.from_tree(self)``: kept only until integrators/vrl.py calls that; then removed."""
+        from .device import DeviceLightTree
         return DeviceLightTree.from_tree(self)
 
 

@@ -31,105 +31,24 @@ distance floored at the half-diagonal of the child's box so that a child that
 the query passes through keeps a finite weight. ``nlvrl.bench.tree`` and
 ``tests/test_tree.py`` measure the two; ``'bound'`` has the lower variance.
 
-The cut lives in a per-lane binary max-heap in local memory
-(``dr.alloc_local``) keyed by the bound's luminance; leaves sit in it with key
-−1, so they are never split. All loop state is created at full width (see
-docs/design.md §3, the local-array pitfall). ``mode`` is passed to every loop:
-``'symbolic'`` (default) or ``'evaluated'`` to debug, as in ``drjit/dda.py``.
+The tree is a :class:`~nlvrl.tree.device.DeviceLightTree`. The cut lives in a
+per-lane max-heap in local memory (:mod:`nlvrl.tree.heap`) keyed by the
+bound's luminance; leaves sit in it with key −1, so they are never split. All
+loop state is created at full width (see docs/design.md §3, the local-array
+pitfall). ``mode`` is passed to every loop: ``'symbolic'`` (default) or
+``'evaluated'`` to debug, as in ``drjit/dda.py``.
 """
 import dataclasses
 import functools
 
 import drjit as dr
 import mitsuba as mi
-import numpy as np
 
-from .bound import luminance
+from ..luminance import luminance
+from . import heap as local_heap
 
 IMPORTANCE = ("bound", "intensity")
 MODES = ("symbolic", "evaluated")
-
-
-def _owned(dtype, array):
-    """A Dr.Jit copy that owns its memory: ``dtype(numpy)`` may alias the numpy buffer (docs/design.md §3)."""
-    value = dtype(np.ascontiguousarray(array).ravel()) + dr.opaque(dtype, 0)
-    dr.eval(value)
-    return value
-
-
-_RECORD = 16   # floats per node record: one 64-byte cache line
-_LINKS = 4     # ints per node: left, right, parent, representative
-
-
-@dataclasses.dataclass(frozen=True)
-class DeviceLightTree:
-    """A :class:`~nlvrl.tree.build.LightTree` as Dr.Jit arrays (from ``LightTree.upload()``).
-
-    A traversal step reads a node's box, sums and links together, so they are
-    interleaved per node (array of structures) rather than kept as the build's
-    separate arrays: ``records`` holds 16 floats per node (box min and max,
-    Σ Φ, Σ Φt, longest length, and Φt of the representative), ``links`` 4 ints
-    (left, right, parent: −1 where absent; the representative VRL). Per VRL:
-    ``leaf_node``; per node: ``vrl`` (a leaf's VRL, 0 for internal nodes).
-    """
-    records: mi.Float
-    links: mi.Int32
-    vrl: mi.UInt32
-    leaf_node: mi.UInt32
-    n_nodes: int
-    n_vrls: int
-    max_depth: int
-
-    @classmethod
-    def from_tree(cls, tree):
-        records = np.zeros((tree.n_nodes, _RECORD), np.float32)
-        rep_intensity = tree.intensity[tree.leaf_node[tree.rep]]
-        records[:, :13] = np.hstack([tree.bbox_min, tree.bbox_max, tree.power, tree.intensity,
-                                     tree.length_max[:, None]])
-        records[:, 13:16] = rep_intensity
-        links = np.stack([tree.left, tree.right, tree.parent, tree.rep], axis=1)
-        return cls(records=_owned(mi.Float, records), links=_owned(mi.Int32, links),
-                   vrl=_owned(mi.UInt32, np.maximum(tree.vrl, 0)), leaf_node=_owned(mi.UInt32, tree.leaf_node),
-                   n_nodes=tree.n_nodes, n_vrls=tree.n_vrls, max_depth=tree.max_depth)
-
-    @property
-    def nbytes(self):
-        return 4 * (dr.width(self.records) + dr.width(self.links) + dr.width(self.vrl) + dr.width(self.leaf_node))
-
-    def _link(self, node, k, active):
-        return dr.gather(mi.Int32, self.links, node * _LINKS + k, active)
-
-    def children(self, node, active=True):
-        """(left, right, is_leaf) of ``node``; children are meaningless for leaves."""
-        left, right = self._link(node, 0, active), self._link(node, 1, active)
-        return mi.UInt32(dr.maximum(left, 0)), mi.UInt32(dr.maximum(right, 0)), left < 0
-
-    def parent(self, node, active=True):
-        """Parent of ``node`` (0 for the root, whose own index is 0)."""
-        return mi.UInt32(dr.maximum(self._link(node, 2, active), 0))
-
-    def rep(self, node, active=True):
-        """Representative VRL of ``node``."""
-        return mi.UInt32(self._link(node, 3, active))
-
-    def _record(self, dtype, node, offset, active):
-        if dtype is mi.Float:
-            return dr.gather(mi.Float, self.records, node * _RECORD + offset, active)
-        return dtype(*(dr.gather(mi.Float, self.records, node * _RECORD + offset + k, active) for k in range(3)))
-
-    def cluster(self, node, active=True):
-        """(bbox_min, bbox_max, Σ Φ, Σ Φt, longest length) of ``node``."""
-        return (self._record(mi.Point3f, node, 0, active), self._record(mi.Point3f, node, 3, active),
-                self._record(mi.Color3f, node, 6, active), self._record(mi.Color3f, node, 9, active),
-                self._record(mi.Float, node, 12, active))
-
-    def rep_intensity(self, node, active=True):
-        """Φ t of the representative of ``node`` (RGB)."""
-        return self._record(mi.Color3f, node, 13, active)
-
-    def bound(self, query, node, sigma_s, sigma_t, g, active=True, tight=True):
-        """:func:`~nlvrl.tree.bound.cluster_bound` of ``node`` for ``query`` (RGB)."""
-        return query.cluster_bound(*self.cluster(node, active), sigma_s, sigma_t, g, active, tight)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,71 +66,21 @@ class LightcutResult:
         return iter((self.estimate, self.cut_size, self.leaf_evaluations))
 
 
-# ---------------------------------------------------------------- per-lane max-heap in local memory
-
 @functools.lru_cache(maxsize=None)
-def _local_types(variant):
-    """PyTrees kept in local memory, for a variant (``dr.alloc_local`` reads their field types)."""
-    @dataclasses.dataclass
-    class HeapEntry:
-        key: mi.Float           # luminance of the node's bound, −1 for a leaf
-        item: mi.UInt32         # the node, or the slot that describes it
-
+def _cut_slot_type(variant):
+    """What the deterministic cut keeps per node, for a variant (``dr.alloc_local`` reads its field types)."""
     @dataclasses.dataclass
     class CutSlot:
         node: mi.UInt32
         estimate: mi.Color3f    # the node's share of the cut's estimate
         rep_value: mi.Color3f   # leaf_estimate of the node's representative
 
-    return HeapEntry, CutSlot
-
-
-def _heap_replace_top(heap, size, item, active, mode):
-    """Put ``item`` in place of the maximum of ``heap[0:size]`` and sift it down."""
-    slot = dr.zeros(mi.UInt32, dr.width(size))
-    capacity = len(heap)
-
-    def body(heap, slot, moving):
-        first = 2 * slot + 1
-        second = first + 1
-        has_first, has_second = moving & (first < size), moving & (second < size)
-        key_first = heap.read(dr.minimum(first, capacity - 1), has_first).key
-        key_second = heap.read(dr.minimum(second, capacity - 1), has_second).key
-        take_second = has_second & (key_second > key_first)
-        child = dr.select(take_second, second, first)
-        moving = has_first & (dr.select(take_second, key_second, key_first) > item.key)
-        heap.write(heap.read(dr.minimum(child, capacity - 1), moving), slot, moving)
-        return heap, dr.select(moving, child, slot), moving
-
-    heap, slot, _ = dr.while_loop((heap, slot, mi.Bool(active)), lambda h, s, m: m, body,
-                                  labels=("heap", "slot", "moving"), mode=mode)
-    heap.write(item, slot, active)
-    return heap
-
-
-def _heap_push(heap, size, item, active, mode):
-    """Append ``item`` to ``heap[0:size]`` and sift it up; returns the heap and the new size."""
-    def body(heap, slot, moving):
-        parent = (dr.maximum(slot, 1) - 1) // 2
-        above = heap.read(parent, moving)
-        moving = moving & (above.key < item.key)
-        heap.write(above, slot, moving)
-        slot = dr.select(moving, parent, slot)
-        return heap, slot, moving & (slot > 0)
-
-    heap, slot, _ = dr.while_loop((heap, mi.UInt32(size), active & (size > 0)), lambda h, s, m: m, body,
-                                  labels=("heap", "slot", "moving"), mode=mode)
-    heap.write(item, slot, active)
-    return heap, dr.select(active, size + 1, size)
+    return CutSlot
 
 
 def _check_mode(mode):
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
-
-
-def _lanes(query):
-    return query.width
 
 
 # ---------------------------------------------------------------- deterministic lightcuts
@@ -223,7 +92,7 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     ==================  ==================  ===============================================
     parameter           type                meaning
     ==================  ==================  ===============================================
-    ``tree``            DeviceLightTree     from ``LightTree.upload()``
+    ``tree``            DeviceLightTree     the light tree on the device (``from_tree``)
     ``query``           Query or            one camera piece per lane, or a
                         PolylineQuery       camera path's chords (atomic queries)
     ``sigma_s/t``, g    float               homogeneous medium (HG asymmetry g)
@@ -244,9 +113,9 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         raise ValueError(f"error_threshold: expected a number ≥ 0, got {error_threshold!r}")
     if int(max_cut) != max_cut or max_cut < 1:
         raise ValueError(f"max_cut: expected an integer ≥ 1, got {max_cut!r}")
-    width = _lanes(query)
+    width = query.width
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
-    HeapEntry, CutSlot = _local_types(mi.variant())
+    HeapEntry, CutSlot = local_heap.entry_type(mi.variant()), _cut_slot_type(mi.variant())
 
     def describe(node, rep_value, mask):
         """(heap key, estimate) of a node whose representative contributes ``rep_value``."""
@@ -288,8 +157,8 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         total = dr.select(split, total + estimate_a + estimate_b - parent.estimate, total)
         slots.write(CutSlot(a, estimate_a, value_a), top.item, split)   # a takes its parent's slot
         slots.write(CutSlot(b, estimate_b, value_b), size, split)       # b a new one
-        heap = _heap_replace_top(heap, size, HeapEntry(key_a, top.item), split, mode)
-        heap, size = _heap_push(heap, size, HeapEntry(key_b, mi.UInt32(size)), split, mode)
+        heap = local_heap.replace_top(heap, size, HeapEntry(key_a, top.item), split, mode)
+        heap, size = local_heap.push(heap, size, HeapEntry(key_b, mi.UInt32(size)), split, mode)
         evaluations = dr.select(split, evaluations + 1, evaluations)
         split = wants_split(heap.read(root, split).key, total, size) & split
         return heap, slots, size, total, evaluations, split
@@ -380,7 +249,7 @@ class TreeLightSampler:
 
     def sample(self, query, u, active=True):
         """A VRL for each lane's query and its probability: (UInt32, Float)."""
-        root = dr.zeros(mi.UInt32, _lanes(query))
+        root = dr.zeros(mi.UInt32, query.width)
         leaf, pmf = self.descend(query, root, u, None, active)
         return dr.gather(mi.UInt32, self.tree.vrl, leaf, active), pmf
 
@@ -397,7 +266,7 @@ class TreeLightSampler:
             node = dr.select(climbing, parent, node)
             return node, pmf, climbing & (node != 0)
 
-        width = max(dr.width(node), _lanes(query))
+        width = max(dr.width(node), query.width)
         state = (node + dr.zeros(mi.UInt32, width), dr.full(mi.Float, 1, width), mi.Bool(active) & (node != 0))
         _, pmf, _ = dr.while_loop(state, lambda *s: s[-1], body, labels=("node", "pmf", "climbing"),
                                   mode=self.mode)
@@ -411,7 +280,7 @@ def lightcut_stochastic(tree, query, sigma_s, sigma_t, g, leaf_estimate, sampler
     ==================  ==================  ===============================================
     parameter           type                meaning
     ==================  ==================  ===============================================
-    ``tree``            DeviceLightTree     from ``LightTree.upload()``
+    ``tree``            DeviceLightTree     the light tree on the device (``from_tree``)
     ``query``           Query or            one camera piece per lane, or a
                         PolylineQuery       camera path's chords (atomic queries)
     ``sigma_s/t``, g    float               homogeneous medium (HG asymmetry g)
@@ -431,9 +300,9 @@ def lightcut_stochastic(tree, query, sigma_s, sigma_t, g, leaf_estimate, sampler
     if int(max_leaves) != max_leaves or max_leaves < 1:
         raise ValueError(f"max_leaves: expected an integer ≥ 1, got {max_leaves!r}")
     descent = TreeLightSampler(tree, sigma_t, importance, mode)
-    width = _lanes(query)
+    width = query.width
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
-    HeapEntry, _ = _local_types(mi.variant())
+    HeapEntry = local_heap.entry_type(mi.variant())
 
     def cut_node(node, mask):
         _, _, leaf = tree.children(node, mask)
@@ -450,8 +319,8 @@ def lightcut_stochastic(tree, query, sigma_s, sigma_t, g, leaf_estimate, sampler
     def body(heap, size, split):
         top = heap.read(root, split)
         a, b, _ = tree.children(top.item, split)
-        heap = _heap_replace_top(heap, size, cut_node(a, split), split, mode)
-        heap, size = _heap_push(heap, size, cut_node(b, split), split, mode)
+        heap = local_heap.replace_top(heap, size, cut_node(a, split), split, mode)
+        heap, size = local_heap.push(heap, size, cut_node(b, split), split, mode)
         return heap, size, split & (size < max_leaves) & (heap.read(root, split).key > 0)
 
     heap, size, _ = dr.while_loop((heap, size, active & (size < max_leaves) & (first.key > 0)),

@@ -1,0 +1,83 @@
+"""The light tree as Dr.Jit arrays: the node layout every traversal step reads."""
+import dataclasses
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .._device import owned
+
+_RECORD = 16   # floats per node record: one 64-byte cache line
+_LINKS = 4     # ints per node: left, right, parent, representative
+
+
+@dataclasses.dataclass(frozen=True)
+class DeviceLightTree:
+    """A :class:`~nlvrl.tree.build.LightTree` as Dr.Jit arrays of the current variant (:meth:`from_tree`).
+
+    A traversal step reads a node's box, sums and links together, so they are
+    interleaved per node (array of structures) rather than kept as the build's
+    separate arrays: ``records`` holds 16 floats per node (box min and max,
+    Σ Φ, Σ Φt, longest length, and Φt of the representative), ``links`` 4 ints
+    (left, right, parent: −1 where absent; the representative VRL). Per VRL:
+    ``leaf_node``; per node: ``vrl`` (a leaf's VRL, 0 for internal nodes).
+    """
+    records: mi.Float
+    links: mi.Int32
+    vrl: mi.UInt32
+    leaf_node: mi.UInt32
+    n_nodes: int
+    n_vrls: int
+    max_depth: int
+
+    @classmethod
+    def from_tree(cls, tree):
+        """Copy a numpy :class:`~nlvrl.tree.build.LightTree` to the device (owned arrays)."""
+        records = np.zeros((tree.n_nodes, _RECORD), np.float32)
+        rep_intensity = tree.intensity[tree.leaf_node[tree.rep]]
+        records[:, :13] = np.hstack([tree.bbox_min, tree.bbox_max, tree.power, tree.intensity,
+                                     tree.length_max[:, None]])
+        records[:, 13:16] = rep_intensity
+        links = np.stack([tree.left, tree.right, tree.parent, tree.rep], axis=1)
+        return cls(records=owned(mi.Float, records.ravel()), links=owned(mi.Int32, links.ravel()),
+                   vrl=owned(mi.UInt32, np.maximum(tree.vrl, 0)), leaf_node=owned(mi.UInt32, tree.leaf_node),
+                   n_nodes=tree.n_nodes, n_vrls=tree.n_vrls, max_depth=tree.max_depth)
+
+    @property
+    def nbytes(self):
+        return 4 * (dr.width(self.records) + dr.width(self.links) + dr.width(self.vrl) + dr.width(self.leaf_node))
+
+    def _link(self, node, k, active):
+        return dr.gather(mi.Int32, self.links, node * _LINKS + k, active)
+
+    def children(self, node, active=True):
+        """(left, right, is_leaf) of ``node``; children are meaningless for leaves."""
+        left, right = self._link(node, 0, active), self._link(node, 1, active)
+        return mi.UInt32(dr.maximum(left, 0)), mi.UInt32(dr.maximum(right, 0)), left < 0
+
+    def parent(self, node, active=True):
+        """Parent of ``node`` (0 for the root, whose own index is 0)."""
+        return mi.UInt32(dr.maximum(self._link(node, 2, active), 0))
+
+    def rep(self, node, active=True):
+        """Representative VRL of ``node``."""
+        return mi.UInt32(self._link(node, 3, active))
+
+    def _record(self, dtype, node, offset, active):
+        if dtype is mi.Float:
+            return dr.gather(mi.Float, self.records, node * _RECORD + offset, active)
+        return dtype(*(dr.gather(mi.Float, self.records, node * _RECORD + offset + k, active) for k in range(3)))
+
+    def cluster(self, node, active=True):
+        """(bbox_min, bbox_max, Σ Φ, Σ Φt, longest length) of ``node``."""
+        return (self._record(mi.Point3f, node, 0, active), self._record(mi.Point3f, node, 3, active),
+                self._record(mi.Color3f, node, 6, active), self._record(mi.Color3f, node, 9, active),
+                self._record(mi.Float, node, 12, active))
+
+    def rep_intensity(self, node, active=True):
+        """Φ t of the representative of ``node`` (RGB)."""
+        return self._record(mi.Color3f, node, 13, active)
+
+    def bound(self, query, node, sigma_s, sigma_t, g, active=True, tight=True):
+        """:func:`~nlvrl.tree.bound.cluster_bound` of ``node`` for ``query`` (RGB)."""
+        return query.cluster_bound(*self.cluster(node, active), sigma_s, sigma_t, g, active, tight)
