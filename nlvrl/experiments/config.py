@@ -29,7 +29,7 @@ from typing import Mapping, Optional
 CAMERA_RAYS = ("linear", "curved")
 
 # The seed offset of references: their noise must be independent of the points'.
-# Small: the photon pass multiplies seeds (seed · 7919 must fit 32 bits).
+# Small, so that offset seeds stay within the 32-bit seeds the integrators take.
 REFERENCE_SEED_OFFSET = 1009
 
 

@@ -7,11 +7,11 @@ As in the thesis only medium-to-medium transport is compared
 so ``nlvrl_volpath`` cannot make the reference: it is the most converged VRL
 render (brute force at 4× the largest VRL count, since the VRL set's own
 noise does not fall with spp; segment queries, one per camera chord, also
-for curved camera rays) or, while nlvrl_vrl is missing, the most converged
-VPM render. One reference is made per camera-ray model, so linear-ray points
-(Table 1) are scored against a linear-ray reference. Brute-force VRL runs in
-the sweep with linear camera rays only: with curved ones it is a few chords
-per ray against every VRL, which is what lightcuts and ALC are for.
+for curved camera rays). One reference is made per camera-ray model, so
+linear-ray points (Table 1) are scored against a linear-ray reference.
+Brute-force VRL runs in the sweep with linear camera rays only: with curved
+ones it is a few chords per ray against every VRL, which is what lightcuts
+and ALC are for.
 
 Radii are the thesis's fractions of the scene's bounding-box size.
 """
@@ -36,9 +36,6 @@ FULL = Experiment(
                   note="the most converged VRL render (brute force, 4× the largest VRL count, one query "
                        "per camera chord, 1M volume photons), as the thesis did: the laser is a delta "
                        "emitter that nlvrl_volpath cannot hit"),
-        Reference(VPM, spp=4, count_factor=2,
-                  note="the most converged VPM render (2× the largest photon count): nlvrl_vrl is not "
-                       "available and the laser is a delta emitter that nlvrl_volpath cannot hit"),
     ),
     # Mirrors are specular: no surface photon maps. VRLs still take light that
     # reached the medium from a surface after a scattering from volume photons.
@@ -72,7 +69,7 @@ QUICK = replace(
                    "nlvrl_vrl": {**DEFAULT.plugin_params["nlvrl_vrl"], "volume_photons": 5000}},
     counts={"vrl_count": (1000, 4000), "volume_photons": (10_000, 40_000)},
     references=tuple(replace(r, per_camera_rays={mode: {"volume_photons": 40_000} for mode in ("linear", "curved")})
-                     if r.method is VRL_BRUTE else r for r in DEFAULT.references),
+                     for r in DEFAULT.references),
     spp_study=replace(DEFAULT.spp_study, count=1000, spp_values=(1, 4)),
 )
 
