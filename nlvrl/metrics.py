@@ -7,6 +7,7 @@ all values (pixels × channels).
 
 - :func:`rmse`, :func:`relative_mse`, :func:`mean_relative_bias`: error of an
   image against a reference;
+- :func:`error_top1_share`: how much of that error a few pixels carry;
 - :func:`z_test`: is an estimator's image consistent with a reference, given
   both images' per-sample variances? (Two-sample Z-test per value with a
   Šidák-corrected level, as in Mitsuba's rendering regression tests.)
@@ -16,6 +17,8 @@ import math
 
 import numpy as np
 from scipy import special
+
+from nlvrl.luminance import LUMINANCE
 
 
 def _values(array, name):
@@ -82,6 +85,30 @@ def mean_relative_bias(img, ref):
     if ref_mean == 0:
         raise ValueError("nlvrl.metrics: mean_relative_bias needs a reference with non-zero mean")
     return float(np.mean(img - ref) / ref_mean)
+
+
+def error_top1_share(img, ref):
+    """Share of the squared luminance error carried by the worst 1% of pixels.
+
+    About 0.05–0.1 for Gaussian-like noise; near 1 when a few singular pixels
+    (VRL singularities, lone photons) carry the error; 0 for equal images.
+
+    Parameters
+    ----------
+    img, ref : array-like of equal shape H×W×C
+        The image and its reference: grey (C = 1) or RGB in the first three channels.
+    """
+    img, ref = _pair(img, ref)
+    squared = np.sort((_pixel_luminance(img) - _pixel_luminance(ref)).ravel() ** 2)[::-1]
+    total = squared.sum()
+    if total == 0:
+        return 0.0
+    worst = max(1, int(math.ceil(0.01 * squared.size)))
+    return float(squared[:worst].sum() / total)
+
+
+def _pixel_luminance(image):
+    return image[:, :, 0] if image.shape[2] == 1 else image[:, :, :3] @ LUMINANCE
 
 
 @dataclasses.dataclass(frozen=True)

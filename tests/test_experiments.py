@@ -2,10 +2,10 @@
 interruption, refusals, bad names, and the pieces they rest on.
 
 Two runs carry most tests (module fixtures): the real cornell ``--quick``
-sweep (every method registered now: more join by themselves as their
-plugins register) and a sweep of ``test_experiments_fake``, a tiny Python
-integrator defined here that reports a ``record`` like nlvrl_vpm/nlvrl_vrl
-will, loaded from an experiment file by path. Films are tiny (≤ 32×32).
+sweep and a sweep of ``test_experiments_fake``, a tiny Python integrator
+defined here that reports a ``record`` as nlvrl_vpm/nlvrl_vrl do, loaded
+from an experiment file by path, beside a method whose plugin does not
+exist. Films are tiny (≤ 32×32).
 """
 import dataclasses
 import json
@@ -16,11 +16,10 @@ import shutil
 import pytest
 
 import nlvrl  # noqa: F401  (variant and plugins first)
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from nlvrl.experiments import charts, load_experiment, runner, scenes_cornell, scenes_laser, stability
+from nlvrl.experiments import charts, load_experiment, runner, scenes_cornell, scenes_laser, stability, store
 from nlvrl.experiments.__main__ import main
 from nlvrl.experiments.config import REFERENCE_SEED_OFFSET, VOLPATH, Experiment, Reference, geometric
 
@@ -67,7 +66,7 @@ from nlvrl.experiments.config import Experiment, Method, Reference, SppStudy
 
 LC = Method("fake_lc", "Fake LC", {{"type": "{FAKE}"}}, count_param="vrl_count", camera_rays=("linear", "curved"))
 SLC = Method("fake_slc1", "Fake SLC 1", {{"type": "{FAKE}", "max_leaves": 1}}, count_param="vrl_count")
-MISSING = Method("missing", "Not written yet", {{"type": "test_experiments_no_such_plugin"}}, count_param="vrl_count")
+MISSING = Method("missing", "No such plugin", {{"type": "test_experiments_no_such_plugin"}}, count_param="vrl_count")
 FULL = Experiment(name="fake", scene="cornell", resolution=(16, 16), methods=(LC, SLC, MISSING),
                   references=(Reference(LC, spp=16, note="the fake's own most converged render"),),
                   counts={{"vrl_count": (1000, 4000, 16000)}},
@@ -93,7 +92,7 @@ class RenderSpy:
 
 
 def rows_of(folder):
-    return runner.read_jsonl(pathlib.Path(folder) / runner.RESULTS_FILE)
+    return store.read_jsonl(pathlib.Path(folder) / store.RESULTS_FILE)
 
 
 def usage_error(capsys, argv):
@@ -129,7 +128,7 @@ def fake_quick(tmp_path_factory, fake_file):
 
 def test_cornell_quick_writes_every_available_point(cornell_quick):
     experiment = load_experiment("cornell", "quick")
-    available = [p for p in experiment.points() if runner.integrator_status(p.integrator) is None]
+    available = [p for p in experiment.points() if runner.missing_plugin(p.plugin) is None]
     assert available, "nlvrl_volpath at least must be registered"
     rows = rows_of(cornell_quick)
     assert sorted(r["key"] for r in rows) == sorted(p.key() for p in available)
@@ -148,7 +147,7 @@ def test_cornell_quick_writes_charts_summary_and_provenance(cornell_quick):
     summary = (cornell_quick / "summary.md").read_text()
     assert "## Reference" in summary and "nlvrl_volpath" in summary and "Equal-time comparison" in summary
     # One path-traced reference serves every camera-ray model.
-    references = runner.load_references(cornell_quick)
+    references = store.load_references(cornell_quick)
     assert "curved" in references and len({p["key"] for p in references.values()}) == 1
     provenance = references["curved"]
     assert provenance["plugin"] == "nlvrl_volpath" and provenance["spp"] == 256
@@ -163,7 +162,7 @@ def test_cornell_quick_writes_charts_summary_and_provenance(cornell_quick):
     assert config["experiment"] == scenes_cornell.QUICK.to_dict()
     assert len(config["points"]) == len(scenes_cornell.QUICK.points())
     # Methods that could not run are named with the reason.
-    unavailable = runner.read_jsonl(cornell_quick / runner.RUNS_FILE)[-1]["unavailable"]
+    unavailable = store.read_jsonl(cornell_quick / store.RUNS_FILE)[-1]["unavailable"]
     for name, reason in unavailable.items():
         assert f"`{name}`: {reason}" in summary
 
@@ -171,7 +170,7 @@ def test_cornell_quick_writes_charts_summary_and_provenance(cornell_quick):
 def test_resume_after_interruption_renders_only_the_lost_point(cornell_quick, tmp_path, monkeypatch):
     out = tmp_path / "copy"
     shutil.copytree(cornell_quick, out)
-    results = out / runner.RESULTS_FILE
+    results = out / store.RESULTS_FILE
     lines = results.read_text().splitlines(keepends=True)
     lost = json.loads(lines[-1])["key"]
     # The last row is gone and the interrupted append left half a line.
@@ -242,7 +241,7 @@ def test_fake_sweep_reads_records_and_scores_per_camera_ray_model(fake_quick, fa
     rows = rows_of(fake_quick)
     expected = [p for p in experiment.points() if p.method != "missing"]
     assert sorted(r["key"] for r in rows) == sorted(p.key() for p in expected)
-    references = runner.load_references(fake_quick)
+    references = store.load_references(fake_quick)
     assert set(references) == {"linear", "curved"}
     for row in rows:
         assert row["reference"] == references[row["camera_rays"]]["key"]
@@ -318,32 +317,14 @@ def test_point_keys_are_stable_and_cover_what_makes_the_image():
 
 def test_jsonl_append_and_torn_line_repair(tmp_path):
     path = tmp_path / "rows.jsonl"
-    runner.append_line(path, {"a": 1, "b": float("nan"), "c": np.float32(2.5)})
-    runner.append_line(path, {"a": 2})
+    store.append_line(path, {"a": 1, "b": float("nan"), "c": np.float32(2.5)})
+    store.append_line(path, {"a": 2})
     with open(path, "a") as file:
         file.write('{"a": 3, "b"')
-    assert [r["a"] for r in runner.read_jsonl(path)] == [1, 2]
-    assert runner.read_jsonl(path)[0]["b"] is None and runner.read_jsonl(path)[0]["c"] == 2.5
-    assert runner.repair_jsonl(path) and path.read_text().endswith("}\n")
-    assert not runner.repair_jsonl(path)
-
-
-def test_count_tir_and_trace_paths_follow_the_layered_invariant():
-    scene = mi.load_dict(nlvrl.scenes.mirage(resolution=(8, 8), spp=1))
-    n0 = 1.015  # index at y = 0 (1.03 bottom to 1.0 top over y = ±250)
-    angles = np.radians([1.0, 2.0, 20.0, 40.0])  # turning (TIR) iff n0·cos(angle) > 1.0 (top)
-    # From x = −450 the low rays turn (x ≈ 150 at 2°) before leaving the box at x = 500.
-    origins = mi.Point3f(np.full(4, -450.0), np.zeros(4), np.zeros(4))
-    directions = mi.Vector3f(np.cos(angles), np.sin(angles), np.zeros(4))
-    inside = dr.full(mi.Bool, True, 4)
-    tir = stability.count_tir(scene, origins, directions, inside)
-    assert list(tir > 0) == list(n0 * np.cos(angles) > 1.0)
-    paths = stability.trace_paths(scene, origins, directions, inside=True, max_vertices=8192)
-    top = np.nanmax(paths[:2, :, 1], axis=1)
-    # Turning height where n(y) = n0·cos(angle), n(y) = 1.015 − 0.03·y/500, to two layers (500/2400).
-    expected = (n0 - n0 * np.cos(angles[:2])) / 0.03 * 500
-    assert np.allclose(top, expected, atol=2 * 500 / 2400), (top, expected)
-    assert np.all(np.nanmax(paths[2:, :, 1], axis=1) > 250)  # the steep rays leave through the top
+    assert [r["a"] for r in store.read_jsonl(path)] == [1, 2]
+    assert store.read_jsonl(path)[0]["b"] is None and store.read_jsonl(path)[0]["c"] == 2.5
+    assert store.repair_jsonl(path) and path.read_text().endswith("}\n")
+    assert not store.repair_jsonl(path)
 
 
 def test_stability_quick_writes_findings_and_charts(tmp_path):
@@ -360,7 +341,7 @@ def test_stability_quick_writes_findings_and_charts(tmp_path):
     # Studies whose integrators are missing say so; the others have rows.
     for study in stability.QUICK.studies:
         line = next(line for line in findings.splitlines() if f"**{study.name}**" in line)
-        runnable = [p for p in study.experiment.points() if runner.integrator_status(p.integrator) is None]
+        runnable = [p for p in study.experiment.points() if runner.missing_plugin(p.plugin) is None]
         assert rows_of(out / study.name) if runnable else "skipped" in line and "not registered" in line
 
 

@@ -9,7 +9,10 @@ scored against a cached reference per scene, charted and summarised.
 - ``scenes_laser``, ``scenes_mirage``, ``scenes_cornell``: each scene's
   presets (full, default, quick) as data; ``experiments/*.py`` at the
   repository root re-export them;
-- :mod:`.runner`: renders, scores and appends rows (resumable);
+- :mod:`.store`: the output folder on disk (rows, JSONL, the folder guard,
+  references), without Mitsuba;
+- :mod:`.runner`: renders, scores and appends rows (resumable), the one run
+  loop every sweep and study goes through;
 - :mod:`.charts`: charts and summary.md from an output folder;
 - :mod:`.stability`: studies of the methods' failure modes.
 

@@ -13,7 +13,7 @@ import sys
 import tempfile
 
 import nlvrl  # noqa: F401  (variant, LLVM path and plugins before anything else)
-from nlvrl.experiments import SCENE_EXPERIMENTS, charts, load_experiment, runner, stability
+from nlvrl.experiments import SCENE_EXPERIMENTS, charts, load_experiment, runner, stability, store
 from nlvrl.__main__ import non_negative_int
 from nlvrl.errors import log_to_stderr, report
 
@@ -31,8 +31,8 @@ TIR lines, VRL singularities, too few photons, SLC with few leaves), or the
 path of a .py file that defines PRESETS = {'quick': ..., 'default': ...,
 'full': ...} of nlvrl.experiments.config.Experiment.
 
-Methods whose integrator is not registered yet (or refuses its parameters)
-are skipped with a message; they run once they exist (use --resume)."""
+A method whose plugin Mitsuba does not know (an experiment file written for
+a build with more plugins) is skipped with a message."""
 
 EPILOG = """\
 output folder:
@@ -100,7 +100,7 @@ def list_experiment(experiment, preset):
     print(f"{experiment.name} ({preset}): scene {experiment.scene} {experiment.resolution[0]}x"
           f"{experiment.resolution[1]}, seed {experiment.seed}")
     for method in experiment.methods:
-        status = runner.integrator_status({"type": method.plugin})
+        status = runner.missing_plugin(method.plugin)
         print(f"  {method.name:12s} {method.label:18s} {method.plugin:14s} "
               f"{'available' if status is None else status}")
     points = experiment.points()
@@ -134,7 +134,7 @@ def run_scene(name, args, out, argv, strict=True):
                                        overwrite=args.overwrite, methods=methods, argv=argv,
                                        progress=not args.no_progress)
     except KeyboardInterrupt:
-        if (pathlib.Path(out) / runner.RESULTS_FILE).is_file():
+        if (pathlib.Path(out) / store.RESULTS_FILE).is_file():
             charts.draw_all(out)   # the charts and summary of what finished
         raise
     paths = charts.draw_all(out)
@@ -206,7 +206,7 @@ def main(argv=None):
             except runner.NoReferenceError as error:
                 print(f"{parser.prog}: {error}", file=sys.stderr)
                 status = max(status, 1)
-    except (runner.UnknownNameError, runner.OutputFolderError) as error:
+    except (runner.UnknownNameError, store.OutputFolderError) as error:
         parser.error(str(error))
     except ValueError as error:  # experiment file or preset problems
         parser.error(str(error))

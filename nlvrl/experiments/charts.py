@@ -1,8 +1,9 @@
 """Charts and the summary of an experiment's output folder.
 
 Everything here reads what :mod:`nlvrl.experiments.runner` wrote
-(config.json, results.jsonl, references.json, runs.jsonl), so the command
-line and the notebooks draw the same charts from the same files:
+(config.json, results.jsonl, references.json, runs.jsonl) through
+:mod:`nlvrl.experiments.store`, without Mitsuba, so the command line and the
+notebooks draw the same charts from the same files:
 
 >>> results = load_results("results/laser")
 >>> figure = error_vs_time(results)      # a matplotlib Figure
@@ -30,7 +31,7 @@ import numpy as np
 from matplotlib import ticker
 from matplotlib.figure import Figure
 
-from nlvrl.experiments import runner
+from nlvrl.experiments import store
 
 CHART_NAMES = ("error_vs_time", "error_vs_count", "time_breakdown", "slc_error_vs_spp")
 COUNT_LABELS = {"vrl_count": "VRLs", "volume_photons": "volume photons"}
@@ -73,17 +74,17 @@ class Results:
 
 
 def load_results(folder):
-    """Read an output folder (see :mod:`nlvrl.experiments.runner`)."""
+    """Read an output folder (see :mod:`nlvrl.experiments.store`)."""
     folder = pathlib.Path(folder)
-    config_path = folder / runner.CONFIG_FILE
+    config_path = folder / store.CONFIG_FILE
     if not config_path.is_file():
-        raise FileNotFoundError(f"{folder} holds no {runner.CONFIG_FILE}: not an experiment output folder")
+        raise FileNotFoundError(f"{folder} holds no {store.CONFIG_FILE}: not an experiment output folder")
     config = json.loads(config_path.read_text(encoding="utf-8"))
-    references = runner.load_references(folder)
+    references = store.load_references(folder)
     keys = {p["key"] for p in references.values()} or None
-    runs = runner.read_jsonl(folder / runner.RUNS_FILE)
+    runs = store.read_jsonl(folder / store.RUNS_FILE)
     unavailable = runs[-1].get("unavailable", {}) if runs else {}
-    return Results(folder=folder, config=config, rows=runner.current_rows(folder, keys),
+    return Results(folder=folder, config=config, rows=store.current_rows(folder, keys),
                    references=references, unavailable=unavailable)
 
 
@@ -175,6 +176,17 @@ _PLAIN = ticker.FuncFormatter(_number)
 _PLAIN_MINOR = ticker.FuncFormatter(_minor_label)
 
 
+def _rmse_panel(ax, results, rows, x, x_label, empty, methods):
+    """RMSE against ``x``, one line per series; without rows, :func:`no_data` says ``empty``."""
+    if rows and plot_lines(ax, results, rows, x, "rmse"):
+        log_axes(ax)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel("RMSE")
+        ax.legend(fontsize=7)
+    else:
+        no_data(ax, results, empty, methods)
+
+
 def _title(results, text):
     return f"{results.name} ({results.config.get('preset', '?')}): {text}"
 
@@ -214,13 +226,8 @@ def error_vs_count(results):
     for ax, (param, group) in zip(axes, panels):
         x = "count" if param else "spp"
         label = COUNT_LABELS.get(param, param) if param else "samples per pixel"
-        if group and plot_lines(ax, results, group, x, "rmse"):
-            log_axes(ax)
-            ax.set_xlabel(label)
-            ax.set_ylabel("RMSE")
-            ax.legend(fontsize=7)
-        else:
-            no_data(ax, results, f"over {label}", [m["name"] for m in methods if m["count_param"] == param])
+        _rmse_panel(ax, results, group, x, label, f"over {label}",
+                    [m["name"] for m in methods if m["count_param"] == param])
         ax.set_title(f"RMSE against {label}", fontsize=10)
     figure.suptitle(_title(results, "error against count"))
     return figure
@@ -267,13 +274,8 @@ def slc_error_vs_spp(results):
     rows = results.spp_rows()
     study = results.experiment.get("spp_study") or {}
     for ax, x, label in ((axes[0], "spp", "samples per pixel"), (axes[1], "total_s", "total time (s)")):
-        if rows and plot_lines(ax, results, rows, x, "rmse"):
-            log_axes(ax)
-            ax.set_xlabel(label)
-            ax.set_ylabel("RMSE")
-            ax.legend(fontsize=7)
-        else:
-            no_data(ax, results, "of the spp study" if study else "(no spp study)", study.get("methods", []))
+        _rmse_panel(ax, results, rows, x, label, "of the spp study" if study else "(no spp study)",
+                    study.get("methods", []))
     count = f" at {study['count']:,} VRLs" if study else ""
     figure.suptitle(_title(results, f"stochastic lightcuts against spp{count}"))
     return figure
@@ -405,12 +407,12 @@ def summary_markdown(results):
               f"{len(results.rows)} of {len(results.config['points'])} points finished.", "",
               "## Reference", ""]
     if results.references:
-        lines += [f"- {mode} camera rays: {runner.describe_reference(p)}" for mode, p in
+        lines += [f"- {mode} camera rays: {store.describe_reference(p)}" for mode, p in
                   sorted(results.references.items())]
         lines += reference_noise_lines(results)
     else:
-        lines.append("- none made yet; the candidates, best first (the first whose integrator is "
-                     "registered is used):")
+        lines.append("- none made yet; the candidates, best first (the first whose plugin Mitsuba "
+                     "knows is used):")
         for candidate in experiment["references"]:
             method = candidate["method"]
             reason = results.unavailable.get(method["name"])

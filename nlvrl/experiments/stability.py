@@ -4,11 +4,10 @@
 of the output folder (``results/stability``):
 
 - ``tir_lines``: index-grid resolution (layers) against artificial total
-  internal reflection lines [thesis §9.1]. Camera rays are marched through
-  the medium (no scattering) with :func:`nlvrl.media.marcher.march` and a
-  callback that counts TIR at cell faces; the fraction of camera rays with
-  TIR is charted with the error of an ``nlvrl_volpath`` render against the
-  finest grid's.
+  internal reflection lines [thesis §9.1]. Every point is an
+  ``nlvrl_volpath`` render scored against the finest grid's, and its row
+  adds the fraction of camera rays with TIR, counted by marching them
+  through the medium without scattering (:func:`nlvrl.media.paths.count_tir`).
 - ``vrl_singularities``: VRLs passing near camera rays (the 1/w² kernel),
   uniform against importance sampling: RMSE and the share of the squared
   error in the worst 1% of pixels (``error_top1_share``).
@@ -18,142 +17,31 @@ of the output folder (``results/stability``):
   LC and brute force: RMSE and time against ``max_leaves``.
 
 The last three run on the laser tank (multiple scattering, the laser
-scene's reference); a study whose integrator is not registered is skipped
-with a message. Rows, references and resume work as for the scene sweeps
-(:mod:`nlvrl.experiments.runner`); the references live in
-``stability/reference`` and are shared by the studies. ``findings.md``
-collects the findings; ``charts/<study>.png|svg`` the charts.
-
-:func:`trace_paths` (ray paths as polylines) and :func:`count_tir` are also
-what the curved-rays notebook plots.
+scene's reference). Every study runs through the scene sweeps' run loop
+(:func:`nlvrl.experiments.runner.run_sweep`), so rows, references and
+resume work as there; the laser studies' references live in
+``stability/reference`` and are shared by them. ``findings.md`` collects
+the findings; ``charts/<study>.png|svg`` the charts.
 """
 import dataclasses
+import operator
 import pathlib
 import shutil
 import sys
 import time
-import uuid
 from dataclasses import replace
 from typing import Mapping
 
-import drjit as dr
-import mitsuba as mi
 import numpy as np
 from matplotlib.figure import Figure
-from tqdm import tqdm
 
-from nlvrl import io
-from nlvrl.experiments import charts, runner, scenes_laser
+from nlvrl.experiments import charts, runner, scenes_laser, store
 from nlvrl.experiments.config import VOLPATH, VRL_BRUTE, VRL_LC, Experiment, Method, Reference, vrl_slc
-from nlvrl.media import marcher
-from nlvrl.media.nonlinear import scene_medium
+from nlvrl.media.paths import count_tir, pixel_rays
 
 STUDY_NAMES = ("tir_lines", "vrl_singularities", "few_photons", "slc_leaves")
 COUNT_AXIS = {"vrl_singularities": "VRLs", "few_photons": "volume photons"}
 FINDINGS_FILE = "findings.md"
-
-
-# ------------------------------------------------------- marcher callbacks
-
-def pixel_rays(scene, resolution=None):
-    """One camera ray through the centre of every pixel (row-major), and
-    whether each starts inside the scene's nlvrl medium."""
-    sensor = scene.sensors()[0]
-    width, height = resolution or sensor.film().crop_size()
-    index = dr.arange(mi.UInt32, width * height)
-    position = mi.Point2f((mi.Float(index % width) + 0.5) / width, (mi.Float(index // width) + 0.5) / height)
-    rays, _ = sensor.sample_ray(0.0, 0.5, position, mi.Point2f(0.5))
-    medium = scene_medium(scene)
-    starts_inside = medium is not None and sensor.get_medium() is not None and \
-        sensor.get_medium() == mi.MediumPtr(medium)
-    return rays, dr.full(mi.Bool, bool(starts_inside), width * height)
-
-
-@dataclasses.dataclass
-class TirState:
-    previous_kind: mi.UInt32          # event that ended the previous piece
-    previous_direction: mi.Vector3f   # direction of the previous piece
-    tir: mi.UInt32                    # TIR reflections so far
-
-
-def _reflected(a, b):
-    # Refraction keeps the sign of every component (Snell scales the
-    # tangential ones and keeps the normal's side); reflection flips one.
-    return (a.x * b.x < 0) | (a.y * b.y < 0) | (a.z * b.z < 0)
-
-
-def count_tir(scene, origins, directions, inside, stop_at_surface=True):
-    """TIR reflections at cell faces along each ray (no scattering), as a numpy array.
-
-    A FACE event followed by a piece whose direction has a flipped component
-    is a total internal reflection. Rays stop at the first non-null surface
-    (``stop_at_surface``) or when they leave the scene.
-    """
-    width = dr.width(origins)
-    sampler = mi.load_dict({"type": "independent"})
-    sampler.seed(0, width)
-
-    def on_event(event, state, sampler):
-        flipped = (state.previous_kind == marcher.FACE) & _reflected(state.previous_direction, event.direction)
-        state.tir = dr.select(flipped, state.tir + 1, state.tir)
-        state.previous_kind = mi.UInt32(event.kind)
-        state.previous_direction = mi.Vector3f(event.direction)
-        keep = (event.kind != marcher.SURFACE) if stop_at_surface else mi.Bool(True)
-        return state, event.direction, keep
-
-    state = TirState(previous_kind=dr.full(mi.UInt32, marcher.ESCAPE, width),
-                     previous_direction=mi.Vector3f(directions), tir=dr.zeros(mi.UInt32, width))
-    state, _ = marcher.march(scene, scene_medium(scene), origins, directions, inside, sampler, on_event, state,
-                             sample_scattering=False)
-    return np.array(state.tir)
-
-
-@dataclasses.dataclass
-class PathState:
-    vertex: mi.UInt32   # vertices written for this ray
-
-
-def trace_paths(scene, origins, directions, inside=False, max_vertices=4096, escape_length=100.0,
-                bounce=True):
-    """Curved ray paths as polylines: a numpy array (rays, max_vertices, 3),
-    NaN after each path's end.
-
-    Rays are marched without scattering. At a non-null surface the path
-    goes on in the BSDF-sampled direction (mirrors reflect) if ``bounce``,
-    else it ends there; an escaping ray gets a last vertex ``escape_length``
-    further on. Paths longer than ``max_vertices`` are cut.
-    """
-    width = dr.width(origins)
-    vertices = dr.full(mi.Float, dr.nan, width * max_vertices * 3)
-    ray_index = dr.arange(mi.UInt32, width)
-    sampler = mi.load_dict({"type": "independent"})
-    sampler.seed(0, width)
-    context = mi.BSDFContext()
-
-    def write(state, point, active):
-        slot = (ray_index * max_vertices + state.vertex) * 3
-        active &= state.vertex < max_vertices
-        for axis in range(3):
-            dr.scatter(vertices, point[axis], slot + axis, active)
-        state.vertex = dr.select(active, state.vertex + 1, state.vertex)
-
-    def on_event(event, state, sampler):
-        write(state, event.origin, mi.Bool(True))
-        escaped = event.kind == marcher.ESCAPE
-        stopped = (event.kind == marcher.SURFACE) & (not bounce)
-        write(state, event.origin + event.direction * escape_length, escaped)
-        write(state, event.si.p, stopped)
-        surface = event.kind == marcher.SURFACE
-        sample, _ = event.si.bsdf().sample(context, event.si, sampler.next_1d(surface), sampler.next_2d(surface),
-                                           surface)
-        keep = (~stopped) & (state.vertex < max_vertices)
-        return state, event.si.to_world(sample.wo), keep
-
-    state = PathState(vertex=dr.zeros(mi.UInt32, width))
-    marcher.march(scene, scene_medium(scene), mi.Point3f(origins), mi.Vector3f(directions),
-                  dr.full(mi.Bool, bool(inside), width) if isinstance(inside, bool) else inside,
-                  sampler, on_event, state, sample_scattering=False)
-    return np.array(vertices).reshape(width, max_vertices, 3)
 
 
 # ------------------------------------------------------------ definitions
@@ -186,14 +74,17 @@ class TirStudy:
         medium = {**tir_scene.overrides.get("medium", {}), "ior_res": int(ior_res)}
         return Experiment(name=f"tir_lines_{tir_scene.scene}", scene=tir_scene.scene,
                           resolution=tir_scene.resolution, methods=(VOLPATH,),
-                          references=(Reference(VOLPATH, spp=self.reference_spp, note=(
-                              f"nlvrl_volpath with {self.reference_ior_res} index layers"),),),
+                          references=(Reference(VOLPATH, spp=self.reference_spp, note=self.reference_note),),
                           scene_overrides={**tir_scene.overrides, "medium": medium},
                           plugin_params={"nlvrl_volpath": {"max_depth": self.max_depth}},
                           spp_values=(self.spp,), seed=self.seed)
 
+    @property
+    def reference_note(self):
+        return f"{VOLPATH.label}, {self.reference_ior_res} index layers"
+
     def to_dict(self):
-        return runner.json_ready(dataclasses.asdict(self))
+        return store.json_ready(dataclasses.asdict(self))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,10 +116,9 @@ def laser_studies(base, vrl_counts, photon_counts, slc_count, leaves=(1, 2, 4, 1
     """
     linear = ("linear",)
     radius = base.plugin_params["nlvrl_vpm"]["volume_radius"]
-    # One reference shared by the three (same key): the laser's candidates at fixed counts.
-    references = tuple(replace(r, count=r.count_factor * max(vrl_counts if r.method.plugin == "nlvrl_vrl"
-                                                              else photon_counts))
-                       for r in base.references)
+    # One reference shared by the three (same key): the laser's, at fixed counts.
+    swept = {"vrl_count": vrl_counts, "volume_photons": photon_counts}
+    references = tuple(replace(r, count=r.count_factor * max(swept[r.method.count_param])) for r in base.references)
     common = dict(references=references, spp_study=None)
     return (
         Study("vrl_singularities", replace(
@@ -281,54 +171,31 @@ PRESETS = {"full": FULL, "default": DEFAULT, "quick": QUICK}
 
 # -------------------------------------------------------------- TIR study
 
-def run_tir(study, out, *, preset, resume, overwrite, argv=(), progress=True, log=print):
-    """Run the TIR study into ``out``; returns its :class:`runner.RunReport`."""
-    identity = {"format": runner.FORMAT_VERSION, "preset": preset,
+def tir_sweep(study, preset):
+    """The TIR study as one sweep: every scene at every layer count, each scene's points
+    scored against its finest grid, each row with :func:`tir_fields`.
+
+    No warm-up: the study charts errors and TIR, not times.
+    """
+    points = tuple(study.experiment(tir_scene, layers).points()[0]
+                   for tir_scene in study.scenes for layers in study.ior_res)
+    references = {tir_scene.scene: (study.reference_note, reference_point(study, tir_scene))
+                  for tir_scene in study.scenes}
+    identity = {"format": store.FORMAT_VERSION, "preset": preset,
                 "experiment": {"name": "tir_lines", **study.to_dict()}}
-    folder = runner.OutputFolder(out, identity, resume=resume, overwrite=overwrite)
-    report = runner.RunReport(folder=folder.path)
-    reason = runner.integrator_status({"type": VOLPATH.plugin})
-    if reason is not None:
-        report.unavailable["volpath"] = reason
-        return report
-    run_id = uuid.uuid4().hex[:12]
-    cache = runner.SceneCache()
-    jobs = [(tir_scene, r, study.experiment(tir_scene, r).points()[0], reference_point(study, tir_scene))
-            for tir_scene in study.scenes for r in study.ior_res]
-    done = {(row["key"], row["reference"]) for row in runner.read_jsonl(folder.results)}
-    todo = [job for job in jobs if (job[2].key(), job[3].key()) not in done]
-    report.skipped_done = len(jobs) - len(todo)
-    references = {}
-    for tir_scene, ior_res, point, ref_point in tqdm(todo, desc="tir_lines", unit="render", disable=not progress,
-                                                    file=sys.stderr, dynamic_ncols=True):
-        if ref_point.key() not in references:
-            note = f"{ref_point.label}, {study.reference_ior_res} index layers"
-            references[ref_point.key()] = runner.ensure_reference(folder, ref_point, note, cache, log)
-            report.references[tir_scene.scene] = references[ref_point.key()][1]
-        reference, _ = references[ref_point.key()]
-        try:
-            result = runner.render_point(point, cache)
-            start = time.perf_counter()
-            scene = cache.get(point)
-            rays, inside = pixel_rays(scene)
-            tir = count_tir(scene, rays.o, rays.d, inside)
-            march_s = time.perf_counter() - start
-            scores = runner.score(result.image, reference)
-        except Exception as error:  # one failed point must not stop the study
-            report.failed[point.key()] = f"{tir_scene.scene} ior_res={ior_res}: {error}"
-            log(f"tir_lines: FAILED {report.failed[point.key()]}")
-            continue
-        row = {**runner.point_fields(point), **scores, **runner.timing_fields(result), "run_id": run_id,
-               "finished_at": runner.now(), "reference": ref_point.key(), "ior_res": int(ior_res),
-               "tir_fraction": float(np.mean(tir > 0)),
-               "tir_per_affected_ray": float(tir[tir > 0].mean()) if np.any(tir > 0) else 0.0,
-               "march_s": march_s, "exr": f"renders/{point.stem}.exr", "png": f"renders/{point.stem}.png"}
-        io.save_render(folder.subfolder("renders") / point.stem, result.image, runner.json_ready(row))
-        folder.append_row(row)
-        report.rendered.append(point.key())
-    folder.append_run({"run_id": run_id, "argv": list(argv), "preset": preset, "rendered": len(report.rendered),
-                       "already_done": report.skipped_done, "failed": report.failed, "finished_at": runner.now()})
-    return report
+    return runner.Sweep(name="tir_lines", identity=identity, points=points, references=references,
+                        group=operator.attrgetter("scene"), methods=(VOLPATH.name,), extra_fields=tir_fields)
+
+
+def tir_fields(point, scene):
+    """The TIR study's row fields: the point's layer count and how its camera rays, marched
+    through ``scene`` without scattering, meet total internal reflection."""
+    start = time.perf_counter()
+    rays, inside = pixel_rays(scene)
+    tir = count_tir(scene, rays.o, rays.d, inside)
+    return {"ior_res": int(point.scene_overrides["medium"]["ior_res"]), "tir_fraction": float(np.mean(tir > 0)),
+            "tir_per_affected_ray": float(tir[tir > 0].mean()) if np.any(tir > 0) else 0.0,
+            "march_s": time.perf_counter() - start}
 
 
 def reference_point(study, tir_scene):
@@ -451,7 +318,6 @@ def main(args, out, argv=()):
     if unknown:
         raise runner.UnknownNameError(f"unknown stud(y/ies) {', '.join(unknown)}; known: {', '.join(STUDY_NAMES)}")
     out = pathlib.Path(out)
-    log = (lambda message: tqdm.write(message, file=sys.stderr))
     if args.list:
         print(f"stability ({args.preset}): {', '.join(names)}")
         for study in preset.studies:
@@ -469,33 +335,25 @@ def main(args, out, argv=()):
     chart_dir = out / "charts"
     if "tir_lines" in names:
         tir = preset.tir if args.seed is None else replace(preset.tir, seed=args.seed)
-        report = run_tir(tir, out / "tir_lines", preset=args.preset, resume=args.resume,
-                         overwrite=args.overwrite, argv=argv, progress=not args.no_progress, log=log)
-        rows = runner.current_rows(out / "tir_lines", {reference_point(tir, s).key() for s in tir.scenes})
+        report = runner.run_sweep(tir_sweep(tir, args.preset), out / "tir_lines", preset=args.preset,
+                                  resume=args.resume, overwrite=args.overwrite, argv=argv,
+                                  progress=not args.no_progress)
+        rows = store.current_rows(out / "tir_lines", {reference_point(tir, s).key() for s in tir.scenes})
         charts.save_figure(tir_chart(rows), chart_dir / "tir_lines")
-        findings["tir_lines"] = (tir_finding(rows, tir) if not report.unavailable
-                                 else f"skipped: {'; '.join(report.unavailable.values())}")
+        findings["tir_lines"] = tir_finding(rows, tir)
         status = max(status, 1 if report.failed else 0)
     for study in preset.studies:
         if study.name not in names:
             continue
         experiment = study.experiment if args.seed is None else replace(study.experiment, seed=args.seed)
-        try:
-            report = runner.run_experiment(experiment, out / study.name, preset=args.preset, resume=args.resume,
-                                           overwrite=args.overwrite, argv=argv, progress=not args.no_progress,
-                                           log=log, reference_dir=out / "reference")
-        except runner.NoReferenceError as error:
-            findings[study.name] = f"skipped: {error}"
-            log(f"stability: {study.name} skipped: {error}")
-            continue
+        report = runner.run_experiment(experiment, out / study.name, preset=args.preset, resume=args.resume,
+                                       overwrite=args.overwrite, argv=argv, progress=not args.no_progress,
+                                       reference_dir=out / "reference")
         if report.failed:
             status = 1
         results = charts.load_results(out / study.name)
         charts.save_figure(study_chart(study, results), chart_dir / study.name)
-        if not results.rows and report.unavailable:
-            findings[study.name] = "skipped: " + "; ".join(f"{m}: {r}" for m, r in report.unavailable.items())
-        else:
-            findings[study.name] = study_finding(study, results)
+        findings[study.name] = study_finding(study, results)
     lines = [f"# Stability studies ({args.preset} preset)", ""]
     lines += [f"- **{name}**: {text} ([chart](charts/{name}.png))" for name, text in findings.items()]
     (out / FINDINGS_FILE).write_text("\n".join(lines) + "\n", encoding="utf-8")
