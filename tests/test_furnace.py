@@ -1,44 +1,45 @@
-"""The furnace (``scenes.furnace``): a closed cube whose walls emit Le inwards
-and reflect nothing, filled with a medium of albedo 1. nlvrl conserves plain radiance
-along curved rays, so the exact image is Le in every pixel at every
-scattering order, with or without an index gradient: each integrator's image
-mean must converge to Le.
+"""The furnace (``scenes.furnace``): a closed box filled with a medium of albedo 1,
+whose floor and ceiling emit Le and whose side walls are perfect mirrors. The
+exact image is known under both radiance models (:mod:`nlvrl.media.radiance`):
+- ``basic``: L = Le·n(camera)²/n_e² in every pixel (n_e = 1.1, the index at
+  the emitting walls, so that the light's index weight is not 1 either);
+- ``plain``: L = Le.
+Each integrator is tested under both models, with one field of each type
+(constant, layered, grid, smooth).
 
 Statistics
 ----------
-K renders per integrator and index field, render k with photon-pass seed k
-(``seed``) and render seed k, so the K image means are independent draws of
-the estimator's image mean whatever its (spatially correlated, heavy-tailed)
-per-pixel noise is. Their average is tested against the exact Le by a
-one-sample, two-sided Student t-test (K − 1 degrees of freedom) at a
-family-wise level of 1% split evenly (Bonferroni) over the six mean tests of
-this file, and each test also bounds the standard error of the average, so
-that it resolves a bias of a few standard errors (stated per test): without
-the bound a noisy estimator would pass anything.
+- **Renders.** K renders per integrator, field and model. Render k uses
+  photon-pass seed k (``seed``) and render seed k, so the K image means are
+  independent draws of the estimator's image mean, whatever its spatially
+  correlated, heavy-tailed per-pixel noise is.
+- **Mean test.** The average of the K means is tested against the exact
+  answer by a one-sample, two-sided Student t-test (K − 1 degrees of
+  freedom). The family-wise level is 1%, split evenly (Bonferroni) over the
+  file's MEAN_TESTS mean tests.
+- **Resolution bound.** Each test also bounds the standard error of the
+  average, so that it resolves a bias of a few standard errors (stated per
+  integrator). Without the bound, a noisy estimator would pass anything.
+- **Power check.** Against a wrong exponent, Le·(n/n_e)¹ instead of n², the
+  same t-test must fail at the 1% level, for every integrator.
+- **The photon methods under ``plain``.** In this scene the two models differ
+  by constant factors. Under ``plain`` the photons carry w = n_e², and under
+  ``basic`` the camera carries w = n(camera)². With the same seeds the two
+  images must agree to float rounding once scaled. So those methods are
+  tested statistically under ``basic``, and under ``plain`` by that identity.
 
 Photon methods in the furnace
 -----------------------------
-- There is no specular surface, so no light path is a caustic: the default
-  ``caustic_photons`` would trace 2^20 emissions, store nothing and refuse
-  the scene. The walls are black, so surface photons (``global_photons``)
-  would only ever be gathered at surfaces that reflect nothing. Both are 0.
-- ``volume_radius`` is 0.02 of the scene diagonal (0.069), four times the
-  default. At constant index the furnace's photon density is uniform (σt
-  times a uniform fluence), so the beam estimate has no bias inside the
-  cube; only where a camera ray meets a wall obliquely does its cylinder
-  leave the medium (measured −1.3% with the camera moved to y = ±0.8, whose
-  outer rays meet the floor or ceiling obliquely; below noise for this
-  camera). The default radius leaves the few photons within r of
-  the camera, which every camera ray of the image gathers, to dominate the
-  spread of the image means (twice the spread, skewed).
-
-The camera is at mid-height, where the index gradient's first-order effect
-on the photon methods cancels. Photons are traced forward with the same
-Snell steps, which conserve étendue (n² dA dω) rather than plain radiance,
-and with the camera moved to y = −0.8 (+0.8) ``nlvrl_vpm``'s gradient image
-mean measured 0.958 ± 0.004 (1.014 ± 0.004) of Le, against 0.987 ± 0.004 at
-constant index at both heights and ``nlvrl_volpath``'s 1.0000 ± 0.0003:
-this scene does not test that difference.
+- **Maps left out.** There is no diffuse surface that reflects anything (the
+  emitting walls are black), so the surface maps are left out:
+  ``caustic_photons`` and ``global_photons`` are 0.
+- **Photon path length.** ``max_depth`` is 256. Nothing is absorbed, and
+  light above the critical angle is trapped by total internal reflection in
+  the high index of the middle. So photon paths are long: at the default 32
+  the VPM image was 2.6% dark.
+- **Radius.** ``volume_radius`` is 0.03 of the scene diagonal. Near a mirror
+  the beam estimate's cylinder reaches past it, where there are no photons:
+  a bias below this file's resolution.
 """
 import math
 
@@ -53,16 +54,32 @@ from nlvrl import scenes
 from nlvrl.media.nonlinear import NonlinearMedium, scene_medium
 
 LE = 1.5              # the walls' radiance: not 1, so that a lost normalisation shows
-SIGNIFICANCE = 0.01   # family-wise, over the six mean tests below
-MEAN_TESTS = 6
-PHOTONS = dict(caustic_photons=0, global_photons=0, volume_radius=0.02)  # see the module docstring
+SIGNIFICANCE = 0.01   # family-wise, over the mean tests below
+FIELDS = scenes.FURNACE_FIELDS
+MODELS = ("basic", "plain")
+MEAN_TESTS = len(FIELDS) * (len(MODELS) + 2)   # volpath under both models, VPM and VRL under basic
+PHOTONS = dict(caustic_photons=0, global_photons=0, volume_photons=30_000, volume_radius=0.03, max_depth=256)
+VPM = dict(type="nlvrl_vpm", **PHOTONS)
 VRL = dict(type="nlvrl_vrl", vrl_count=2000, lightcut="none", **PHOTONS)
-VRL_RENDERS = 16
+VRL_NOISE_RENDERS = 6
 MAX_NOISE_RATIO = 1.5
 
 
-def furnace(nonlinear):
-    return mi.load_dict(scenes.furnace(nonlinear=nonlinear, radiance=LE))
+def furnace(field, model, resolution=(8, 8)):
+    return mi.load_dict(scenes.furnace(field=field, wall_radiance=LE, resolution=resolution,
+                                       medium={"radiance": model}))
+
+
+def camera_index(scene):
+    return float(scene_medium(scene).field.index_at(mi.Point3f(*scenes.FURNACE_CAMERA))[0])
+
+
+def exact(scene, model, exponent=2.0):
+    """The exact image value; ``exponent`` other than 2 gives the wrong answers of the power check.
+    At constant index the walls have the camera's index, so L = Le in both models."""
+    if model == "plain" or scene_medium(scene).field.is_constant:
+        return LE
+    return LE * (camera_index(scene) / scenes.FURNACE_WALL_INDEX) ** exponent
 
 
 def render(scene, props, spp, seed):
@@ -74,17 +91,30 @@ def render(scene, props, spp, seed):
     return image
 
 
-def check_mean_is_le(means, max_relative_error, label):
-    """The t-test of the module docstring on the K image means, and the bound on their standard error."""
+def t_test(means, expected):
     means = np.asarray(means, np.float64)
     error = means.std(ddof=1) / math.sqrt(len(means))
-    result = stats.ttest_1samp(means, LE)
-    summary = (f"{label}: mean of {len(means)} image means {means.mean():.5f} ± {error:.5f} "
-               f"(relative {means.mean() / LE - 1:+.4f} ± {error / LE:.4f}) vs Le = {LE}, "
+    return stats.ttest_1samp(means, expected), error
+
+
+def check_mean(means, expected, max_relative_error, label):
+    """The t-test of the module docstring on the K image means, and the bound on their standard error."""
+    result, error = t_test(means, expected)
+    mean = float(np.mean(means))
+    summary = (f"{label}: mean of {len(means)} image means {mean:.5f} ± {error:.5f} "
+               f"(relative {mean / expected - 1:+.4f} ± {error / expected:.4f}) vs exact {expected:.5f}, "
                f"t = {result.statistic:.2f}, p = {result.pvalue:.3g}")
     print(summary)
     assert result.pvalue > SIGNIFICANCE / MEAN_TESTS, summary
-    assert error < max_relative_error * LE, summary
+    assert error < max_relative_error * expected, summary
+
+
+def check_wrong_exponent_is_rejected(means, scene, label):
+    """The power check: the same test rejects L = Le·(n/n_e)¹."""
+    wrong = exact(scene, "basic", exponent=1.0)
+    result, _ = t_test(means, wrong)
+    assert result.pvalue < SIGNIFICANCE, (
+        f"{label}: the means {np.mean(means):.5f} do not reject the wrong answer {wrong:.5f} (p = {result.pvalue:.3g})")
 
 
 # ---------------------------------------------------------------------------
@@ -92,100 +122,125 @@ def check_mean_is_le(means, max_relative_error, label):
 # ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize("radiance", [0.0, -1.0, float("nan"), float("inf")])
-def test_bad_radiance_is_refused_naming_it(radiance):
-    with pytest.raises(ValueError, match="radiance"):
-        scenes.furnace(radiance=radiance)
+def test_bad_wall_radiance_is_refused_naming_it(radiance):
+    with pytest.raises(ValueError, match="wall_radiance"):
+        scenes.furnace(wall_radiance=radiance)
 
 
-@pytest.mark.parametrize("nonlinear", [True, False])
-def test_the_camera_and_the_walls_are_in_one_non_absorbing_medium(nonlinear):
-    scene = mi.load_dict(scenes.build("furnace", nonlinear=nonlinear, medium={"sigma_t": 0.5}))
+def test_an_unknown_field_is_refused_naming_the_known_ones():
+    with pytest.raises(ValueError, match="field.*constant, layered, grid, smooth"):
+        scenes.furnace(field="wavy")
+
+
+@pytest.mark.parametrize("field", FIELDS)
+def test_the_camera_and_the_walls_are_in_one_non_absorbing_medium(field):
+    scene = mi.load_dict(scenes.build("furnace", field=field, medium={"sigma_t": 0.5}))
     medium = scene_medium(scene)
-    assert isinstance(medium, NonlinearMedium)
+    assert isinstance(medium, NonlinearMedium) and medium.radiance == "basic"
     assert scene.sensors()[0].get_medium() is medium
     assert medium.albedo == 1.0 and medium.sigma_t == 0.5
-    assert medium.field.is_constant != nonlinear
-    assert len(scene.emitters()) == 1
+    assert medium.field.is_constant == (field == "constant")
+    assert len(scene.emitters()) == 2
+
+
+@pytest.mark.parametrize("field", FIELDS[1:])
+def test_the_emitting_walls_have_the_wall_index_and_the_camera_a_higher_one(field):
+    """The precondition of the exact answer: n = n_e all over the floor and the ceiling."""
+    medium = scene_medium(mi.load_dict(scenes.furnace(field=field)))
+    grid = np.linspace(-0.999, 0.999, 9)
+    x, z = (np.repeat(grid, 9), np.tile(grid, 9))
+    for y in (-1.0, 1.0):
+        wall = medium.field.index_at(mi.Point3f(x, np.full_like(x, y), z)).numpy()
+        np.testing.assert_allclose(wall, scenes.FURNACE_WALL_INDEX, rtol=1e-4)  # float32 trilinear
+    assert camera_index(mi.load_dict(scenes.furnace(field=field))) > 1.1 * scenes.FURNACE_WALL_INDEX
 
 
 # ---------------------------------------------------------------------------
-# every integrator converges to Le
+# every integrator converges to the exact answer, under both models
 # ---------------------------------------------------------------------------
 
-@pytest.mark.parametrize("nonlinear", [True, False], ids=["gradient", "constant"])
-def test_volpath_image_mean_is_le(nonlinear):
-    """K = 8 renders at 64 spp. With albedo 1 and black walls a path's weight is 1 until
-    Russian roulette, so the estimate is nearly exact: the test resolves a bias of 0.1%."""
-    scene = furnace(nonlinear)
-    means = [render(scene, {"type": "nlvrl_volpath"}, 64, k).mean() for k in range(8)]
-    check_mean_is_le(means, 0.001, f"nlvrl_volpath, {'gradient' if nonlinear else 'constant'} index")
+CASES = [(field, model) for field in FIELDS for model in MODELS]
+
+
+def ids(case):
+    return f"{case[0]}-{case[1]}"
+
+
+@pytest.mark.parametrize("case", CASES, ids=ids)
+def test_volpath_image_mean_is_exact(case):
+    """K = 6 renders at 32 spp. With albedo 1, black emitting walls and lossless mirrors a
+    path's weight is exact until Russian roulette, whose noise alone is left: the standard
+    error is ~0.2% of the answer, and the test resolves a bias of ~1%."""
+    field, model = case
+    scene = furnace(field, model, resolution=(16, 16))
+    means = [render(scene, {"type": "nlvrl_volpath"}, 32, k).mean() for k in range(6)]
+    check_mean(means, exact(scene, model), 0.004, f"nlvrl_volpath, {field}, {model}")
+    if field != "constant" and model == "basic":
+        check_wrong_exponent_is_rejected(means, scene, "nlvrl_volpath")
+
+
+PHOTON_METHODS = {"nlvrl_vpm": (VPM, (8, 8)), "nlvrl_vrl": (VRL, (16, 16))}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("nonlinear", [True, False], ids=["gradient", "constant"])
-def test_vpm_image_mean_is_le(nonlinear):
-    """K = 24 renders, 100k volume photons, 4 spp: standard error ~0.4% of Le, so the test
-    resolves a bias of ~2% (at most ~3% under the bound)."""
-    scene = furnace(nonlinear)
-    means = [render(scene, {"type": "nlvrl_vpm", **PHOTONS}, 4, k).mean() for k in range(24)]
-    check_mean_is_le(means, 0.008, f"nlvrl_vpm, {'gradient' if nonlinear else 'constant'} index")
-
-
-class Renders(dict):
-    """{nonlinear: {component: images}}, with a short repr for pytest's failure reports."""
-
-    def __repr__(self):
-        return f"<nlvrl_vrl furnace renders: {VRL_RENDERS} per index field>"
-
-
-@pytest.fixture(scope="module")
-def vrl_renders():
-    """{nonlinear: {component: images (K, H, W, 3)}} for K photon/render seeds, 4 spp, 2000 VRLs.
-
-    The components are rendered apart (``multiple``: the VRLs; ``single`` and ``surface``: the
-    photons and the directly seen walls, the same code as ``nlvrl_vpm``) so that the noise test
-    sees the VRLs' noise alone; their sum is ``all`` (checked for render 0)."""
-    result = Renders()
-    for nonlinear in (True, False):
-        scene = furnace(nonlinear)
-        images = {c: np.array([render(scene, {**VRL, "components": c}, 4, k) for k in range(VRL_RENDERS)])
-                  for c in ("multiple", "single", "surface")}
-        images["all"] = images["multiple"] + images["single"] + images["surface"]
-        np.testing.assert_allclose(render(scene, {**VRL, "components": "all"}, 4, 0), images["all"][0],
-                                   rtol=1e-4, atol=1e-6)
-        result[nonlinear] = images
-    return result
+@pytest.mark.parametrize("field", FIELDS)
+def test_vpm_image_mean_is_exact(field):
+    """K = 6 renders, 30k volume photons, 8×8 at 4 spp, under ``basic``: standard error ~1% of
+    the answer, so the test resolves a bias of ~4%."""
+    scene = furnace(field, "basic")
+    means = [render(scene, VPM, 4, k).mean() for k in range(6)]
+    check_mean(means, exact(scene, "basic"), 0.015, f"nlvrl_vpm, {field}")
+    if field != "constant":
+        check_wrong_exponent_is_rejected(means, scene, "nlvrl_vpm")
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("nonlinear", [True, False], ids=["gradient", "constant"])
-def test_vrl_image_mean_is_le(vrl_renders, nonlinear):
-    """K = 16 renders of all components: standard error ~0.55% of Le in both cases, so the
-    test resolves a bias of ~2.5% (~6% under the bound). VRLs that broke at every index face
-    (before photon-path chords) made the gradient case's error ~2%."""
-    means = vrl_renders[nonlinear]["all"].mean(axis=(1, 2, 3))
-    check_mean_is_le(means, 0.015, f"nlvrl_vrl, {'gradient' if nonlinear else 'constant'} index")
+@pytest.mark.parametrize("field", FIELDS)
+def test_vrl_image_mean_is_exact(field):
+    """K = 6 renders of all components, 2000 VRLs, 16×16 at 4 spp, under ``basic``: standard
+    error ~2% of the answer, so the test resolves a bias of ~6%. VRL connections are straight.
+    In the furnace's equilibrium, where basic radiance is uniform, a straight connection that
+    carries basic radiance from the VRL point is exact. One that carried it from the camera
+    point measured −3.3% (three fields, 12 renders each)."""
+    scene = furnace(field, "basic", resolution=(16, 16))
+    means = [render(scene, VRL, 4, k).mean() for k in range(6)]
+    check_mean(means, exact(scene, "basic"), 0.03, f"nlvrl_vrl, {field}")
+    if field != "constant":
+        check_wrong_exponent_is_rejected(means, scene, "nlvrl_vrl")
+
+
+@pytest.mark.parametrize("method", PHOTON_METHODS)
+@pytest.mark.parametrize("field", FIELDS)
+def test_photon_methods_under_plain_are_basic_scaled_by_the_index_weights(method, field):
+    """The identity of the module docstring, seed for seed: basic = plain·n(camera)²/n_e² (1 at
+    constant index). Within 1e-3: camera rays start at the near-clip plane 0.01 ahead of the
+    camera (and photons on float32 wall points), where the smooth field's n² differs from the
+    values at the camera and on the walls by up to 6e-4."""
+    props, resolution = PHOTON_METHODS[method]
+    images = {model: render(furnace(field, model, resolution), props, 2, 3) for model in MODELS}
+    scene = furnace(field, "basic", resolution)
+    ratio = exact(scene, "basic") / exact(scene, "plain")
+    assert images["plain"].mean() > 0.5 * LE
+    np.testing.assert_allclose(images["basic"], images["plain"] * ratio, rtol=1e-3, atol=1e-6)
 
 
 @pytest.mark.slow
-def test_vrl_noise_with_gradient_matches_constant_index(vrl_renders):
-    """The VRL estimate (``components='multiple'``: in the furnace's black-walled box, light
-    that VRLs carry and nothing else) must be about as noisy with the index gradient as at
-    constant index: the per-pixel relative spread over the K seeds (standard deviation over
-    mean), its median over the pixels (robust to the rare spikes of VRLs passing near a camera
-    ray), at most 1.5× the constant-index one. VRLs that break at every index face (64 here)
-    are many short VRLs instead of a few long ones: so built (before photon-path chords) the
-    gradient case measured 3.9× the constant one, as chords 1.0×. The photon-estimated single
-    scattering and the walls seen directly are left out: they are the same code in both cases
-    and dilute the ratio (all components measured 1.5× with broken VRLs)."""
-    def noise(images):
+def test_vrl_noise_with_gradient_matches_constant_index():
+    """The VRL estimate (``components='multiple'``: light that VRLs carry) must be about as noisy
+    in the layered field as at constant index: the per-pixel relative spread over the K seeds
+    (standard deviation over mean), its median over the pixels (robust to the rare spikes of
+    VRLs passing near a camera ray), at most 1.5× the constant-index one. VRLs that break at
+    every index face are many short VRLs instead of a few long ones: so built (before
+    photon-path chords) this ratio measured 3.9× in a furnace with 64 layers, as chords 1.0×."""
+    def noise(field):
+        scene = furnace(field, "basic", resolution=(16, 16))
+        images = np.array([render(scene, {**VRL, "components": "multiple"}, 4, k)
+                           for k in range(VRL_NOISE_RENDERS)])
         return float(np.median(images.std(axis=0, ddof=1) / images.mean(axis=0)))
 
-    gradient, constant = (noise(vrl_renders[nonlinear]["multiple"]) for nonlinear in (True, False))
-    ratio = gradient / constant
-    all_ratio = noise(vrl_renders[True]["all"]) / noise(vrl_renders[False]["all"])
-    summary = (f"nlvrl_vrl multiple scattering, median per-pixel relative spread over {VRL_RENDERS} seeds: "
-               f"gradient {gradient:.4f}, constant {constant:.4f}, ratio {ratio:.2f} (limit {MAX_NOISE_RATIO}; "
-               f"all components, diluted by the photon and wall terms: ratio {all_ratio:.2f})")
+    gradient, constant = noise("layered"), noise("constant")
+    summary = (f"nlvrl_vrl multiple scattering, median per-pixel relative spread over {VRL_NOISE_RENDERS} "
+               f"seeds: layered {gradient:.4f}, constant {constant:.4f}, ratio {gradient / constant:.2f} "
+               f"(limit {MAX_NOISE_RATIO})")
     print(summary)
-    assert ratio <= MAX_NOISE_RATIO, summary
+    assert gradient / constant <= MAX_NOISE_RATIO, summary

@@ -8,9 +8,16 @@ things:
 - **transmittance** exp(−σt ℓ), where ℓ is the length of the connection
   inside the medium. A connection may leave the medium (a floor below a
   hanging cube, two boxes of one medium) and come back;
-- **the radiance model's index factor** (:mod:`nlvrl.media.radiance`):
-  under ``plain``, ñ²(after)/ñ²(before) at each boundary the connection
-  crosses; in both models, 1/ñ²(B).
+- **the radiance model's index factor** (:mod:`nlvrl.media.radiance`),
+  in a medium whose index varies. In both models it includes 1/n²(V): the
+  light at V is flux (a VRL's power), and the connection carries radiance
+  from V to B as the model says, straight.
+  - Under ``plain``, radiance is conserved along the connection: nothing
+    more.
+  - Under ``basic``, basic radiance is conserved inside the medium, and
+    radiance is continuous at the boundaries. So the connection also takes
+    ñ²(before)/ñ²(after) at each boundary it crosses. The camera side's
+    weight w holds the rest (``docs/design.md`` §7).
 
 Null-BSDF surfaces (the medium's boundary) are transparent. Each of them
 ends one straight segment, and the side the connection leaves it on
@@ -34,8 +41,8 @@ def straight_connection(scene, medium, see_scene=True):
     ``medium``) to B; see the module docstring.
 
     ``see_scene=False`` assumes that the path lies in the medium with nothing between:
-    e^{−σt |B − V|} and 1/ñ²(B), and None where that is plain e^{−σt |B − V|} (the
-    kernels' own default).
+    e^{−σt |B − V|} and 1/n²(V). Where that is plain e^{−σt |B − V|} (the kernels' own
+    default), it returns None.
     """
     sigma_t = float(medium.sigma_t)
     rescales = radiance.rescales(medium)
@@ -44,10 +51,10 @@ def straight_connection(scene, medium, see_scene=True):
             return None
 
         def assumed_inside(V, B, active):
-            return dr.exp(-sigma_t * dr.norm(mi.Point3f(B) - mi.Point3f(V))) / radiance.squared_index(medium, B, True)
+            return dr.exp(-sigma_t * dr.norm(mi.Point3f(B) - mi.Point3f(V))) / radiance.squared_index(medium, V, True)
         return assumed_inside
     medium_ptr = mi.MediumPtr(medium)
-    light_side = radiance.light_carries_index(medium)
+    across_boundaries = radiance.camera_carries_index(medium)
     box = scene.bbox()
     step_over = _STEP_OVER * max(float(dr.max(dr.abs(box.min))), float(dr.max(dr.abs(box.max))), 1.0)
 
@@ -72,9 +79,9 @@ def straight_connection(scene, medium, see_scene=True):
             null = hit & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
             visible &= ~(hit & ~null)
             after = si.target_medium(direction) == medium_ptr
-            if light_side:
+            if across_boundaries:
                 n = medium.field.index_at(si.p)
-                ratio = dr.select(after, n * n, 1.0) / dr.select(inside, n * n, 1.0)
+                ratio = dr.select(inside, n * n, 1.0) / dr.select(after, n * n, 1.0)
                 factor = dr.select(null, factor * ratio, factor)
             inside_length += dr.select(null & after, step_over, 0.0)   # the step over the surface
             inside = dr.select(null, after, inside)
@@ -92,7 +99,7 @@ def straight_connection(scene, medium, see_scene=True):
         inside_length += dr.select(inside, distance * _END_MARGIN, 0.0)
         weight = dr.exp(-sigma_t * inside_length) * factor
         if rescales:
-            weight /= radiance.squared_index(medium, B, inside)
+            weight /= radiance.squared_index(medium, V, True)
         return dr.select(visible, weight, 0.0)
 
     return connection

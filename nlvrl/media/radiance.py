@@ -29,13 +29,14 @@ Which estimator carries what (derivation in ``docs/design.md`` §7)
   traced paths converge where n rises. So a density estimate at x gives the
   physical radiance, which is basic radiance times ñ²(x), relative to the
   light's path.
-  - In both models, every estimate at x is divided by ñ²(x) (stored photon
-    powers, and each VRL pair at its camera point).
-  - Under ``plain``, the light's path weight w_light multiplies the
-    photon and VRL powers, and the weight of the straight VRL connections.
-    This undoes the physical n² of the light's path.
-  - Under ``basic``, the camera path's weight w_camera multiplies the
-    camera's estimates instead.
+  - In both models, every estimate is divided by ñ² at the light's point:
+    the stored photon powers, and each VRL pair at its VRL point.
+  - Under ``plain``, the light path's weight w multiplies the photon and
+    VRL powers. This undoes the physical n² of the light's path.
+  - Under ``basic``, the camera path's weight w multiplies the camera's
+    estimates instead. A straight VRL connection that crosses the medium's
+    boundary also takes that crossing's ñ²(before)/ñ²(after)
+    (:mod:`nlvrl.media.connections`).
 
 In a medium of constant index every factor is exactly 1 (w/ñ² is 1 at
 every point of every path), so none of this runs there.
