@@ -10,8 +10,9 @@ linear case), and scene-specific ones. Units are the thesis's.
   horizon, optional fog.
 - :func:`cornell`: Mitsuba's Cornell box filled with a medium, a dielectric
   sphere replacing the small box.
-- :func:`furnace`: a closed emitting cube filled with a non-absorbing medium,
-  whose exact image is the walls' radiance in every pixel (a test scene).
+- :func:`furnace`: a closed box with emitting floor and ceiling and mirror
+  sides, filled with a non-absorbing medium, whose exact image is known under
+  both radiance models (a test scene).
 
 ``SCENES`` maps names to builders (used by ``python -m nlvrl render``).
 """
@@ -215,48 +216,91 @@ def cornell(resolution=(256, 256), spp=16, nonlinear=True, medium=None, sphere=T
 
 FURNACE_BOX = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
 FURNACE_SIGMA_T = 0.75  # the cube's side is 1.5 mean free paths
+FURNACE_FIELDS = ("constant", "layered", "grid", "smooth")
+FURNACE_WALL_INDEX = 1.1        # n_e: the index at the emitting walls (not for ``constant``)
+FURNACE_CONSTANT_INDEX = 1.2
+FURNACE_CAMERA = (0.13, 0.07, 0.41)
 
 
-def furnace(resolution=(16, 16), spp=4, nonlinear=True, medium=None, radiance=1.0):
-    """A furnace: the closed cube [-1, 1]³ whose inside faces emit a uniform
-    radiance Le = ``radiance`` inwards and reflect nothing (black diffuse
-    walls), filled with a medium of albedo 1 (no absorption), σt = 0.75 (the
-    side is 1.5 mean free paths), isotropic phase function, index 1.0
-    (bottom) to 1.25 (top) in 64 layers along y, the field's box the cube.
-    The camera (perspective, fov 45°, ``resolution`` 16×16 and ``spp`` 4 by
-    default) sits inside, in the medium, at (0, 0, 0.5) looking at the wall
-    z = −1.
+def _furnace_field(field):
+    """The medium properties of one furnace field: index FURNACE_WALL_INDEX in the
+    cells (or at the grid corners) on the walls y = ±1, higher inside."""
+    def bump(y, x):
+        return (1.0 - y * y) * (1.0 + 0.2 * x)
 
-    Exact answer: radiance L = Le in every pixel. nlvrl conserves plain
-    radiance L along curved rays (Snell's law or total internal reflection
-    at the index faces, no Fresnel split, no n² factor), so every path from
-    the camera ends on a wall (Le) or scatters without loss in a medium
-    whose radiance is Le everywhere: each scattering order only moves weight
-    between the wall term and the in-scattered term, at any σt and index
-    field, as long as no path is cut short. ``nonlinear=False`` gives the
-    constant index 1; ``medium`` overrides the medium's properties.
+    if field == "constant":
+        return {"ior_type": "constant", "ior": FURNACE_CONSTANT_INDEX}
+    if field == "layered":
+        centres = (np.arange(64) + 0.5) / 32.0 - 1.0
+        values = FURNACE_WALL_INDEX + 0.25 * (1.0 - centres ** 2)
+        values[[0, -1]] = FURNACE_WALL_INDEX
+        return {"ior_values": mi.TensorXf(values.astype(np.float32)), "ior_axis": "y"}
+    if field == "grid":
+        z, y, x = np.meshgrid(*((np.arange(res) + 0.5) / (res / 2) - 1.0 for res in (6, 16, 6)), indexing="ij")
+        values = FURNACE_WALL_INDEX + 0.25 * bump(y, x) * (1.0 + 0.1 * z)
+        values[:, [0, -1], :] = FURNACE_WALL_INDEX
+        return {"ior_type": "grid", "ior_grid": mi.TensorXf(values.astype(np.float32))}
+    z, y, x = np.meshgrid(*(np.linspace(-1.0, 1.0, res) for res in (5, 9, 5)), indexing="ij")
+    n2 = FURNACE_WALL_INDEX ** 2 + 0.5 * bump(y, x)
+    return {"ior_type": "smooth", "ior_n2_grid": mi.TensorXf(n2.astype(np.float32))}
 
-    The cube's flipped normals point inwards, so the side they face, its
-    exterior, is the inside: the medium is named as the enclosure's exterior
-    (the convention of :mod:`nlvrl.media.marcher` for walls in the medium)
-    and as the sensor's medium. There is no null boundary: nothing lies
-    between the walls and the medium. Without specular surfaces there are no
-    caustic paths, and the black walls reflect nothing.
+
+def _furnace_wall(translate, axis, angle, bsdf, emitter=None):
+    """A 2×2 wall of the furnace, its normal (the side it faces) into the box; a little
+    larger than the box so that the walls leave no crack at the edges."""
+    wall = {"type": "rectangle", "bsdf": bsdf, "exterior": _medium_ref(),
+            "to_world": mi.ScalarTransform4f().translate(translate).rotate(axis, angle).scale([1.001, 1.001, 1.0])}
+    if emitter is not None:
+        wall["emitter"] = emitter
+    return wall
+
+
+def furnace(resolution=(16, 16), spp=4, nonlinear=True, medium=None, wall_radiance=1.0, field="layered"):
+    """A furnace: the closed box [-1, 1]³ filled with a medium of albedo 1 (no
+    absorption), σt = 0.75 (the side is 1.5 mean free paths), isotropic phase
+    function. Its floor and ceiling emit ``wall_radiance`` Le inwards and reflect
+    nothing (black); its four side walls are perfect mirrors. The camera
+    (perspective, fov 45°, ``resolution`` 16×16 and ``spp`` 4 by default) sits
+    inside, in the medium, at FURNACE_CAMERA, looking along −z at a mirror.
+
+    ``field`` is the index field, one of each type:
+    - ``constant``: index 1.2;
+    - ``layered``: 64 layers along y, 1.35 in the middle;
+    - ``grid``: 6×16×6 cells, varying in x, y and z;
+    - ``smooth``: n² trilinear on 5×9×5 corners.
+    The three varying fields have index n_e = 1.1 on the floor and ceiling.
+    ``nonlinear=False`` gives the constant index 1.
+
+    Exact answer: in every pixel, L = Le·n(camera)²/n_e² under the ``basic``
+    radiance model (the default) and L = Le under ``plain``.
+    - Under ``basic`` the radiance over n² is conserved along rays: through the
+      index faces and the curved steps, at the lossless mirrors, and by
+      scattering without absorption. The walls give Le/n_e² on both of them.
+      So Le/n_e² is the equilibrium everywhere, and L = Le·n²/n_e².
+    - Under ``plain`` every path ends on a wall of radiance Le.
+    There is no null boundary: nothing lies between the walls and the medium.
     """
-    radiance = float(radiance)
-    if not (math.isfinite(radiance) and radiance > 0):
-        raise ValueError(f"radiance: the furnace walls' radiance must be finite and > 0, got {radiance}")
+    wall_radiance = float(wall_radiance)
+    if not (math.isfinite(wall_radiance) and wall_radiance > 0):
+        raise ValueError(f"wall_radiance: the furnace walls' radiance must be finite and > 0, got {wall_radiance}")
+    if field not in FURNACE_FIELDS:
+        raise ValueError(f"field: unknown furnace field {field!r}; known: {', '.join(FURNACE_FIELDS)}")
     box_min, box_max = FURNACE_BOX
-    base = {"sigma_t": FURNACE_SIGMA_T, "albedo": 1.0,
-            "ior_bottom": 1.0, "ior_top": 1.25, "ior_res": 64, "ior_axis": "y"}
+    base = {"sigma_t": FURNACE_SIGMA_T, "albedo": 1.0, **_furnace_field(field)}
+    black = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
+    mirror = {"type": "conductor", "material": "none"}
+    emitter = {"type": "area", "radiance": {"type": "rgb", "value": [wall_radiance] * 3}}
+    target = [FURNACE_CAMERA[0], FURNACE_CAMERA[1], -1.0]
     return {
         "type": "scene",
         MEDIUM_ID: _medium(box_min, box_max, base, nonlinear, medium),
-        "enclosure": {"type": "cube", "flip_normals": True,
-                      "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
-                      "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [radiance] * 3}},
-                      "exterior": _medium_ref()},
-        "sensor": {**_sensor([0, 0, 0.5], [0, 0, -1], [0, 1, 0], 45.0, resolution, spp),
+        "ceiling": _furnace_wall([0, 1, 0], [1, 0, 0], 90, black, emitter),
+        "floor": _furnace_wall([0, -1, 0], [1, 0, 0], -90, black, emitter),
+        "left": _furnace_wall([-1, 0, 0], [0, 1, 0], 90, mirror),
+        "right": _furnace_wall([1, 0, 0], [0, 1, 0], -90, mirror),
+        "back": _furnace_wall([0, 0, -1], [0, 1, 0], 0, mirror),
+        "front": _furnace_wall([0, 0, 1], [0, 1, 0], 180, mirror),
+        "sensor": {**_sensor(list(FURNACE_CAMERA), target, [0, 1, 0], 45.0, resolution, spp),
                    "medium": _medium_ref()},
     }
 
