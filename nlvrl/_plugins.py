@@ -12,7 +12,7 @@ import sys
 import drjit as dr
 import mitsuba as mi
 
-# Every module that ends in a ``mi.register_*`` call. Later issues append here.
+# Every module that ends in a ``mi.register_*`` call.
 PLUGIN_MODULES = (
     "nlvrl.media.nonlinear",
     "nlvrl.emitters.laser",

@@ -61,6 +61,17 @@ def test_bad_medium_properties_raise_naming_the_parameter(props, name):
     assert "nlvrl_nonlinear" in str(info.value) or "ior" in str(info.value) or "bbox" in str(info.value)
 
 
+@pytest.mark.parametrize("value", ["physical", "Basic", ""])
+def test_an_unknown_radiance_model_is_refused_naming_the_allowed_ones(value):
+    with pytest.raises((RuntimeError, ValueError), match="radiance.*allowed: basic, plain"):
+        mi.load_dict({"type": "nlvrl_nonlinear", "radiance": value})
+
+
+def test_the_radiance_model_defaults_to_basic():
+    assert mi.load_dict({"type": "nlvrl_nonlinear"}).radiance == "basic"
+    assert mi.load_dict({"type": "nlvrl_nonlinear", "radiance": "plain"}).radiance == "plain"
+
+
 def test_a_gridvolume_child_with_several_channels_is_refused():
     volume = {"type": "gridvolume", "data": tensor(np.ones((2, 2, 2, 3)))}
     with pytest.raises(RuntimeError, match="ior_grid.*single-channel"):

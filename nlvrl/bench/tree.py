@@ -82,6 +82,7 @@ def tree_cut():
     median cut size (against n, what brute force evaluates) and time against the brute-force
     sum over all VRLs of the same estimates (:func:`nlvrl.integrators.vrl_kernels.vrl_camera_sum`)."""
     import mitsuba as mi
+    from nlvrl._device import owned
     from nlvrl.integrators.vrl_kernels import VRLSet, lane_seeds, pair_samples, vrl_camera_estimate, vrl_camera_sum
     from nlvrl.tree import DeviceLightTree, Query, lightcut_deterministic
 
@@ -93,9 +94,7 @@ def tree_cut():
     direction /= np.linalg.norm(direction, axis=0)
     origin = np.array([0.5, 0.5, 0.0])[:, None] + 0.0 * direction
     # Owned copies: arrays aliasing numpy memory defeat the kernel cache (docs/design.md §3).
-    query = Query(*(dtype(value) + dr.opaque(dtype, 0) for dtype, value in
-                    ((mi.Point3f, origin), (mi.Vector3f, direction), (mi.Float, 1.0 / direction[2]))))
-    dr.eval(query)
+    query = Query(owned(mi.Point3f, origin), owned(mi.Vector3f, direction), owned(mi.Float, 1.0 / direction[2]))
     seeds = lane_seeds(7, dr.width(query.origin))
 
     def leaf_estimate(vrl, active):

@@ -20,7 +20,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from nlvrl.media.fields import _owned
+from nlvrl._device import owned
 
 MAX_CELLS = 1 << 22
 
@@ -85,9 +85,9 @@ class PhotonGrid:
         order = np.argsort(cells, kind="stable")
         n_cells = int(np.prod(self.resolution))
         starts = np.concatenate([[0], np.cumsum(np.bincount(cells, minlength=n_cells))])
-        self.cell_start = _owned(mi.UInt32, starts.astype(np.uint32))
-        self.entries = _owned(mi.UInt32, owners[order].astype(np.uint32))
-        self.positions = mi.Point3f(*(_owned(mi.Float, positions[:, k].astype(np.float32)) for k in range(3)))
+        self.cell_start = owned(mi.UInt32, starts.astype(np.uint32))
+        self.entries = owned(mi.UInt32, owners[order].astype(np.uint32))
+        self.positions = mi.Point3f(*(owned(mi.Float, positions[:, k].astype(np.float32)) for k in range(3)))
         self.nbytes = 4 * (n_cells + 1 + len(order) + 3 * self.count)
         # The grid's shape as opaque values: queries on grids of any radius or
         # extent share one compiled kernel.

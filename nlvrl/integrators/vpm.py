@@ -39,7 +39,8 @@ Specular surfaces are followed; at other surfaces the global and caustic
 maps give Σ ρ/π Φ_p / (π R²) (Lambertian reflectance ρ of the BSDF), and
 directly seen emitters add their radiance. Single scattering uses the
 photons flagged ``direct``, multiple scattering the others, so the two parts
-sum to the whole.
+sum to the whole. Photon powers and camera weights follow the medium's
+``radiance`` model (:mod:`nlvrl.media.radiance`).
 
 After a render, ``integrator.record`` holds ``trace_s``, ``build_s``,
 ``render_s``, ``total_s``, ``map_bytes``, ``emissions``, photon counts, and

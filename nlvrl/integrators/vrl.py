@@ -61,8 +61,13 @@ emitter (single scattering) or from a surface is taken from photons, with the
 code of ``nlvrl_vpm`` (:class:`~nlvrl.integrators.vpm.PhotonEstimates`).
 Hence ``components='single'`` equals ``nlvrl_vpm``'s, and ``multiple`` is
 VRLs plus photons that arrived from a surface after an earlier scattering.
-Connections between VRL points and camera points are straight, as in the
-thesis: in a curved medium this is the method's approximation.
+Connections between VRL points and camera or surface points are straight, as
+in the thesis: in a curved medium this is the method's approximation. They
+see the scene as it is (:mod:`nlvrl.media.connections`): surfaces block,
+the medium's boundary does not, and only the parts inside the medium
+attenuate. Every estimate follows the medium's ``radiance`` model
+(:mod:`nlvrl.media.radiance`); a connection carries radiance from its VRL
+point, which is exact where basic radiance is uniform (``docs/design.md`` §7).
 
 Curved paths are handled as chords (:mod:`nlvrl.media.chords`). A camera
 path is a polyline of chords within ``chord_tolerance`` pixels
@@ -111,7 +116,8 @@ from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, pai
 from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.connections import straight_connection
 from nlvrl.media.nonlinear import scene_medium, starts_inside
-from nlvrl.tree import PolylineQuery, Query, build_tree, lightcut_deterministic, lightcut_stochastic
+from nlvrl.tree import (DeviceLightTree, PolylineQuery, Query, build_tree, lightcut_deterministic,
+                        lightcut_stochastic)
 from nlvrl.tree.build import METHODS as TREE_METHODS
 
 PLUGIN_NAME = "nlvrl_vrl"
@@ -206,7 +212,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
             if self.lightcut != "none":
                 host_tree = build_tree(v.origin, v.direction, v.length, v.power, method=self.tree_method,
                                        seed=self.seed)
-                tree = host_tree.upload()
+                tree = DeviceLightTree.from_tree(host_tree)
                 tree_bytes = tree.nbytes
         build_s = time.perf_counter() - start
         self._prepared = (estimates, vrls, tree)

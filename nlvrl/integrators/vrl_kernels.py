@@ -73,8 +73,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl._device import owned
+from nlvrl.luminance import luminance
 from nlvrl.media.phase import hg_eval
-from nlvrl.tree.bound import luminance
 
 SAMPLING_MODES = ("importance", "uniform")
 
@@ -452,13 +453,6 @@ def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, mode="imp
 # The set of VRLs and the loop over it
 # ---------------------------------------------------------------------------
 
-def _owned(cls, value):
-    """A Dr.Jit copy that owns its memory (``cls(numpy)`` may alias the array)."""
-    result = cls(value) + dr.opaque(mi.Float, 0.0)
-    dr.eval(result)
-    return result
-
-
 @dataclasses.dataclass(frozen=True)
 class VRLSet:
     """All VRLs of a pass, structure of arrays (one entry per VRL)."""
@@ -482,8 +476,8 @@ class VRLSet:
         for name, array in (("origin", origin), ("direction", direction), ("power", power)):
             if array.shape != (count, 3):
                 raise ValueError(f"{name}: expected shape ({count}, 3), got {array.shape}")
-        return cls(_owned(mi.Point3f, origin.T), _owned(mi.Vector3f, direction.T), _owned(mi.Float, length),
-                   _owned(mi.Spectrum, power.T), count)
+        return cls(owned(mi.Point3f, origin.T), owned(mi.Vector3f, direction.T), owned(mi.Float, length),
+                   owned(mi.Spectrum, power.T), count)
 
     def gather(self, index, active=True):
         """(y, ωl, t, Φ) of the VRLs at ``index``."""

@@ -33,9 +33,6 @@ from nlvrl._device import owned
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
-# integrators/photon_grid.py still imports this name; it goes once that imports nlvrl._device.
-_owned = owned
-
 
 def _check_index_values(values, name):
     values = np.asarray(values, dtype=np.float64)

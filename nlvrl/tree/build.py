@@ -100,11 +100,6 @@ class LightTree:
         return sum(getattr(self, f.name).nbytes for f in dataclasses.fields(self)
                    if isinstance(getattr(self, f.name), np.ndarray))
 
-    def upload(self):
-        """``DeviceLightTree.from_tree(self)``: kept only until integrators/vrl.py calls that; then removed."""
-        from .device import DeviceLightTree
-        return DeviceLightTree.from_tree(self)
-
 
 def build_tree(origin, direction, length, power, method="ploc", seed=0):
     """Build a :class:`LightTree` over n VRLs.
