@@ -146,6 +146,7 @@ def test_cornell_quick_writes_charts_summary_and_provenance(cornell_quick):
         assert (cornell_quick / "charts" / name).stat().st_size > 1000, name
     summary = (cornell_quick / "summary.md").read_text()
     assert "## Reference" in summary and "nlvrl_volpath" in summary and "Equal-time comparison" in summary
+    assert "radiance model basic" in summary   # the default model, for the sweep and its reference
     # One path-traced reference serves every camera-ray model.
     references = store.load_references(cornell_quick)
     assert "curved" in references and len({p["key"] for p in references.values()}) == 1
@@ -230,7 +231,7 @@ def test_help_explains_every_option(capsys):
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
     for option in ("--out", "--quick", "--full", "--resume", "--overwrite", "--methods", "--seed", "--studies",
-                   "laser", "mirage", "cornell", "all", "stability"):
+                   "--radiance", "laser", "mirage", "cornell", "all", "stability"):
         assert option in text
 
 
@@ -313,6 +314,25 @@ def test_point_keys_are_stable_and_cover_what_makes_the_image():
     assert relabelled.points()[0].key() == one.key()
     assert experiment.reference_for(experiment.references[0], "linear").seed == REFERENCE_SEED_OFFSET
     assert one.key() == experiment.points()[0].key()  # deterministic
+
+
+def test_the_radiance_model_reaches_every_point_and_its_key():
+    experiment = Experiment(name="k", scene="cornell", resolution=(8, 8), methods=(VOLPATH,),
+                            references=(Reference(VOLPATH, spp=4),))
+    plain = dataclasses.replace(experiment, radiance="plain")
+    basic_point, plain_point = experiment.points()[0], plain.points()[0]
+    assert basic_point.scene_overrides["medium"]["radiance"] == "basic"
+    assert plain_point.scene_overrides["medium"]["radiance"] == "plain"
+    assert basic_point.key() != plain_point.key()
+    assert plain.reference_for(plain.references[0], "curved").scene_overrides["medium"]["radiance"] == "plain"
+    with pytest.raises(ValueError, match="radiance.*allowed: basic, plain"):
+        dataclasses.replace(experiment, radiance="physical")
+
+
+def test_an_unknown_radiance_model_on_the_command_line_is_refused(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["laser", "--radiance", "physical"])
+    assert exit_info.value.code == 2 and "--radiance" in capsys.readouterr().err
 
 
 def test_jsonl_append_and_torn_line_repair(tmp_path):

@@ -16,6 +16,7 @@ import nlvrl  # noqa: F401  (variant, LLVM path and plugins before anything else
 from nlvrl.experiments import SCENE_EXPERIMENTS, charts, load_experiment, runner, stability, store
 from nlvrl.__main__ import non_negative_int
 from nlvrl.errors import log_to_stderr, report
+from nlvrl.media.radiance import RADIANCE_MODELS
 
 TARGETS = (*SCENE_EXPERIMENTS, "all", "stability")
 
@@ -87,6 +88,10 @@ def build_parser():
     parser.add_argument("--seed", type=non_negative_int, metavar="S",
                         help="seed of every point (default: the preset's, 0); references use "
                              "S + 1009. A different seed is a different configuration")
+    parser.add_argument("--radiance", choices=RADIANCE_MODELS, default="basic",
+                        help="the medium's radiance model: basic (radiance/n² conserved along rays, the "
+                             "default) or plain (radiance conserved, the thesis's). A different model is a "
+                             "different configuration")
     parser.add_argument("--list", action="store_true",
                         help="print the methods and points of the preset and exit without rendering")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -118,7 +123,7 @@ def scene_methods(experiment, names, strict):
 
 
 def run_scene(name, args, out, argv, strict=True):
-    experiment = load_experiment(name, args.preset)
+    experiment = dataclasses.replace(load_experiment(name, args.preset), radiance=args.radiance)
     if args.seed is not None:
         experiment = dataclasses.replace(experiment, seed=args.seed)
     if args.list:

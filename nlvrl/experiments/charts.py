@@ -403,7 +403,8 @@ def summary_markdown(results):
         lines += [experiment["description"], ""]
     width, height = experiment["resolution"]
     lines += [f"Scene `{experiment['scene']}` {width}×{height}, overrides "
-              f"`{json.dumps(experiment['scene_overrides'])}`, seed {experiment['seed']}. "
+              f"`{json.dumps(experiment['scene_overrides'])}`, radiance model "
+              f"{experiment.get('radiance', 'plain (made before the models)')}, seed {experiment['seed']}. "
               f"{len(results.rows)} of {len(results.config['points'])} points finished.", "",
               "## Reference", ""]
     if results.references:

@@ -26,6 +26,8 @@ import hashlib
 import json
 from typing import Mapping, Optional
 
+from nlvrl.media.radiance import RADIANCE_MODELS
+
 CAMERA_RAYS = ("linear", "curved")
 
 # The seed offset of references: their noise must be independent of the points'.
@@ -146,6 +148,9 @@ class Experiment:
     """An error-vs-spp sweep (SLC convergence), or None."""
     seed: int = 0
     """Seed of every point (sampler and pre-pass); references add REFERENCE_SEED_OFFSET."""
+    radiance: str = "basic"
+    """The medium's radiance model (``basic`` or ``plain``, ``nlvrl.media.radiance``), for every
+    point and the reference: it joins the scene overrides, so it is part of every key."""
     warm_up: bool = True
     """Render each series' first point once untimed, so timings exclude JIT compilation."""
     description: str = ""
@@ -165,6 +170,8 @@ class Experiment:
                 raise ValueError(f"experiment {self.name!r}: spp_study names unknown methods {missing}")
         if not self.references:
             raise ValueError(f"experiment {self.name!r}: needs at least one reference candidate")
+        if self.radiance not in RADIANCE_MODELS:
+            raise ValueError(f"radiance: unknown value {self.radiance!r}; allowed: {', '.join(RADIANCE_MODELS)}")
 
     def method(self, name):
         """The method called ``name``; KeyError lists the known ones."""
@@ -187,7 +194,9 @@ class Experiment:
         if method.seeded:
             integrator["seed"] = int(seed)
         integrator.update(extra or {})
-        return Point(experiment=self.name, scene=self.scene, scene_overrides=dict(self.scene_overrides),
+        overrides = dict(self.scene_overrides)
+        overrides["medium"] = {**overrides.get("medium", {}), "radiance": self.radiance}
+        return Point(experiment=self.name, scene=self.scene, scene_overrides=overrides,
                      resolution=tuple(int(v) for v in self.resolution), method=method.name,
                      label=method.label, integrator=integrator, camera_rays=camera_rays,
                      count_param=method.count_param, count=None if count is None else int(count),

@@ -345,7 +345,9 @@ def main(args, out, argv=()):
     for study in preset.studies:
         if study.name not in names:
             continue
-        experiment = study.experiment if args.seed is None else replace(study.experiment, seed=args.seed)
+        experiment = replace(study.experiment, radiance=args.radiance)
+        if args.seed is not None:
+            experiment = replace(experiment, seed=args.seed)
         report = runner.run_experiment(experiment, out / study.name, preset=args.preset, resume=args.resume,
                                        overwrite=args.overwrite, argv=argv, progress=not args.no_progress,
                                        reference_dir=out / "reference")

@@ -291,7 +291,8 @@ def describe_reference(provenance):
     count = f", {provenance['count_param']}={provenance['count']}" if provenance.get("count") else ""
     noise = (f", its own noise {provenance['noise_rmse']:.3g} RMSE (two halves)"
              if provenance.get("noise_rmse") is not None else "")
+    model = provenance.get("scene_overrides", {}).get("medium", {}).get("radiance", "plain (made before the models)")
     return (f"{provenance['label']} ({provenance['plugin']}{count}, {provenance['spp']} spp, seed "
-            f"{provenance['seed']}, camera rays {provenance['camera_rays']}), rendered in "
+            f"{provenance['seed']}, camera rays {provenance['camera_rays']}, radiance model {model}), rendered in "
             f"{provenance['wall_s']:.1f} s at {provenance['finished_at']}{noise}"
             + (f" — {provenance['note']}" if provenance.get("note") else ""))
