@@ -1,18 +1,21 @@
-"""The curved seed scenes held to ``nlvrl_volpath``, the unbiased curved-ray path
-tracer: the Cornell box with the index 1.0 → 0.75 (without the glass sphere,
-whose caustic photons would cost millions of emissions) and the mirage
-atmosphere with the thesis's fog. Both are rendered under the default
-``basic`` radiance model. The Cornell box is also rendered under ``plain``.
+"""The curved scenes held to ``nlvrl_volpath``, the unbiased curved-ray path
+tracer, under both radiance models:
+- **the Cornell box** with the index 1.0 → 0.75. The light is enlarged to 0.9 of
+  the ceiling, where the index is lowest, so that the path tracer (which has no
+  next-event estimation) converges. There is no glass sphere, whose caustic
+  photons would cost millions of emissions.
+- **the mirage atmosphere** with the thesis's fog, lit by the sky.
 
 Before the radiance models, photon and VRL estimates were physical while
-camera paths were plain, which put VPM +12% and VRL +13% above
+camera paths were plain. That put VPM +12% and VRL +13% above
 ``nlvrl_volpath`` in the curved Cornell box (``docs/design.md`` §8).
 
-Statistics: K renders per estimator, each with its own seeds; Welch's t-test
-on the quadrant means (``tests/test_vrl.py``), at a family-wise level of 1%
-per comparison split over the quadrants; the standard error of each
-quadrant's difference is bounded, so that a comparison cannot pass by noise
-alone.
+Statistics: K renders per estimator, each with its own seeds. Welch's t-test
+(``tests/test_vrl.py``) on the image means per channel, at a family-wise level
+of 1% per comparison split over the channels. The standard error of the
+difference is bounded, so that a comparison cannot pass by noise alone, and
+the same test must reject the path tracer's image under the other radiance
+model (in the Cornell box).
 """
 import numpy as np
 import pytest
@@ -21,44 +24,49 @@ import nlvrl  # noqa: F401  (variant and LLVM set-up before mitsuba)
 import mitsuba as mi
 
 from nlvrl import scenes
-from tests.test_vrl import agree, quadrant_means
+from tests.test_vrl import agree
 
 RENDERS = 4
 
 
 def cornell(model):
-    return mi.load_dict(scenes.cornell(resolution=(8, 8), sphere=False, medium={"radiance": model}))
+    scene = scenes.cornell(resolution=(8, 8), sphere=False, medium={"radiance": model})
+    scene["light"] = {**scene["light"],
+                      "to_world": mi.ScalarTransform4f().translate([0, 0.99, 0]).rotate([1, 0, 0], 90).scale(0.9),
+                      "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [1.5, 1.2, 0.6]}}}
+    return mi.load_dict(scene)
 
 
 def mirage(model):
     return mi.load_dict(scenes.mirage(resolution=(16, 8), fog=True, medium={"radiance": model}))
 
 
-SCENES = {"cornell": (cornell, 512), "mirage": (mirage, 64)}   # builder, nlvrl_volpath spp
+#: builder, nlvrl_volpath spp, the bound on the standard error of the difference (relative)
+SCENES = {"cornell": (cornell, 256, 0.03), "mirage": (mirage, 64, 0.05)}
 ESTIMATORS = {"nlvrl_vpm": {"type": "nlvrl_vpm"},
               "nlvrl_vrl": {"type": "nlvrl_vrl", "vrl_count": 4000, "lightcut": "deterministic"}}
-CASES = [("cornell", "basic"), ("cornell", "plain"), ("mirage", "basic")]
+CASES = [(name, model) for name in SCENES for model in ("basic", "plain")]
 
 
-def quadrants(scene, props, spp):
-    """Quadrant means of the luminance-like channel sum, (RENDERS, 4); render k uses seeds k."""
+def image_means(scene, props, spp):
+    """Image means per channel, (RENDERS, 3); render k uses photon and render seed k."""
     means = []
     for k in range(RENDERS):
         integrator = props if props["type"] == "nlvrl_volpath" else {**props, "seed": k}
         image = np.array(mi.render(scene, integrator=mi.load_dict(integrator), spp=spp, seed=100 + k), np.float64)
         assert np.all(np.isfinite(image))
-        means.append(image.sum(axis=2))
-    return quadrant_means(np.array(means))
+        means.append(image.mean(axis=(0, 1)))
+    return np.array(means)
 
 
 @pytest.fixture(scope="module")
 def references():
-    """{(scene, model): (scene, nlvrl_volpath quadrant means)}."""
+    """{(scene, model): (scene, nlvrl_volpath image means)}."""
     result = {}
     for name, model in CASES:
-        build, spp = SCENES[name]
+        build, spp, _ = SCENES[name]
         scene = build(model)
-        result[name, model] = scene, quadrants(scene, {"type": "nlvrl_volpath"}, spp)
+        result[name, model] = scene, image_means(scene, {"type": "nlvrl_volpath"}, spp)
     return result
 
 
@@ -67,10 +75,16 @@ def references():
 @pytest.mark.parametrize("case", CASES, ids=[f"{n}-{m}" for n, m in CASES])
 def test_photon_methods_match_the_path_tracer(references, case, estimator):
     scene, reference = references[case]
-    ours = quadrants(scene, ESTIMATORS[estimator], 16)
+    ours = image_means(scene, ESTIMATORS[estimator], 16)
     same, t = agree(ours, reference)
     summary = f"t = {t}: {estimator} {ours.mean(0)} vs nlvrl_volpath {reference.mean(0)}"
     print(summary)
     assert same, summary
     error = np.sqrt(ours.var(0, ddof=1) / RENDERS + reference.var(0, ddof=1) / RENDERS)
-    assert np.all(error < 0.05 * reference.mean(0)), error / reference.mean(0)
+    assert np.all(error < SCENES[case[0]][2] * reference.mean(0)), error / reference.mean(0)
+    # Power: the same test tells the two models apart in the Cornell box (the light sits at
+    # n = 0.75, so they differ by up to 1/0.75²; in the mirage by a few percent at most).
+    if case[0] != "cornell":
+        return
+    other = "plain" if case[1] == "basic" else "basic"
+    assert not agree(ours, references[case[0], other][1])[0], f"{estimator} does not tell {case} from {other}"
