@@ -64,9 +64,15 @@ def straight_connection(scene, medium, see_scene=True):
         distance = dr.norm(diff)
         direction = diff / dr.maximum(distance, 1e-30)
         width = dr.width(distance)
-        walking = mi.Bool(active) & (distance > 0) & dr.full(mi.Bool, True, width)
-        state = (mi.Point3f(V), distance * (1.0 - _END_MARGIN), dr.full(mi.Bool, True, width),
-                 dr.zeros(mi.Float, width), dr.ones(mi.Float, width), mi.Bool(walking), mi.Bool(walking),
+        connecting = mi.Bool(active) & (distance > 0) & dr.full(mi.Bool, True, width)
+        reach = distance * (1.0 - _END_MARGIN)
+        # Most connections meet no surface at all (one shadow query, as before the walk);
+        # only those that do walk from surface to surface.
+        ray = mi.Ray3f(V, direction)
+        ray.maxt = reach
+        walking = connecting & scene.ray_test(ray, connecting)
+        state = (mi.Point3f(V), reach, dr.full(mi.Bool, True, width),
+                 dr.select(walking, 0.0, reach), dr.ones(mi.Float, width), mi.Bool(connecting), mi.Bool(walking),
                  dr.zeros(mi.UInt32, width))
 
         def step(origin, remaining, inside, inside_length, factor, visible, walking, crossings):
