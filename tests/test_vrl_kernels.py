@@ -282,7 +282,7 @@ CLOSE_CONFIG = dict(x=np.array([0.0, 0.0, 0.0]), ωc=Z, s=1.5, y=np.array([-0.8,
 def camera_estimates(c, mode, seed=1):
     ξ = np.random.default_rng(seed).random((2, N_SAMPLES), dtype=np.float32)
     estimate, _, _ = K.vrl_camera_estimate(*mi_args(c, "x", "ωc", "s", "y", "ωl", "t", "Φ", "σs", "σt", "g"),
-                                           mi.Point2f(ξ), mode=mode)
+                                           mi.Point2f(ξ), sampling=mode)
     return estimate.numpy().astype(np.float64)  # (3, N)
 
 
@@ -337,7 +337,7 @@ def test_surface_estimators_match_quadrature():
     args = mi_args(c, "X", "n", "y", "ωl", "t", "Φ", "σs", "σt", "g")
     variance = {}
     for mode in K.SAMPLING_MODES:
-        weight, ωi, V = K.vrl_surface_estimate(*args, ξ, mode=mode)
+        weight, ωi, V = K.vrl_surface_estimate(*args, ξ, sampling=mode)
         variance[mode] = z_check(weight.numpy().astype(np.float64), ref)
         np.testing.assert_allclose(dr.norm(ωi).numpy(), 1.0, rtol=1e-5)
     assert np.all(variance["importance"] < variance["uniform"])
@@ -348,8 +348,8 @@ def test_min_distance_clamp_bounds_the_estimate():
     c, clamp = CLOSE_CONFIG, 0.1
     ξ = mi.Point2f(np.random.default_rng(5).random((2, 1 << 16), dtype=np.float32))
     args = mi_args(c, "x", "ωc", "s", "y", "ωl", "t", "Φ", "σs", "σt", "g")
-    free, U, V = K.vrl_camera_estimate(*args, ξ, mode="uniform")
-    clamped, _, _ = K.vrl_camera_estimate(*args, ξ, mode="uniform", min_distance_clamp=clamp)
+    free, U, V = K.vrl_camera_estimate(*args, ξ, sampling="uniform")
+    clamped, _, _ = K.vrl_camera_estimate(*args, ξ, sampling="uniform", min_distance_clamp=clamp)
     free, clamped, w = free.numpy(), clamped.numpy(), dr.norm(U - V).numpy()
     assert np.all(clamped <= free * (1 + 1e-6))
     np.testing.assert_allclose(clamped[:, w > clamp], free[:, w > clamp], rtol=1e-6)
@@ -358,10 +358,10 @@ def test_min_distance_clamp_bounds_the_estimate():
     assert np.all(clamped <= bound)
 
 
-def test_mode_is_validated():
-    with pytest.raises(ValueError, match="mode"):
+def test_the_sampling_strategy_is_validated():
+    with pytest.raises(ValueError, match="sampling"):
         K.vrl_camera_estimate(mi.Point3f(0), mi.Vector3f(Z), 1.0, mi.Point3f(1), mi.Vector3f(Z), 1.0,
-                              mi.Color3f(1), 0.1, 0.1, 0.0, mi.Point2f(0.5), mode="equiangular")
+                              mi.Color3f(1), 0.1, 0.1, 0.0, mi.Point2f(0.5), sampling="equiangular")
 
 
 # ---------------------------------------------------------------------------
@@ -397,7 +397,7 @@ def per_pair_sum(pieces, vrl, seed, mode, mask=None):
     ξ = K.pair_samples(dr.gather(mi.UInt32, K.lane_seeds(seed, n), mi.UInt32(lane)), mi.UInt32(index))
     estimate, U, V = K.vrl_camera_estimate(mi.Point3f(x[lane].T), mi.Vector3f(ωc[lane].T), mi.Float(s[lane]),
                                            mi.Point3f(y[index].T), mi.Vector3f(ωl[index].T), mi.Float(t[index]),
-                                           mi.Color3f(Φ[index].T), 0.4, 0.7, 0.2, ξ, mode=mode)
+                                           mi.Color3f(Φ[index].T), 0.4, 0.7, 0.2, ξ, sampling=mode)
     if mask is not None:
         estimate = dr.select(mask(U, V, True), estimate, 0.0)
     return estimate.numpy().reshape(3, n, m).sum(axis=2)
@@ -408,10 +408,10 @@ def test_camera_sum_equals_per_pair_estimates(mode):
     pieces, vrl = degenerate_scene_arrays(np.random.default_rng(7))
     vrls = K.VRLSet.from_numpy(*vrl)
     args = (mi.Point3f(pieces[0].T), mi.Vector3f(pieces[1].T), mi.Float(pieces[2]), vrls, 0.4, 0.7, 0.2, 11)
-    total = K.vrl_camera_sum(*args, mode=mode).numpy()
+    total = K.vrl_camera_sum(*args, sampling=mode).numpy()
     assert np.all(np.isfinite(total))
     np.testing.assert_allclose(total, per_pair_sum(pieces, vrl, 11, mode), rtol=1e-4)
-    np.testing.assert_allclose(K.vrl_camera_sum(*args, mode=mode, loop_mode="evaluated").numpy(), total, rtol=1e-5)
+    np.testing.assert_allclose(K.vrl_camera_sum(*args, sampling=mode, loop_mode="evaluated").numpy(), total, rtol=1e-5)
 
 
 def as_connection(visible, σt=0.7):

@@ -63,7 +63,7 @@ def vrl_kernel():
     baseline_rate = pairs / baseline.median_s
     for mode in ("importance", "uniform"):
         timing, cpu = time_call_with_cpu(
-            lambda: dr.eval(vrl_camera_sum(x, ωc, s, vrls, **MEDIUM, seed=7, mode=mode)), repeats=3)
+            lambda: dr.eval(vrl_camera_sum(x, ωc, s, vrls, **MEDIUM, seed=7, sampling=mode)), repeats=3)
         rate = pairs / timing.median_s
         extra = dict(pieces=dr.width(x), vrls=vrls.count, median_s=timing.median_s, compile_s=timing.compile_s,
                      cpu_s=cpu, pairs_per_cpu_s=pairs / cpu)

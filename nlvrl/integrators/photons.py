@@ -137,7 +137,7 @@ class SurfacePhotons:
 
 
 @dataclasses.dataclass(frozen=True)
-class VirtualRayLights:
+class VRLRecords:
     origin: np.ndarray     # (n, 3)
     direction: np.ndarray  # (n, 3) unit
     length: np.ndarray     # (n,)
@@ -153,7 +153,7 @@ class PhotonPassResult:
     volume: VolumePhotons
     global_surface: SurfacePhotons
     caustic_surface: SurfacePhotons
-    vrls: VirtualRayLights
+    vrls: VRLRecords
     emissions: int          # photons emitted in all
     emissions_per_map: dict  # emissions it took to fill each map
     trace_s: float
@@ -343,7 +343,7 @@ def trace_photons(scene, targets, progress=None):
         return SurfacePhotons(rows[:, 0:3], rows[:, 3:6], rows[:, 6:9] * scale(name), rows[:, 9:12], rows[:, 12] > 0.5)
 
     vrl_rows = stack("vrls", FLOATS_PER_VRL)
-    vrls = VirtualRayLights(vrl_rows[:, 0:3], vrl_rows[:, 3:6], vrl_rows[:, 6], vrl_rows[:, 7:10] * scale("vrls"))
+    vrls = VRLRecords(vrl_rows[:, 0:3], vrl_rows[:, 3:6], vrl_rows[:, 6], vrl_rows[:, 7:10] * scale("vrls"))
     global_surface, caustic_surface = surface("global"), surface("caustic")
     nbytes = sum(a.nbytes for rec in (volume, global_surface, caustic_surface, vrls)
                  for a in dataclasses.astuple(rec))
@@ -359,7 +359,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     sampler = _EmissionSampler.seeded(targets.seed, first_emission, batch_size)
     ray, weight, _ = scene.sample_emitter_ray(0.0, sampler.next_1d(), sampler.next_2d(), sampler.next_2d(), True)
     if medium is not None:
-        inside = _starts_inside(scene, medium_ptr, ray)
+        inside = _emitted_inside(scene, medium_ptr, ray)
     else:
         inside = dr.zeros(mi.Bool, batch_size)
     lane = mi.Float(dr.arange(mi.UInt32, batch_size))
@@ -500,7 +500,7 @@ def _exact_pieces(vertex, path_distance):
     return dr.zeros(mi.Float, dr.width(vertex))
 
 
-def _starts_inside(scene, medium_ptr, ray):
+def _emitted_inside(scene, medium_ptr, ray):
     """Whether emitted rays start in the medium: the side of the first surface
     they meet that faces back along the ray belongs to the medium."""
     si = scene.ray_intersect(ray)

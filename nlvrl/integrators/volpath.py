@@ -38,27 +38,15 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
+from nlvrl.integrators._props import read_depth, read_positive_int
 from nlvrl.integrators.common import render_with_prepass
 from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_sample
 from nlvrl.media.radiance import camera_carries_index, crossing_factor, squared_index
-from nlvrl.params import read_integer
 
 PLUGIN_NAME = "nlvrl_volpath"
 PLUGIN_KIND = "integrator"
-
-
-def read_depth(props, key, default):
-    """An integer depth property: -1 (unbounded) or >= 1."""
-    value = read_integer(props, key, default)
-    if value == 0 or value < -1:
-        raise ValueError(f"{key}: must be -1 (unbounded) or >= 1, got {value}")
-    return 2**31 - 1 if value == -1 else value
-
-
-def read_positive_int(props, key, default):
-    return read_integer(props, key, default, minimum=1)
 
 
 @dataclasses.dataclass

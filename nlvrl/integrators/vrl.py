@@ -34,10 +34,8 @@ visibility          bool    true        connections see the scene
                                         taken to lie in the medium with nothing between
 min_distance_clamp  float   0           floor of the VRL–camera and VRL–surface distance
                                         w in 1/w² (scene units; 0 = off). Bounds the
-                                        w → 0 spikes but biases the image darker: in a
-                                        laser-lit cube of side 2, clamps of 0.2, 0.05
-                                        and 0.0125 darken it by 26%, 7% and 1.6%
-                                        (``tests/test_vrl.py``)
+                                        w → 0 spikes but biases the image darker, the
+                                        more the larger the clamp
 components          string  all         as ``nlvrl_vpm``: all, volume, single, multiple,
                                         surface
 camera_rays         string  curved      ``curved`` or ``linear`` camera rays
@@ -58,7 +56,7 @@ Every VRL estimate goes through the kernels of
 the medium at least twice on its way to the camera (the light path's last
 scattering lies on a VRL); light reaching a camera ray straight from the
 emitter (single scattering) or from a surface is taken from photons, with the
-code of ``nlvrl_vpm`` (:class:`~nlvrl.integrators.vpm.PhotonEstimates`).
+code of ``nlvrl_vpm`` (:class:`~nlvrl.integrators.photon_estimates.PhotonEstimates`).
 Hence ``components='single'`` equals ``nlvrl_vpm``'s, and ``multiple`` is
 VRLs plus photons that arrived from a surface after an earlier scattering.
 Connections between VRL points and camera or surface points are straight, as
@@ -103,19 +101,19 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl.integrators._props import PhotonSettings, read_count, scene_radius
 from nlvrl.integrators.camera_path import (PathCounters, gather_camera_path, read_chord_tolerance,
                                            sensor_of)
 from nlvrl.integrators.common import render_with_prepass
-from nlvrl.integrators.photons import AFTER_MEDIUM, DIRECT, PhotonTargets, trace_photons
-from nlvrl.integrators.volpath import read_depth
-from nlvrl.integrators.vpm import (CAMERA_RAYS, COMPONENTS, RADIUS_UNITS, PhotonEstimates, read_choice,
-                                   read_count, read_radius, scene_radius, wants_volume_photons)
+from nlvrl.integrators.photon_estimates import PhotonEstimates
+from nlvrl.integrators.photons import AFTER_MEDIUM, DIRECT, trace_photons
 from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, pair_samples_3d, sum_over_vrls,
                                            vrl_camera_estimate, vrl_camera_sum, vrl_polyline_estimate,
                                            vrl_surface_sum)
 from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.connections import straight_connection
 from nlvrl.media.nonlinear import scene_medium, starts_inside
+from nlvrl.params import read_choice
 from nlvrl.tree import (DeviceLightTree, PolylineQuery, Query, build_tree, lightcut_deterministic,
                         lightcut_stochastic)
 from nlvrl.tree.build import METHODS as TREE_METHODS
@@ -161,18 +159,9 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self.min_distance_clamp = float(props.get("min_distance_clamp", 0.0))
         if not (np.isfinite(self.min_distance_clamp) and self.min_distance_clamp >= 0):
             raise ValueError(f"min_distance_clamp: must be finite and >= 0, got {self.min_distance_clamp}")
-        self.components = read_choice(props, "components", "all", COMPONENTS)
-        self.camera_rays = read_choice(props, "camera_rays", "curved", CAMERA_RAYS)
-        self.volume_photons = read_count(props, "volume_photons", 100_000)
-        self.global_photons = read_count(props, "global_photons", 100_000)
-        self.caustic_photons = read_count(props, "caustic_photons", 10_000)
-        self.volume_radius = read_radius(props, "volume_radius", 0.005)
-        self.surface_radius = read_radius(props, "surface_radius", 0.01)
-        self.radius_units = read_choice(props, "radius_units", "relative", RADIUS_UNITS)
-        self.max_depth = read_depth(props, "max_depth", 32)
-        self.seed = read_count(props, "seed", 0)
-        if self.components != "single" and self.vrl_count == 0:
-            raise ValueError(f"vrl_count: components={self.components!r} needs VRLs (> 0)")
+        self.photons = PhotonSettings.from_props(props)
+        if self.photons.components.name != "single" and self.vrl_count == 0:
+            raise ValueError(f"vrl_count: components={self.photons.components.name!r} needs VRLs (> 0)")
         self.record = {}
         self._prepared = None
 
@@ -183,27 +172,19 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self._tolerance = FootprintTolerance.along_path(sensor, self.chord_tolerance)
         self._path_counters = PathCounters()
         # Without a medium, 'all' and 'surface' take no VRLs (volume components are refused).
+        components = self.photons.components
         has_medium = scene_medium(scene) is not None
-        uses_vrls = self.components in ("volume", "multiple") or (self.components in ("all", "surface")
-                                                                  and has_medium)
-        uses_volume = wants_volume_photons(self.components, has_medium)
-        uses_surface = self.components in ("all", "surface")
-        targets = PhotonTargets(volume=self.volume_photons if uses_volume else 0,
-                                global_surface=self.global_photons if uses_surface else 0,
-                                caustic_surface=self.caustic_photons if uses_surface else 0,
-                                vrls=self.vrl_count if uses_vrls else 0,
-                                vrl_tolerance=FootprintTolerance.around(sensor, self.vrl_tolerance),
-                                max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
+        uses_vrls = components.name in ("volume", "multiple") or (components.surface and has_medium)
+        targets = self.photons.targets(has_medium, vrls=self.vrl_count if uses_vrls else 0,
+                                       vrl_tolerance=FootprintTolerance.around(sensor, self.vrl_tolerance))
         photons = trace_photons(scene, targets)
         start = time.perf_counter()
         flags = photons.volume.flags
         direct = (flags & DIRECT) != 0
         from_surface = (flags & AFTER_MEDIUM) == 0  # reached the photon straight from a surface/emitter
-        volume_mask = {"single": direct, "multiple": from_surface & ~direct}.get(self.components, from_surface)
-        estimates = PhotonEstimates(scene, photons, volume_mask,
-                                    scene_radius(scene, self.volume_radius, self.radius_units),
-                                    scene_radius(scene, self.surface_radius, self.radius_units),
-                                    uses_surface, surface_after_medium=False)
+        volume_mask = {"single": direct, "multiple": from_surface & ~direct}.get(components.name, from_surface)
+        estimates = PhotonEstimates(scene, photons, volume_mask, *self.photons.radii(scene), components.surface,
+                                    surface_after_medium=False)
         vrls = tree = None
         tree_bytes = 0
         if uses_vrls and photons.vrls.count:
@@ -211,7 +192,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
             vrls = VRLSet.from_numpy(v.origin, v.direction, v.length, v.power)
             if self.lightcut != "none":
                 host_tree = build_tree(v.origin, v.direction, v.length, v.power, method=self.tree_method,
-                                       seed=self.seed)
+                                       seed=self.photons.seed)
                 tree = DeviceLightTree.from_tree(host_tree)
                 tree_bytes = tree.nbytes
         build_s = time.perf_counter() - start
@@ -302,12 +283,11 @@ class VirtualRayLights(mi.SamplingIntegrator):
         width = dr.width(ray.o)
         inside = starts_inside(medium, nl_medium, width)
         lane_seed = lane_seeds(sampler, width)
-        uses_volume = self.components in ("all", "volume", "single", "multiple")
-        uses_surface = self.components in ("all", "surface")
+        components = self.photons.components
         has_vrls = vrls is not None and nl_medium is not None
 
         connection = straight_connection(scene, nl_medium, self.visibility) if has_vrls else None
-        queries_vrls = has_vrls and self.components != "single"
+        queries_vrls = has_vrls and components.name != "single"
 
         def chord_estimate(slot, index, sampler, mask):
             total = estimates.beam(slot.origin, slot.direction, slot.length, mask)
@@ -322,7 +302,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
                 return self._path_query(nl_medium, connection, vrls, tree, lane_seed, sampler, polyline, mask)
 
         surface = None
-        if uses_surface:
+        if components.surface:
             def surface(si, mask):
                 total = estimates.surface(si, mask)
                 if has_vrls:
@@ -349,9 +329,9 @@ class VirtualRayLights(mi.SamplingIntegrator):
 
         radiance, polyline = gather_camera_path(
             scene, nl_medium, ray, inside, sampler, self._tolerance, surface_estimate=surface,
-            chord_estimate=chord_estimate if uses_volume else None, path_estimate=path_estimate,
-            include_emission=uses_surface, follow_field=self.camera_rays == "curved", max_depth=self.max_depth,
-            active=active)
+            chord_estimate=chord_estimate if components.volume else None, path_estimate=path_estimate,
+            include_emission=components.surface, follow_field=self.photons.camera_rays == "curved",
+            max_depth=self.photons.max_depth, active=active)
         self._path_counters.add(polyline, radiance, active)
         return radiance, mi.Bool(active), []
 
@@ -363,7 +343,8 @@ class VirtualRayLights(mi.SamplingIntegrator):
 
     def to_string(self):
         return (f"VirtualRayLights[vrl_count={self.vrl_count}, sampling={self.sampling}, query={self.query}, "
-                f"lightcut={self.lightcut}, components={self.components}, camera_rays={self.camera_rays}]")
+                f"lightcut={self.lightcut}, components={self.photons.components.name}, "
+                f"camera_rays={self.photons.camera_rays}]")
 
 
 mi.register_integrator(PLUGIN_NAME, lambda props: VirtualRayLights(props))

@@ -86,9 +86,9 @@ _SIN_FLOOR = 1e-12      # keeps 1/sin finite for exactly parallel lines
 _PARALLEL_SIN2 = 1e-6   # sin² below which the lines' common normal is too noisy to use
 
 
-def _check_mode(mode):
-    if mode not in SAMPLING_MODES:
-        raise ValueError(f"mode: expected one of {SAMPLING_MODES}, got {mode!r}")
+def _check_sampling(sampling):
+    if sampling not in SAMPLING_MODES:
+        raise ValueError(f"sampling: expected one of {SAMPLING_MODES}, got {sampling!r}")
 
 
 def _regularisation2(size2):
@@ -256,10 +256,10 @@ def _connection_weight(connection, V, B, σt, distance, active):
     return connection(V, B, active)
 
 
-def _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp, connection=None, active=True):
+def _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, sampling, min_distance_clamp, connection=None, active=True):
     """Scalar part of the camera estimate (multiply by Φ) and the points U, V."""
     d = y - x
-    if mode == "importance":
+    if sampling == "importance":
         frame = _line_frame(d, ωc, ωl, t)
         v, De2 = _sample_line_frame(frame, t, sample.x)
         # Equiangular about V with the line frame's own (regularised) distance of V
@@ -283,7 +283,7 @@ def _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, mode, min_distance_c
     return weight, U, V
 
 
-def vrl_camera_estimate(x, ωc, s, y, ωl, t, Φ, σs, σt, g, sample_2d, mode="importance",
+def vrl_camera_estimate(x, ωc, s, y, ωl, t, Φ, σs, σt, g, sample_2d, sampling="importance",
                         active=True, min_distance_clamp=0.0, connection=None):
     """One-sample estimate of the radiance L one VRL sends along a camera piece.
 
@@ -296,7 +296,7 @@ def vrl_camera_estimate(x, ωc, s, y, ωl, t, Φ, σs, σt, g, sample_2d, mode="
                         Spectrum         travel, length, RGB flux at y
     σs, σt, g           float/Float      homogeneous medium, HG asymmetry
     sample_2d           Point2f          uniform numbers: .x for v, .y for u
-    mode                str              'importance' (v ∝ 1/h, u equiangular,
+    sampling            str              'importance' (v ∝ 1/h, u equiangular,
                                          Novák 2012) or 'uniform'
     active              Bool             lanes to evaluate (others return 0)
     min_distance_clamp  float            w² ≥ clamp² (0 = off; biased when on,
@@ -308,16 +308,16 @@ def vrl_camera_estimate(x, ωc, s, y, ωl, t, Φ, σs, σt, g, sample_2d, mode="
     Returns ``(estimate, U, V)``: a Spectrum whose expectation is L (without
     transmittance before x) and the sampled points U = x + u ωc, V = y + v ωl.
     """
-    _check_mode(mode)
+    _check_sampling(sampling)
     weight, U, V = _camera_pair(mi.Point3f(x), mi.Vector3f(ωc), mi.Float(s), mi.Point3f(y),
                                 mi.Vector3f(ωl), mi.Float(t), σs, σt, g, mi.Point2f(sample_2d),
-                                mode, min_distance_clamp, connection, active)
+                                sampling, min_distance_clamp, connection, active)
     return dr.select(active, mi.Spectrum(Φ) * weight, 0.0), U, V
 
 
-def _surface_pair(X, n, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp, connection=None, active=True):
+def _surface_pair(X, n, y, ωl, t, σs, σt, g, sample, sampling, min_distance_clamp, connection=None, active=True):
     """Scalar part of the surface estimate (multiply by Φ), ωi and V."""
-    if mode == "importance":
+    if sampling == "importance":
         Δp, De2 = _equiangular_frame(y, ωl, t, X)
         v, Δθ, De = _sample_equiangular(Δp, De2, t, sample)
         dv = v - Δp
@@ -334,7 +334,7 @@ def _surface_pair(X, n, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp
     return weight, ωi, V
 
 
-def vrl_surface_estimate(X, n, y, ωl, t, Φ, σs, σt, g, sample_1d, mode="importance",
+def vrl_surface_estimate(X, n, y, ωl, t, Φ, σs, σt, g, sample_1d, sampling="importance",
                          active=True, min_distance_clamp=0.0, connection=None):
     """One-sample estimate of the VRL light reaching a surface point X (normal n).
 
@@ -345,9 +345,9 @@ def vrl_surface_estimate(X, n, y, ωl, t, Φ, σs, σt, g, sample_1d, mode="impo
     Returns ``(weight, ωi, V)``: a Spectrum, the unit direction from X towards
     V (evaluate the BSDF for it) and V.
     """
-    _check_mode(mode)
+    _check_sampling(sampling)
     weight, ωi, V = _surface_pair(mi.Point3f(X), mi.Vector3f(n), mi.Point3f(y), mi.Vector3f(ωl),
-                                  mi.Float(t), σs, σt, g, mi.Float(sample_1d), mode, min_distance_clamp,
+                                  mi.Float(t), σs, σt, g, mi.Float(sample_1d), sampling, min_distance_clamp,
                                   connection, active)
     return dr.select(active, mi.Spectrum(Φ) * weight, 0.0), ωi, V
 
@@ -425,7 +425,7 @@ def polyline_chord_pmf(polyline, y, ωl, t, index, active=True):
     return dr.select(total > 0, mine / dr.maximum(total, 1e-30), 0.0)
 
 
-def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, mode="importance", connection=None,
+def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, sampling="importance", connection=None,
                           active=True, min_distance_clamp=0.0):
     """One-sample estimate of Σ_k weight_k L_k: the light one VRL sends along every
     chord of a camera path, each with its camera weight (multiply by Φ).
@@ -439,11 +439,11 @@ def vrl_polyline_estimate(polyline, y, ωl, t, σs, σt, g, sample_3d, mode="imp
     :class:`~nlvrl.integrators.camera_path.CameraPolyline`; ``connection`` as
     in :func:`vrl_camera_estimate`. Returns a Spectrum.
     """
-    _check_mode(mode)
+    _check_sampling(sampling)
     _, chosen, probability = sample_polyline_chord(polyline, y, ωl, t, sample_3d.z, active)
     picked = mi.Bool(active) & (probability > 0)
     weight, _, _ = _camera_pair(chosen.origin, chosen.direction, chosen.length, y, ωl, t, σs, σt, g,
-                                mi.Point2f(sample_3d.x, sample_3d.y), mode, min_distance_clamp, connection,
+                                mi.Point2f(sample_3d.x, sample_3d.y), sampling, min_distance_clamp, connection,
                                 picked & dr.any(chosen.weight > 0))
     estimate = chosen.weight * (weight / dr.select(picked, probability, 1.0))
     return dr.select(picked, estimate, 0.0)
@@ -553,7 +553,7 @@ def _width(*values):
     return max(dr.width(v) for v in values)
 
 
-def vrl_camera_sum(x, ωc, s, vrls, σs, σt, g, seed, mode="importance", connection=None,
+def vrl_camera_sum(x, ωc, s, vrls, σs, σt, g, seed, sampling="importance", connection=None,
                    active=True, min_distance_clamp=0.0, loop_mode="symbolic"):
     """Σ over all VRLs of :func:`vrl_camera_estimate`, for a batch of camera pieces.
 
@@ -566,7 +566,7 @@ def vrl_camera_sum(x, ωc, s, vrls, σs, σt, g, seed, mode="importance", connec
     seed               int, UInt32, mi.Sampler   per-lane seed of the pair numbers
                                                  (see :func:`lane_seeds`); pair i of
                                                  a lane uses ``pair_samples(seed, i)``
-    mode               str                       'importance' or 'uniform'
+    sampling           str                       'importance' or 'uniform'
     connection         callable or None          ``connection(V, U, active) -> Float``
                                                  per pair inside the loop (see
                                                  :func:`vrl_camera_estimate`)
@@ -579,19 +579,19 @@ def vrl_camera_sum(x, ωc, s, vrls, σs, σt, g, seed, mode="importance", connec
     σs, σt, g are compiled into the kernel; pass ``dr.opaque(mi.Float, σ)`` to
     reuse one kernel across media.
     """
-    _check_mode(mode)
+    _check_sampling(sampling)
     x, ωc, s = mi.Point3f(x), mi.Vector3f(ωc), mi.Float(s)
     active = mi.Bool(active)
 
     def pair(y, ωl, t, sample, active):
-        weight, _, _ = _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, mode, min_distance_clamp,
+        weight, _, _ = _camera_pair(x, ωc, s, y, ωl, t, σs, σt, g, sample, sampling, min_distance_clamp,
                                     connection, active)
         return dr.select(active, weight, 0.0)
 
     return sum_over_vrls(_width(x, ωc, s), vrls, seed, pair, active=active, loop_mode=loop_mode)
 
 
-def vrl_surface_sum(X, n, vrls, σs, σt, g, seed, mode="importance", response=None,
+def vrl_surface_sum(X, n, vrls, σs, σt, g, seed, sampling="importance", response=None,
                     active=True, min_distance_clamp=0.0, loop_mode="symbolic", connection=None):
     """Σ over all VRLs of :func:`vrl_surface_estimate`, for a batch of surface points.
 
@@ -601,12 +601,12 @@ def vrl_surface_sum(X, n, vrls, σs, σt, g, seed, mode="importance", response=N
     path from V to X (:func:`vrl_camera_estimate`). Pair i of a lane uses
     ``pair_samples(seed, i).x``. Other parameters as :func:`vrl_camera_sum`.
     """
-    _check_mode(mode)
+    _check_sampling(sampling)
     X, n = mi.Point3f(X), mi.Vector3f(n)
     active = mi.Bool(active)
 
     def pair(y, ωl, t, sample, active):
-        weight, ωi, V = _surface_pair(X, n, y, ωl, t, σs, σt, g, sample.x, mode, min_distance_clamp,
+        weight, ωi, V = _surface_pair(X, n, y, ωl, t, σs, σt, g, sample.x, sampling, min_distance_clamp,
                                       connection, active)
         weight = dr.select(active, weight, 0.0)
         return weight if response is None else weight * response(ωi, V, active & (weight > 0))

@@ -44,8 +44,6 @@ every point of every path), so none of this runs there.
 import drjit as dr
 import mitsuba as mi
 
-from nlvrl.media import marcher
-
 RADIANCE_MODELS = ("basic", "plain")
 
 
@@ -75,7 +73,7 @@ def crossing_factor(medium, medium_ptr, event, next_direction):
     without one). After it, the path goes along ``next_direction``: the event's own
     direction through a null boundary, the sampled one at a surface."""
     si = event.si
-    crosses = (event.kind == marcher.SURFACE) | (event.kind == marcher.PASS)
+    crosses = si.is_valid()   # SURFACE and PASS events: the marcher gives the others no surface
     after = si.target_medium(next_direction) == medium_ptr
     n = medium.field.index_at(si.p)
     n2 = n * n
