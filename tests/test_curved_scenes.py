@@ -1,10 +1,10 @@
 """The curved scenes held to ``nlvrl_volpath``, the unbiased curved-ray path
-tracer, under both radiance models:
+tracer:
 - **the Cornell box** with the index 1.0 → 0.75. The light is enlarged to 0.9 of
   the ceiling, where the index is lowest, so that the path tracer (which has no
   next-event estimation) converges. There is no glass sphere, whose caustic
   photons would cost millions of emissions.
-- **the mirage atmosphere** with the thesis's fog, lit by the sky.
+- **the mirage atmosphere** with the thesis's fog, lit by the sky (under ``basic`` only).
 
 Before the radiance models, photon and VRL estimates were physical while
 camera paths were plain. That put VPM +12% and VRL +13% above
@@ -41,11 +41,16 @@ def mirage(model):
     return mi.load_dict(scenes.mirage(resolution=(16, 8), fog=True, medium={"radiance": model}))
 
 
-#: builder, nlvrl_volpath spp, the bound on the standard error of the difference (relative)
-SCENES = {"cornell": (cornell, 256, 0.03), "mirage": (mirage, 64, 0.05)}
+#: builder, nlvrl_volpath spp, the estimators' spp, the bound on the standard error of the
+#: difference (relative). In the mirage the photon pass dominates the estimators' noise.
+SCENES = {"cornell": (cornell, 256, 16, 0.03), "mirage": (mirage, 64, 4, 0.08)}
 ESTIMATORS = {"nlvrl_vpm": {"type": "nlvrl_vpm"},
               "nlvrl_vrl": {"type": "nlvrl_vrl", "vrl_count": 4000, "lightcut": "deterministic"}}
-CASES = [(name, model) for name in SCENES for model in ("basic", "plain")]
+# Fewer VRLs and no light tree keep the mirage's VRL renders short (the photon pass dominates their noise).
+MIRAGE_VRL = {"vrl_count": 1000, "lightcut": "none"}
+# The models differ by a few percent at most in the mirage (n from 1.0 to 1.03): it is tested
+# under the default alone.
+CASES = [("cornell", "basic"), ("cornell", "plain"), ("mirage", "basic")]
 
 
 def image_means(scene, props, spp):
@@ -64,7 +69,7 @@ def references():
     """{(scene, model): (scene, nlvrl_volpath image means)}."""
     result = {}
     for name, model in CASES:
-        build, spp, _ = SCENES[name]
+        build, spp, _, _ = SCENES[name]
         scene = build(model)
         result[name, model] = scene, image_means(scene, {"type": "nlvrl_volpath"}, spp)
     return result
@@ -75,13 +80,14 @@ def references():
 @pytest.mark.parametrize("case", CASES, ids=[f"{n}-{m}" for n, m in CASES])
 def test_photon_methods_match_the_path_tracer(references, case, estimator):
     scene, reference = references[case]
-    ours = image_means(scene, ESTIMATORS[estimator], 16)
+    props = {**ESTIMATORS[estimator], **(MIRAGE_VRL if case[0] == "mirage" and estimator == "nlvrl_vrl" else {})}
+    ours = image_means(scene, props, SCENES[case[0]][2])
     same, t = agree(ours, reference)
     summary = f"t = {t}: {estimator} {ours.mean(0)} vs nlvrl_volpath {reference.mean(0)}"
     print(summary)
     assert same, summary
     error = np.sqrt(ours.var(0, ddof=1) / RENDERS + reference.var(0, ddof=1) / RENDERS)
-    assert np.all(error < SCENES[case[0]][2] * reference.mean(0)), error / reference.mean(0)
+    assert np.all(error < SCENES[case[0]][3] * reference.mean(0)), error / reference.mean(0)
     # Power: the same test tells the two models apart in the Cornell box (the light sits at
     # n = 0.75, so they differ by up to 1/0.75²; in the mirage by a few percent at most).
     if case[0] != "cornell":
