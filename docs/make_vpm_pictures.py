@@ -14,7 +14,7 @@
   maps, and the light seen directly).
 
 Each panel's title gives the photon counts and times; the script prints them
-too. ``--quick`` uses a tenth of the photons (to check the script).
+too. The scenes use the medium's default radiance model, ``basic``. ``--quick`` uses a tenth of the photons (to check the script).
 """
 import argparse
 import pathlib
