@@ -54,6 +54,8 @@ class Events:
     ior: np.ndarray
     inside: np.ndarray
     normal: np.ndarray      # the surface normal (SURFACE and PASS events)
+    optical_depth: np.ndarray      # before the piece
+    optical_depth_end: np.ndarray  # at its end
     pieces: np.ndarray      # the marcher's piece count per ray
 
     def end(self):
@@ -68,11 +70,11 @@ class _Recorder:
 
 
 def record(scene, origins, directions, inside, max_events, seed=0, sample_scattering=True,
-           stop_at=(), mode=None, max_pieces=100_000):
+           stop_at=(), mode=None, max_pieces=100_000, report_faces=True):
     """March rays and record their events; surfaces reflect like mirrors.
 
     Rays stop after ``max_events`` events, at ESCAPE, or at an event whose kind
-    is in ``stop_at``.
+    is in ``stop_at``. FACE events are recorded unless ``report_faces`` is False.
     """
     medium = scene_medium(scene)
     origins, directions = vectors(origins, mi.Point3f), vectors(directions)
@@ -80,7 +82,8 @@ def record(scene, origins, directions, inside, max_events, seed=0, sample_scatte
     size = n * max_events
     lane = dr.arange(mi.UInt32, n)
     buffers = {"kind": dr.zeros(mi.UInt32, size), "length": dr.zeros(mi.Float, size),
-               "ior": dr.zeros(mi.Float, size), "inside": dr.zeros(mi.UInt32, size)}
+               "ior": dr.zeros(mi.Float, size), "inside": dr.zeros(mi.UInt32, size),
+               "optical_depth": dr.zeros(mi.Float, size), "optical_depth_end": dr.zeros(mi.Float, size)}
     for name in ("origin", "direction", "normal"):
         buffers[name] = [dr.zeros(mi.Float, size) for _ in range(3)]
 
@@ -91,6 +94,8 @@ def record(scene, origins, directions, inside, max_events, seed=0, sample_scatte
         dr.scatter(buffers["length"], event.length, slot, store)
         dr.scatter(buffers["ior"], event.ior, slot, store)
         dr.scatter(buffers["inside"], mi.UInt32(event.inside), slot, store)
+        dr.scatter(buffers["optical_depth"], event.optical_depth, slot, store)
+        dr.scatter(buffers["optical_depth_end"], event.optical_depth_end, slot, store)
         for a in range(3):
             dr.scatter(buffers["origin"][a], event.origin[a], slot, store)
             dr.scatter(buffers["direction"][a], event.direction[a], slot, store)
@@ -108,7 +113,8 @@ def record(scene, origins, directions, inside, max_events, seed=0, sample_scatte
     state, march_state = marcher.march(scene, medium, origins, directions, dr.full(mi.Bool, bool(inside), n)
                                        if isinstance(inside, bool) else mi.Bool(inside), sampler, on_event,
                                        _Recorder(dr.zeros(mi.UInt32, n)), sample_scattering=sample_scattering,
-                                       mode=mode, max_pieces=max_pieces)
+                                       report_faces=report_faces, mode=mode,
+                                       max_pieces=max_pieces)
     dr.eval(state, march_state, buffers)
 
     def grid(values):
@@ -121,7 +127,8 @@ def record(scene, origins, directions, inside, max_events, seed=0, sample_scatte
                   origin=grid3(buffers["origin"]), direction=grid3(buffers["direction"]),
                   length=grid(buffers["length"]), ior=grid(buffers["ior"]),
                   inside=grid(buffers["inside"]).astype(bool), normal=grid3(buffers["normal"]),
-                  pieces=np.array(march_state.pieces))
+                  optical_depth=grid(buffers["optical_depth"]),
+                  optical_depth_end=grid(buffers["optical_depth_end"]), pieces=np.array(march_state.pieces))
 
 
 def ray_box_exit(origins, directions, box_min, box_max):

@@ -85,7 +85,7 @@ def trace_chords(scene, origins, directions, tolerance, inside=True, stop_at=(ma
     state = _Trace(chords.ChordState.empty(n), dr.zeros(mi.UInt32, n), dr.zeros(mi.UInt32, n),
                    dr.zeros(mi.UInt32, n))
     state, _ = marcher.march(scene, medium, o, d, dr.full(mi.Bool, inside, n), sampler, on_event, state,
-                             sample_scattering=False)
+                             sample_scattering=False, report_faces=True)
     dr.eval(state, piece_buffers, piece_chord, chord_buffers, chord_length)
     pieces = np.array(state.pieces)
     assert pieces.max() < MAX_PIECES, "a path outgrew the recording"

@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 
 from recording import (ESCAPE, FACE, PASS, SCATTER, SURFACE, box_scene, random_directions, ray_box_exit,
-                       record)
+                       record, vectors)
 
 import nlvrl  # noqa: F401
 import mitsuba as mi
 
 from nlvrl import scenes
-from nlvrl.media import marcher
+from nlvrl.media import marcher, surface_culling
 
 
 # --- Constant index: straight rays -------------------------------------------
@@ -252,7 +252,7 @@ def test_surface_skipping_changes_no_event(monkeypatch):
     origins = rng.uniform(-0.95, 0.95, (512, 3))
     directions = random_directions(rng, 512)
     skipping = record(scene, origins, directions, True, max_events=400, seed=3)
-    monkeypatch.setattr(marcher, "surface_boxes", lambda scene: None)
+    monkeypatch.setattr(surface_culling.SurfaceCulling, "of_scene", classmethod(lambda cls, scene: None))
     every_piece = record(scene, origins, directions, True, max_events=400, seed=3)
     np.testing.assert_array_equal(skipping.count, every_piece.count)
     np.testing.assert_array_equal(skipping.kind, every_piece.kind)
@@ -262,6 +262,77 @@ def test_surface_skipping_changes_no_event(monkeypatch):
     assert np.count_nonzero((kinds == SURFACE) & recorded) > 500
     assert np.count_nonzero((kinds == SCATTER) & recorded) > 500
     assert np.count_nonzero((kinds == FACE) & recorded) > 10_000
+
+
+def test_culled_pieces_meet_no_surface():
+    """Brute force: every piece the culling rules out misses the scene (a
+    full query along it), and the culling rules out most short pieces."""
+    scene = mi.load_dict(scenes.cornell(resolution=(8, 8)))
+    culling = surface_culling.SurfaceCulling.of_scene(scene)
+    assert culling is not None
+    rng = np.random.default_rng(12)
+    count = 20_000
+    origins = rng.uniform(-0.99, 0.99, (count, 3))
+    directions = random_directions(rng, count)
+    lengths = rng.exponential(0.05, count)
+    p, d = vectors(origins, mi.Point3f), vectors(directions)
+    t = mi.Float(lengths.astype(np.float32))
+    # Half the lanes keep a ball from an earlier point: a random fraction of
+    # their true free distance, as the marcher's after some travel.
+    ball = np.array(culling.distance(p)) * rng.uniform(0, 1, count) * (rng.uniform(size=count) < 0.5)
+    may_hit, free = culling.may_hit(p, d, t, mi.Float(ball.astype(np.float32)), mi.Bool(True))
+    ray = mi.Ray3f(p, d)
+    ray.maxt = t
+    hits = np.array(scene.ray_test(ray))
+    may_hit = np.array(may_hit)
+    assert not np.any(hits & ~may_hit)
+    assert np.count_nonzero(~may_hit) > 0.5 * count and np.count_nonzero(hits) > 100
+    # A lane still inside its ball keeps it; the others renew it at p.
+    kept = lengths <= ball
+    np.testing.assert_array_equal(np.array(free)[kept], ball.astype(np.float32)[kept])
+
+
+def test_held_faces_change_no_other_event():
+    """Without ``report_faces`` the callback sees exactly the other events, in
+    order, with the same pieces and optical depths."""
+    scene = box_scene({"sigma_t": 0.8, "albedo": 0.9, "ior_bottom": 1.0, "ior_top": 1.5, "ior_res": 50,
+                       "ior_axis": "y"})
+    rng = np.random.default_rng(13)
+    origins = rng.uniform(-0.95, 0.95, (512, 3))
+    directions = random_directions(rng, 512)
+    every = record(scene, origins, directions, True, max_events=3000, seed=4)
+    held = record(scene, origins, directions, True, max_events=3000, seed=4, report_faces=False)
+    assert np.all(every.count < 3000) and np.all(every.kind[np.arange(512), every.count - 1] == ESCAPE)
+    recorded = np.arange(3000)[None, :] < every.count[:, None]
+    assert np.count_nonzero((every.kind == FACE) & recorded) > 3000
+    assert not np.any((held.kind == FACE) & (np.arange(3000)[None, :] < held.count[:, None]))
+    for ray in range(512):
+        others = recorded[ray] & (every.kind[ray] != FACE)
+        n = held.count[ray]
+        assert np.count_nonzero(others) == n
+        np.testing.assert_array_equal(held.kind[ray, :n], every.kind[ray, others])
+        np.testing.assert_array_equal(held.origin[ray, :n], every.origin[ray, others])
+        np.testing.assert_array_equal(held.optical_depth_end[ray, :n], every.optical_depth_end[ray, others])
+    np.testing.assert_array_equal(held.pieces, every.pieces)
+
+
+def test_optical_depth_at_a_piece_end():
+    """The optical depth at a piece's end is σt × its length inside the medium
+    more than at its start, and the next piece starts from it."""
+    sigma_t = 0.8
+    scene = box_scene({"sigma_t": sigma_t, "albedo": 0.9, "ior_bottom": 1.0, "ior_top": 1.5, "ior_res": 50,
+                       "ior_axis": "y"})
+    rng = np.random.default_rng(14)
+    events = record(scene, rng.uniform(-0.95, 0.95, (256, 3)), random_directions(rng, 256), True,
+                    max_events=3000, seed=5)
+    recorded = np.arange(3000)[None, :] < events.count[:, None]
+    finite = recorded & np.isfinite(events.length)
+    grown = np.where(events.inside, sigma_t * events.length, 0.0)
+    np.testing.assert_allclose((events.optical_depth_end - events.optical_depth)[finite], grown[finite],
+                               rtol=1e-5, atol=1e-5)
+    follows = recorded[:, 1:]
+    np.testing.assert_array_equal(events.optical_depth[:, 1:][follows], events.optical_depth_end[:, :-1][follows])
+    assert np.count_nonzero(events.optical_depth_end[finite] > 1.0) > 100
 
 
 def test_laser_mirrors_are_hit_where_the_path_meets_them():

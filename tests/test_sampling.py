@@ -107,7 +107,7 @@ def flight_lengths(scene, count, which_flight, seed=0):
     state = Flight(dr.zeros(mi.Float, count), dr.zeros(mi.UInt32, count), dr.full(mi.Float, -1.0, count),
                    dr.zeros(mi.UInt32, count))
     state, _ = marcher.march(scene, medium, dr.zeros(mi.Point3f, count), d, dr.full(mi.Bool, True, count),
-                             sampler, on_event, state)
+                             sampler, on_event, state, report_faces=True)
     dr.eval(state)
     return state.result, int(dr.sum(state.faces)[0])
 

@@ -76,7 +76,7 @@ def _face_rate(scene, origins, directions):
     def run():
         sampler.seed(0, width)
         state, _ = marcher.march(scene, medium, origins, directions, dr.full(mi.Bool, True, width), sampler,
-                                 _count_faces, FaceCount(dr.zeros(mi.UInt32, width)))
+                                 _count_faces, FaceCount(dr.zeros(mi.UInt32, width)), report_faces=True)
         result["faces"] = state.faces
         dr.eval(state.faces)
 
@@ -219,7 +219,8 @@ def _camera_time(scene):
     def run():
         sampler.seed(0, width)
         state, _ = marcher.march(scene, medium, rays.o, rays.d, dr.zeros(mi.Bool, width), sampler,
-                                 _first_surface, FaceCount(dr.zeros(mi.UInt32, width)), sample_scattering=False)
+                                 _first_surface, FaceCount(dr.zeros(mi.UInt32, width)), sample_scattering=False,
+                                 report_faces=True)
         result["faces"] = state.faces
         dr.eval(state.faces)
     return time_call(run, repeats=REPEATS), int(dr.sum(result["faces"])[0])

@@ -137,7 +137,6 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
     bsdf_context = mi.BSDFContext()
     width = dr.width(ray.o)
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
-    sigma_t = float(medium.sigma_t) if medium is not None else 0.0
     carries_index = camera_carries_index(medium)
     medium_ptr = mi.MediumPtr(medium) if medium is not None else None
 
@@ -155,8 +154,7 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
         surface = event.kind == marcher.SURFACE
         escape = event.kind == marcher.ESCAPE
         si = event.si
-        camera_tr_end = state.throughput * (state.index_weight * dr.exp(
-            -event.optical_depth - dr.select(event.inside, sigma_t * finite_length, 0.0)))
+        camera_tr_end = state.throughput * (state.index_weight * dr.exp(-event.optical_depth_end))
         if include_emission:
             emitter = si.emitter(scene, surface | escape)
             emitted = emitter.eval(si, surface | escape)
@@ -184,7 +182,8 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
                             chords=chords.ChordState.empty(width),
                             polyline=CameraPolyline.empty(width))
     state, _ = marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, state,
-                             sample_scattering=False, follow_field=follow_field, active=active)
+                             sample_scattering=False, follow_field=follow_field, report_faces=True,
+                             active=active)
     radiance, polyline = state.radiance, state.polyline
 
     # Segment queries: one per chord.

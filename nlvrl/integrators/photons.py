@@ -440,7 +440,8 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
                       vrl_power=dr.zeros(mi.Spectrum, batch_size),
                       index_weight=(squared_index(medium, ray.o, inside) if light_index
                                     else dr.ones(mi.Float, batch_size)))
-    marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, path)
+    # VRL chords follow every piece; the other maps need no FACE event.
+    marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, path, report_faces=open_maps["vrls"])
     records, stored = {}, {}
     for name, buffer in buffers.items():
         if open_maps[name]:

@@ -95,7 +95,7 @@ class NonlinearVolpath(mi.SamplingIntegrator):
         carries_index = camera_carries_index(nl_medium)
         medium_ptr = mi.MediumPtr(nl_medium) if nl_medium is not None else None
 
-        def interact(event, state, sampler):
+        def on_event(event, state, sampler):
             # Emission reached by this piece (surface emitters or the environment).
             path_length = event.depth + 1
             counts = path_length <= max_depth
@@ -122,7 +122,8 @@ class NonlinearVolpath(mi.SamplingIntegrator):
 
             next_dir = dr.select(scatter, phase_dir, surface_dir)
             if carries_index:
-                state.index_weight *= crossing_factor(nl_medium, medium_ptr, event, next_dir)
+                state.index_weight *= crossing_factor(
+                    nl_medium, medium_ptr, event, dr.select(event.kind == marcher.PASS, event.direction, next_dir))
             bounced = scatter | surface
             keep = ~bounced | ((path_length < max_depth) & dr.any(state.throughput != 0.0))
 
@@ -132,20 +133,6 @@ class NonlinearVolpath(mi.SamplingIntegrator):
             alive_rr = sampler.next_1d(roulette) < survive
             state.throughput = dr.select(roulette, state.throughput / dr.maximum(survive, 1e-8), state.throughput)
             keep &= ~roulette | alive_rr
-            return state, next_dir, keep, sampler
-
-        def cross_or_refract(event, state, sampler):
-            if carries_index:
-                state.index_weight *= crossing_factor(nl_medium, medium_ptr, event, event.direction)
-            return state, mi.Vector3f(event.direction), dr.ones(mi.Bool, dr.width(event.kind)), sampler
-
-        def on_event(event, state, sampler):
-            # Index faces and null boundaries (most pieces of a curved path) need
-            # none of the work above. The sampler is returned so that its state
-            # leaves the branch.
-            passes = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
-            state, next_dir, keep, sampler = dr.if_stmt((event, state, sampler), ~passes,
-                                                        interact, cross_or_refract)
             return state, next_dir, keep
 
         inside = starts_inside(medium, nl_medium, width)

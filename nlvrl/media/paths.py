@@ -67,7 +67,7 @@ def count_tir(scene, origins, directions, inside, stop_at_surface=True):
     state = TirState(previous_kind=dr.full(mi.UInt32, marcher.ESCAPE, width),
                      previous_direction=mi.Vector3f(directions), tir=dr.zeros(mi.UInt32, width))
     state, _ = marcher.march(scene, scene_medium(scene), origins, directions, inside, sampler, on_event, state,
-                             sample_scattering=False)
+                             sample_scattering=False, report_faces=True)
     return np.array(state.tir)
 
 
@@ -115,5 +115,5 @@ def trace_paths(scene, origins, directions, inside=False, max_vertices=4096, esc
     state = PathState(vertex=dr.zeros(mi.UInt32, width))
     marcher.march(scene, scene_medium(scene), mi.Point3f(origins), mi.Vector3f(directions),
                   dr.full(mi.Bool, bool(inside), width) if isinstance(inside, bool) else inside,
-                  sampler, on_event, state, sample_scattering=False)
+                  sampler, on_event, state, sample_scattering=False, report_faces=True)
     return np.array(vertices).reshape(width, max_vertices, 3)
