@@ -1,13 +1,12 @@
-"""What nlvrl's pre-pass integrators (``nlvrl_vpm``, ``nlvrl_vrl``) share.
+"""What nlvrl's integrators (``nlvrl_volpath``, ``nlvrl_vpm``, ``nlvrl_vrl``) share.
 
 :func:`render_with_prepass` is their ``render``: ``integrator.prepare(scene, sensor)``
 (photon tracing, maps, trees), then Mitsuba's camera pass, timed into
 ``integrator.record`` next to the pre-pass's ``trace_s`` and ``build_s``.
 
-Mitsuba's ``SamplingIntegrator.render`` called with a sensor index looks the
-sensor up and calls ``render`` again through the virtual table, which lands
-in the integrator's override, even when handed a sensor object: a flag lets
-that inner call through to the camera pass, so the pre-pass runs (and is
+Mitsuba's ``SamplingIntegrator.render``, handed a sensor index or a sensor
+object, calls ``render`` again through the virtual table, which lands in the
+integrator's override: a flag lets that inner call through to the camera pass, so the pre-pass runs (and is
 timed) once. A shared base class would not remove the flag
 (``tests/test_prepass.py``, ``docs/design.md`` §9).
 """
