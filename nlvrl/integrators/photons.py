@@ -53,7 +53,7 @@ DIRECT, CAUSTIC, AFTER_MEDIUM = 1, 2, 4
 # in the batch, so a map can be cut at a whole number of emissions.
 FLOATS_PER_VOLUME_PHOTON = 9 + 1 + 1  # position, direction, power, flags, lane
 FLOATS_PER_SURFACE_PHOTON = 13 + 1    # position, direction, power, normal, after_medium, lane
-FLOATS_PER_VRL = 10 + 1               # origin, direction, length, power, lane
+FLOATS_PER_VRL = 10 + 1 + 1           # origin, direction, length, power, flags, lane
 STRIDES = {"volume": FLOATS_PER_VOLUME_PHOTON, "global": FLOATS_PER_SURFACE_PHOTON,
            "caustic": FLOATS_PER_SURFACE_PHOTON, "vrls": FLOATS_PER_VRL}
 # A batch whose records would need more device memory than this is split.
@@ -142,10 +142,16 @@ class VRLRecords:
     direction: np.ndarray  # (n, 3) unit
     length: np.ndarray     # (n,)
     power: np.ndarray      # (n, 3) flux per emission at the origin
+    flags: np.ndarray      # (n,) where its light came from: DIRECT | CAUSTIC | AFTER_MEDIUM bits,
+                           # as a volume photon at its end would have them
 
     @property
     def count(self):
         return len(self.origin)
+
+    def subset(self, mask):
+        return VRLRecords(self.origin[mask], self.direction[mask], self.length[mask], self.power[mask],
+                          self.flags[mask])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,6 +179,7 @@ class _PathState:
     previous_medium: mi.Bool
     vrl_chords: chords.ChordState
     vrl_power: mi.Spectrum
+    vrl_flags: mi.Float         # the open VRL's flags (DIRECT | CAUSTIC | AFTER_MEDIUM)
     index_weight: mi.Float      # the light path's w of nlvrl.media.radiance (1 unless it carries one)
 
 
@@ -343,7 +350,8 @@ def trace_photons(scene, targets, progress=None):
         return SurfacePhotons(rows[:, 0:3], rows[:, 3:6], rows[:, 6:9] * scale(name), rows[:, 9:12], rows[:, 12] > 0.5)
 
     vrl_rows = stack("vrls", FLOATS_PER_VRL)
-    vrls = VRLRecords(vrl_rows[:, 0:3], vrl_rows[:, 3:6], vrl_rows[:, 6], vrl_rows[:, 7:10] * scale("vrls"))
+    vrls = VRLRecords(vrl_rows[:, 0:3], vrl_rows[:, 3:6], vrl_rows[:, 6], vrl_rows[:, 7:10] * scale("vrls"),
+                      vrl_rows[:, 10].astype(np.uint32))
     global_surface, caustic_surface = surface("global"), surface("caustic")
     nbytes = sum(a.nbytes for rec in (volume, global_surface, caustic_surface, vrls)
                  for a in dataclasses.astuple(rec))
@@ -380,22 +388,26 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
         kind = event.kind
         end = event.origin + event.direction * dr.select(dr.isfinite(event.length), event.length, 0.0)
 
-        # Virtual ray lights: the chords of the path in the medium, with the power at their start.
+        # Where the light of this flight came from (the vertices before it).
+        flags = (dr.select(path.medium_events == 0, DIRECT, 0)
+                 | dr.select(path.specular_seen & ~path.diffuse_seen & (path.medium_events == 0), CAUSTIC, 0)
+                 | dr.select(path.previous_medium, AFTER_MEDIUM, 0))
+
+        # Virtual ray lights: the chords of the path in the medium, with the power
+        # and the flags at their start (chords of one flight share them).
         if open_maps["vrls"]:
             path.vrl_chords, before, at, opened = chords.advance(path.vrl_chords, event, vrl_tolerance)
 
             def store_vrl(chord, stream):
-                buffers["vrls"].append(_flatten(chord.origin, chord.direction, chord.length, path.vrl_power, lane),
-                                       chord.valid, stream)
+                buffers["vrls"].append(_flatten(chord.origin, chord.direction, chord.length, path.vrl_power,
+                                                path.vrl_flags, lane), chord.valid, stream)
             store_vrl(before, 0)   # with the power at its start
             path.vrl_power = dr.select(opened, path.power * path.index_weight, path.vrl_power)
+            path.vrl_flags = dr.select(opened, mi.Float(flags), path.vrl_flags)
             store_vrl(at, 1)       # a chord opened here has today's power
 
         # Volume photons at medium scattering; the albedo decides survival.
         scatter = kind == marcher.SCATTER
-        flags = (dr.select(path.medium_events == 0, DIRECT, 0)
-                 | dr.select(path.specular_seen & ~path.diffuse_seen & (path.medium_events == 0), CAUSTIC, 0)
-                 | dr.select(path.previous_medium, AFTER_MEDIUM, 0))
         if open_maps["volume"]:
             buffers["volume"].append(_flatten(end, event.direction, at_store(path, end, True), mi.Float(flags), lane),
                                      scatter)
@@ -437,7 +449,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     path = _PathState(power=mi.Spectrum(weight), medium_events=dr.zeros(mi.UInt32, batch_size),
                       diffuse_seen=dr.zeros(mi.Bool, batch_size), specular_seen=dr.zeros(mi.Bool, batch_size),
                       previous_medium=dr.zeros(mi.Bool, batch_size), vrl_chords=chords.ChordState.empty(batch_size),
-                      vrl_power=dr.zeros(mi.Spectrum, batch_size),
+                      vrl_power=dr.zeros(mi.Spectrum, batch_size), vrl_flags=dr.zeros(mi.Float, batch_size),
                       index_weight=(squared_index(medium, ray.o, inside) if light_index
                                     else dr.ones(mi.Float, batch_size)))
     # VRL chords follow every piece; the other maps need no FACE event.

@@ -39,9 +39,22 @@ min_distance_clamp  float   0           floor of the VRL–camera and VRL–surf
 components          string  all         as ``nlvrl_vpm``: all, volume, single, multiple,
                                         surface
 camera_rays         string  curved      ``curved`` or ``linear`` camera rays
-volume_photons      int     100000      photons for the parts VRLs cannot carry: single
-                                        scattering (direct photons) and light reaching the
-                                        camera ray straight from a surface
+single_scattering   string  beams       how the light that VRL connections cannot carry
+                                        (single scattering, and light reaching the camera
+                                        ray straight from a surface) is estimated:
+                                        ``beams``, the VRLs as photon beams
+                                        (:mod:`nlvrl.integrators.beams`), or ``photons``,
+                                        volume photons as ``nlvrl_vpm``
+beam_radius         float   0.005 ×     ``beams``: half-width of the 1-D blur of direct
+                            (16000 /    beams (light from an emitter, or from surfaces
+                            vrl_count)  with no medium scattering before), in
+                            ^(1/5)      ``radius_units``; the default shrinks with the VRL
+                                        count so that the estimate is consistent
+indirect_beam_      float   0.025 ×     the same for indirect beams (light from a surface
+radius                      (16000 /    after a medium scattering: smooth, and few)
+                            vrl_count)
+                            ^(1/5)
+volume_photons      int     100000      ``photons``: photons for that same light
 global_photons,     int     100000,     surface photon maps for surface light not coming
 caustic_photons             10000       from the medium (VRLs carry the rest)
 volume_radius,      float   0.005,      radii as ``nlvrl_vpm``
@@ -52,13 +65,25 @@ seed                int     0           seed of the photon pass and the light tr
 ==================  ======  ==========  ================================================
 
 Every VRL estimate goes through the kernels of
-:mod:`nlvrl.integrators.vrl_kernels`. VRLs carry all light that scatters in
-the medium at least twice on its way to the camera (the light path's last
-scattering lies on a VRL); light reaching a camera ray straight from the
-emitter (single scattering) or from a surface is taken from photons, with the
-code of ``nlvrl_vpm`` (:class:`~nlvrl.integrators.photon_estimates.PhotonEstimates`).
-Hence ``components='single'`` equals ``nlvrl_vpm``'s, and ``multiple`` is
-VRLs plus photons that arrived from a surface after an earlier scattering.
+:mod:`nlvrl.integrators.vrl_kernels`. VRL connections carry the light whose
+scattering before the camera ray's lies on a VRL in the medium. Light that
+reaches a camera ray straight from the emitter (single scattering) or from a
+surface is scattered there once, and comes from the VRL set itself, each VRL
+read as a photon beam (``single_scattering='beams'``,
+:class:`~nlvrl.integrators.beams.PhotonBeams`, found through their own light
+tree with boxes grown by ``beam_radius``), or from volume photons with the
+code of ``nlvrl_vpm`` (``'photons'``). The VRL's flags say where its light came
+from and partition the beams:
+
+- ``single``: from an emitter, or from surfaces with no medium scattering
+  before (the laser's beam and its mirror images);
+- ``multiple``: from a surface after a medium scattering, plus every VRL
+  connection;
+- a VRL whose light comes straight from a medium scattering is not a beam:
+  its light is the connections' of the VRL before it.
+
+So ``single`` + ``multiple`` = ``volume``, and with ``'photons'``
+``components='single'`` equals ``nlvrl_vpm``'s.
 Connections between VRL points and camera or surface points are straight, as
 in the thesis: in a curved medium this is the method's approximation. They
 see the scene as it is (:mod:`nlvrl.media.connections`): surfaces block,
@@ -101,7 +126,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from nlvrl.integrators._props import PhotonSettings, read_count, scene_radius
+from nlvrl.integrators._props import PhotonSettings, read_count, read_radius, scene_radius
+from nlvrl.integrators.beams import BeamCounters, PhotonBeams
 from nlvrl.integrators.camera_path import (PathCounters, gather_camera_path, read_chord_tolerance,
                                            sensor_of)
 from nlvrl.integrators.common import render_with_prepass
@@ -113,6 +139,7 @@ from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, pai
 from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.connections import straight_connection
 from nlvrl.media.nonlinear import scene_medium, starts_inside
+from nlvrl.media.radiance import rescales, squared_index
 from nlvrl.params import read_choice
 from nlvrl.tree import (DeviceLightTree, PolylineQuery, Query, build_tree, lightcut_deterministic,
                         lightcut_stochastic)
@@ -123,6 +150,43 @@ PLUGIN_KIND = "integrator"
 SAMPLING = ("importance", "uniform")
 QUERIES = ("segment", "atomic")
 LIGHTCUTS = ("none", "deterministic", "stochastic")
+SINGLE_SCATTERING = ("beams", "photons")
+# Default beam radii at 16k VRLs (relative): direct beams hold the crisp
+# features (a laser and its mirror images); indirect ones are a few percent of
+# the VRLs and their light has scattered diffusely, so a wide blur costs little
+# bias and removes most of their noise (docs/design.md §11).
+BEAM_RADIUS_AT_16K = {"beam_radius": 0.005, "indirect_beam_radius": 0.025}
+
+
+def default_beam_radius(key, vrl_count):
+    """The default of ``key``: BEAM_RADIUS_AT_16K[key] × (16000 / vrl_count)^(1/5).
+
+    Bias O(r²) against variance ∝ 1/(N r) balance at r ∝ N^(−1/5): the estimate is
+    consistent as the VRL count grows (:mod:`nlvrl.integrators.beams`)."""
+    return BEAM_RADIUS_AT_16K[key] * (16_000 / max(vrl_count, 1)) ** 0.2
+
+
+def _flight_classes(flags, components):
+    """(radius key, mask) of the flights that carry ``components``' light to a camera ray straight
+    from an emitter or a surface (photons at their end, or beams): the direct ones for
+    ``single``, those from a surface after a medium scattering for ``multiple``, both for the
+    volume. Light straight from a medium scattering is the VRL connections'."""
+    direct = (flags & DIRECT) != 0
+    from_surface = (flags & AFTER_MEDIUM) == 0
+    classes = []
+    if components in ("all", "volume", "single"):
+        classes.append(("beam_radius", direct))
+    if components in ("all", "volume", "multiple"):
+        classes.append(("indirect_beam_radius", from_surface & ~direct))
+    return classes
+
+
+def _from_light_mask(flags, components):
+    """The volume photons of :func:`_flight_classes`, as one mask."""
+    mask = np.zeros(len(flags), bool)
+    for _, flights in _flight_classes(flags, components):
+        mask |= flights
+    return mask
 
 
 SURFACE_QUERY = 0xFFFFFFFF  # query_seed key of a path's surface query (chords count from 0)
@@ -160,8 +224,13 @@ class VirtualRayLights(mi.SamplingIntegrator):
         if not (np.isfinite(self.min_distance_clamp) and self.min_distance_clamp >= 0):
             raise ValueError(f"min_distance_clamp: must be finite and >= 0, got {self.min_distance_clamp}")
         self.photons = PhotonSettings.from_props(props)
-        if self.photons.components.name != "single" and self.vrl_count == 0:
-            raise ValueError(f"vrl_count: components={self.photons.components.name!r} needs VRLs (> 0)")
+        self.single_scattering = read_choice(props, "single_scattering", "beams", SINGLE_SCATTERING)
+        self.beam_radii = {key: read_radius(props, key, default_beam_radius(key, self.vrl_count))
+                           for key in BEAM_RADIUS_AT_16K}
+        needs_vrls = self.photons.components.name != "single" or self.single_scattering == "beams"
+        if needs_vrls and self.vrl_count == 0:
+            raise ValueError(f"vrl_count: components={self.photons.components.name!r} with "
+                             f"single_scattering={self.single_scattering!r} needs VRLs (> 0)")
         self.record = {}
         self._prepared = None
 
@@ -174,17 +243,23 @@ class VirtualRayLights(mi.SamplingIntegrator):
         # Without a medium, 'all' and 'surface' take no VRLs (volume components are refused).
         components = self.photons.components
         has_medium = scene_medium(scene) is not None
-        uses_vrls = components.name in ("volume", "multiple") or (components.surface and has_medium)
-        targets = self.photons.targets(has_medium, vrls=self.vrl_count if uses_vrls else 0,
+        beams = self.single_scattering == "beams"
+        uses_vrls = (components.name in ("volume", "multiple") or (components.surface and has_medium)
+                     or (components.name == "single" and beams))
+        targets = self.photons.targets(has_medium, volume=not beams, vrls=self.vrl_count if uses_vrls else 0,
                                        vrl_tolerance=FootprintTolerance.around(sensor, self.vrl_tolerance))
         photons = trace_photons(scene, targets)
         start = time.perf_counter()
-        flags = photons.volume.flags
-        direct = (flags & DIRECT) != 0
-        from_surface = (flags & AFTER_MEDIUM) == 0  # reached the photon straight from a surface/emitter
-        volume_mask = {"single": direct, "multiple": from_surface & ~direct}.get(components.name, from_surface)
+        volume_mask = _from_light_mask(photons.volume.flags, components.name)
         estimates = PhotonEstimates(scene, photons, volume_mask, *self.photons.radii(scene), components.surface,
                                     surface_after_medium=False)
+        self._beams = []
+        if beams and components.volume and has_medium:
+            self._beams = [PhotonBeams(photons.vrls.subset(mask),
+                                       scene_radius(scene, self.beam_radii[key], self.photons.radius_units),
+                                       self.tree_method, self.photons.seed)
+                           for key, mask in _flight_classes(photons.vrls.flags, components.name)]
+            self._beam_counters = BeamCounters.zeros()
         vrls = tree = None
         tree_bytes = 0
         if uses_vrls and photons.vrls.count:
@@ -200,12 +275,16 @@ class VirtualRayLights(mi.SamplingIntegrator):
         # Queries, cut nodes, leaf evaluations, cuts that reached max_cut.
         self._counters = [dr.zeros(mi.UInt32, 1) for _ in range(4)]
         vrl_bytes = 4 * 10 * (vrls.count if vrls is not None else 0)
+        beam_bytes = sum(b.nbytes for b in self._beams)
         self.record = {"trace_s": photons.trace_s, "build_s": build_s,
-                       "map_bytes": estimates.nbytes + vrl_bytes + tree_bytes, "tree_bytes": tree_bytes,
+                       "map_bytes": estimates.nbytes + vrl_bytes + tree_bytes + beam_bytes, "tree_bytes": tree_bytes,
                        "emissions": photons.emissions, "vrls": vrls.count if vrls is not None else 0,
                        "vrls_per_emission": (photons.vrls.count / photons.emissions_per_map["vrls"]
                                              if photons.emissions_per_map["vrls"] else 0.0),
                        "photons": photons.volume.count}
+        for (key, _), beam_set in zip(_flight_classes(photons.vrls.flags, components.name), self._beams):
+            name = key.replace("_radius", "s")
+            self.record.update({name: beam_set.count, key: beam_set.radius})
         return photons
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
@@ -222,6 +301,8 @@ class VirtualRayLights(mi.SamplingIntegrator):
         if self.lightcut == "deterministic" and queries:
             self.record["cut_limit_fraction"] = limited / queries
         self.record["pair_evaluations"] = leaves if self.lightcut != "none" else queries * self.record["vrls"]
+        if self._beams:
+            self.record.update(self._beam_counters.summary())
         self.record.update(self._path_counters.summary())
 
     # ------------------------------------------------------------------ camera pass
@@ -289,8 +370,19 @@ class VirtualRayLights(mi.SamplingIntegrator):
         connection = straight_connection(scene, nl_medium, self.visibility) if has_vrls else None
         queries_vrls = has_vrls and components.name != "single"
 
+        beam_sets = self._beams
+        if beam_sets:
+            σs, σt, g = nl_medium.sigma_s, nl_medium.sigma_t, nl_medium.g
+            beam_index = ((lambda point: squared_index(nl_medium, point, True)) if rescales(nl_medium) else None)
+
         def chord_estimate(slot, index, sampler, mask):
-            total = estimates.beam(slot.origin, slot.direction, slot.length, mask)
+            if beam_sets:
+                total = dr.zeros(mi.Spectrum, dr.width(slot.length))
+                for beam_set in beam_sets:
+                    total += beam_set.chord(slot.origin, slot.direction, slot.length, σs, σt, g,
+                                            self._beam_counters, beam_index, mask)
+            else:
+                total = estimates.beam(slot.origin, slot.direction, slot.length, mask)
             if queries_vrls and self.query == "segment":
                 total += self._chord_query(nl_medium, connection, vrls, tree, query_seed(lane_seed, index), sampler,
                                            slot.origin, slot.direction, slot.length, mask)
