@@ -187,7 +187,7 @@ def test_beam_set_equals_the_sum_of_its_kernels():
     power = rng.uniform(0.1, 1.0, (n, 3))
     beams = PhotonBeams(VRLRecords(o, d, t, power, np.zeros(n, np.uint32)), radius)
     x, ωc, s = random_segments(rng, q, length=(0.2, 1.0))
-    got = np.array(beams.chord(vectors(x, mi.Point3f), vectors(ωc), mi.Float(s), σs, σt, g)).T
+    got = np.array(beams.chord(vectors(x, mi.Point3f), vectors(ωc), mi.Float(s), σs, σt, g).estimate).T
     lanes, index = np.repeat(np.arange(q), n), np.tile(np.arange(n), q)
     every, _ = beam_camera_estimate(vectors(x[lanes], mi.Point3f), vectors(ωc[lanes]), mi.Float(s[lanes]),
                                     vectors(o[index], mi.Point3f), vectors(d[index]), mi.Float(t[index]),

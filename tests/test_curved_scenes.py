@@ -46,8 +46,9 @@ def mirage(model):
 SCENES = {"cornell": (cornell, 256, 16, 0.03), "mirage": (mirage, 64, 4, 0.08)}
 ESTIMATORS = {"nlvrl_vpm": {"type": "nlvrl_vpm"},
               "nlvrl_vrl": {"type": "nlvrl_vrl", "vrl_count": 4000, "lightcut": "deterministic"}}
-# Fewer VRLs and no light tree keep the mirage's VRL renders short (the photon pass dominates their noise).
-MIRAGE_VRL = {"vrl_count": 1000, "lightcut": "none"}
+# No light tree keeps the mirage's VRL renders short; the sky's single scattering, through beams, is
+# smooth, so beams wider than the default cost little bias and much of the noise.
+MIRAGE_VRL = {"vrl_count": 4000, "lightcut": "none", "beam_radius": 0.02}
 # The models differ by a few percent at most in the mirage (n from 1.0 to 1.03): it is tested
 # under the default alone.
 CASES = [("cornell", "basic"), ("cornell", "plain"), ("mirage", "basic")]

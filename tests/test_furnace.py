@@ -60,7 +60,10 @@ MODELS = ("basic", "plain")
 MEAN_TESTS = len(FIELDS) * (len(MODELS) + 2)   # volpath under both models, VPM and VRL under basic
 PHOTONS = dict(caustic_photons=0, global_photons=0, volume_photons=30_000, volume_radius=0.03, max_depth=256)
 VPM = dict(type="nlvrl_vpm", **PHOTONS)
+# Furnace paths are long (12 VRLs an emission): 2000 VRLs come from some 170 emissions, and their
+# beams carry single scattering and the light from the mirrors. The mean tests take four times as many.
 VRL = dict(type="nlvrl_vrl", vrl_count=2000, lightcut="none", **PHOTONS)
+VRL_MEANS = {**VRL, "vrl_count": 8000}
 VRL_NOISE_RENDERS = 6
 MAX_NOISE_RATIO = 1.5
 
@@ -197,13 +200,13 @@ def test_vpm_image_mean_is_exact(field):
 @pytest.mark.slow
 @pytest.mark.parametrize("field", FIELDS)
 def test_vrl_image_mean_is_exact(field):
-    """K = 6 renders of all components, 2000 VRLs, 16×16 at 4 spp, under ``basic``: standard
+    """K = 6 renders of all components, 8000 VRLs, 8×8 at 4 spp, under ``basic``: standard
     error ~2% of the answer, so the test resolves a bias of ~6%. VRL connections are straight.
     In the furnace's equilibrium, where basic radiance is uniform, a straight connection that
     carries basic radiance from the VRL point is exact. One that carried it from the camera
     point measured −3.3% (three fields, 12 renders each)."""
-    scene = furnace(field, "basic", resolution=(16, 16))
-    means = [render(scene, VRL, 4, k).mean() for k in range(6)]
+    scene = furnace(field, "basic")
+    means = [render(scene, VRL_MEANS, 4, k).mean() for k in range(6)]
     check_mean(means, exact(scene, "basic"), 0.03, f"nlvrl_vrl, {field}")
     if field != "constant":
         check_wrong_exponent_is_rejected(means, scene, "nlvrl_vrl")

@@ -7,7 +7,8 @@ As in the thesis only medium-to-medium transport is compared
 so ``nlvrl_volpath`` cannot make the reference: it is the most converged VRL
 render (brute force at 4× the largest VRL count, since the VRL set's own
 noise does not fall with spp; segment queries, one per camera chord, also
-for curved camera rays). One reference is made per camera-ray model, so
+for curved camera rays; the light from the mirrors after a scattering through
+the VRLs' own photon beams). One reference is made per camera-ray model, so
 linear-ray points (Table 1) are scored against a linear-ray reference.
 Brute-force VRL runs in the sweep with linear camera rays only: with curved
 ones it is a few chords per ray against every VRL, which is what lightcuts
@@ -29,20 +30,19 @@ FULL = Experiment(
     methods=(VPM, replace(VRL_BRUTE, camera_rays=("linear",)), VRL_LC, vrl_slc(1), vrl_slc(10), VRL_ALC,
              vrl_salc(1), vrl_salc(10)),
     references=(
-        # 1M volume photons for the light VRLs cannot carry: with the methods' 20k, that part's
-        # noise (0.0027 RMSE, measured from two halves) was 0.7 of the best method's error.
-        Reference(VRL_BRUTE, spp=4, count_factor=4,
-                  per_camera_rays={mode: {"volume_photons": 1_000_000} for mode in ("linear", "curved")},
-                  note="the most converged VRL render (brute force, 4× the largest VRL count, one query "
-                       "per camera chord, 1M volume photons), as the thesis did: the laser is a delta "
-                       "emitter that nlvrl_volpath cannot hit"),
+        # The VRL set's noise does not fall with spp, so the reference's count does the converging.
+        Reference(VRL_BRUTE, spp=2, count_factor=8,
+                  note="the most converged VRL render (brute force, 8× the largest VRL count, one query "
+                       "per camera chord; the light from the mirrors after a scattering through photon "
+                       "beams from the VRL set, whose radius shrinks with the count), as the thesis did: "
+                       "the laser is a delta emitter that nlvrl_volpath cannot hit"),
     ),
-    # Mirrors are specular: no surface photon maps. VRLs still take light that
-    # reached the medium from a surface after a scattering from volume photons.
+    # Mirrors are specular: no surface photon maps. VRLs take the light that reached
+    # the medium from a mirror after a scattering through their photon beams.
     plugin_params={
         "nlvrl_vpm": {"components": "multiple", "volume_radius": 0.005, "global_photons": 0,
                       "caustic_photons": 0},
-        "nlvrl_vrl": {"components": "multiple", "error_threshold": 0.02, "volume_radius": 0.005, "volume_photons": 100_000, "global_photons": 0,
+        "nlvrl_vrl": {"components": "multiple", "error_threshold": 0.02, "global_photons": 0,
                       "caustic_photons": 0},
     },
     counts={"vrl_count": geometric(1000, 128_000), "volume_photons": geometric(1000, 8_000_000)},
@@ -50,13 +50,11 @@ FULL = Experiment(
     spp_study=SppStudy(methods=("vrl_salc1", "vrl_salc10"), count=16_000, spp_values=geometric(1, 128)),
 )
 
-# 128² (4 min on 2 cores): camera chords made curved rays cheap, but at the thesis's 256²
-# the brute-force curved reference alone (32k VRLs, 4 spp, ~5 chords a ray) takes ~15 min.
+# 128²: camera chords made curved rays cheap, but at the thesis's 256² the brute-force
+# curved reference alone (64k VRLs, ~5 chords a ray) takes most of an hour.
 DEFAULT = replace(
     FULL,
     resolution=(128, 128),
-    plugin_params={**FULL.plugin_params,
-                   "nlvrl_vrl": {**FULL.plugin_params["nlvrl_vrl"], "volume_photons": 20_000}},
     counts={"vrl_count": geometric(1000, 8000), "volume_photons": geometric(4000, 256_000, 4)},
     spp_study=replace(FULL.spp_study, count=4000, spp_values=geometric(1, 8)),
 )
@@ -65,11 +63,8 @@ QUICK = replace(
     DEFAULT,
     warm_up=False,  # a smoke test: its timings include JIT compilation
     resolution=(32, 32),
-    plugin_params={**DEFAULT.plugin_params,
-                   "nlvrl_vrl": {**DEFAULT.plugin_params["nlvrl_vrl"], "volume_photons": 5000}},
     counts={"vrl_count": (1000, 4000), "volume_photons": (10_000, 40_000)},
-    references=tuple(replace(r, per_camera_rays={mode: {"volume_photons": 40_000} for mode in ("linear", "curved")})
-                     for r in DEFAULT.references),
+    references=tuple(replace(r, count_factor=2) for r in DEFAULT.references),
     spp_study=replace(DEFAULT.spp_study, count=1000, spp_values=(1, 4)),
 )
 

@@ -42,7 +42,7 @@ import numpy as np
 from nlvrl.integrators.vrl_kernels import VRLSet
 from nlvrl.media.phase import hg_eval
 from nlvrl.tree import DeviceLightTree, build_tree
-from nlvrl.tree.ranges import segment_range_sum
+from nlvrl.tree.ranges import RangeResult, segment_range_sum
 
 _PARALLEL_SIN2 = 1e-12   # sin² θ below which the crossing is lost in float32
 
@@ -72,7 +72,8 @@ def beam_camera_estimate(x, ωc, s, y, ωb, t, Φ, radius, σs, σt, g, active=T
 
 @dataclasses.dataclass(frozen=True)
 class BeamCounters:
-    """Device counters of one camera pass: chord queries, nodes entered, beams estimated."""
+    """Device counters of one camera pass: chord queries (all beam sets at once), nodes entered, beams
+    estimated."""
     queries: mi.UInt32
     entered: mi.UInt32
     leaves: mi.UInt32
@@ -80,6 +81,13 @@ class BeamCounters:
     @classmethod
     def zeros(cls):
         return cls(*(dr.zeros(mi.UInt32, 1) for _ in range(3)))
+
+    def add(self, result, active):
+        """Count one chord query of every lane in ``active`` and its :class:`RangeResult`
+        (once per loop body: two scatters to one counter there are refused)."""
+        dr.scatter_add(self.queries, mi.UInt32(1), mi.UInt32(0), active)
+        dr.scatter_add(self.entered, result.entered, mi.UInt32(0), active)
+        dr.scatter_add(self.leaves, result.leaves, mi.UInt32(0), active)
 
     def summary(self):
         dr.eval(self.queries, self.entered, self.leaves)
@@ -110,10 +118,12 @@ class PhotonBeams:
                                                              records.power, method=tree_method, seed=seed))
             self.nbytes = self.tree.nbytes + 4 * 10 * self.count
 
-    def chord(self, origin, direction, length, σs, σt, g, counters=None, squared_index=None, active=True):
-        """The beams' light scattered once on each lane's camera chord."""
+    def chord(self, origin, direction, length, σs, σt, g, squared_index=None, active=True):
+        """The beams' light scattered once on each lane's camera chord, as a :class:`RangeResult`."""
         if self.tree is None:
-            return dr.zeros(mi.Spectrum, max(dr.width(origin), dr.width(length)))
+            width = max(dr.width(origin), dr.width(length))
+            return RangeResult(dr.zeros(mi.Spectrum, width), dr.zeros(mi.UInt32, width),
+                               dr.zeros(mi.UInt32, width))
 
         def leaf_estimate(beam, mask):
             y, ωb, t, Φ = self.beams.gather(beam, mask)
@@ -123,9 +133,4 @@ class PhotonBeams:
                 value /= squared_index(point)
             return value
 
-        result = segment_range_sum(self.tree, origin, direction, length, self.radius, leaf_estimate, active)
-        if counters is not None:
-            dr.scatter_inc(counters.queries, mi.UInt32(0), active)
-            dr.scatter_add(counters.entered, result.entered, mi.UInt32(0), active)
-            dr.scatter_add(counters.leaves, result.leaves, mi.UInt32(0), active)
-        return result.estimate
+        return segment_range_sum(self.tree, origin, direction, length, self.radius, leaf_estimate, active)

@@ -128,6 +128,7 @@ import numpy as np
 
 from nlvrl.integrators._props import PhotonSettings, read_count, read_radius, scene_radius
 from nlvrl.integrators.beams import BeamCounters, PhotonBeams
+from nlvrl.tree.ranges import RangeResult
 from nlvrl.integrators.camera_path import (PathCounters, gather_camera_path, read_chord_tolerance,
                                            sensor_of)
 from nlvrl.integrators.common import render_with_prepass
@@ -377,10 +378,11 @@ class VirtualRayLights(mi.SamplingIntegrator):
 
         def chord_estimate(slot, index, sampler, mask):
             if beam_sets:
-                total = dr.zeros(mi.Spectrum, dr.width(slot.length))
-                for beam_set in beam_sets:
-                    total += beam_set.chord(slot.origin, slot.direction, slot.length, σs, σt, g,
-                                            self._beam_counters, beam_index, mask)
+                results = [beam_set.chord(slot.origin, slot.direction, slot.length, σs, σt, g, beam_index, mask)
+                           for beam_set in beam_sets]
+                total = sum((r.estimate for r in results[1:]), results[0].estimate)
+                self._beam_counters.add(RangeResult(total, sum(r.entered for r in results),
+                                                    sum(r.leaves for r in results)), mask)
             else:
                 total = estimates.beam(slot.origin, slot.direction, slot.length, mask)
             if queries_vrls and self.query == "segment":
