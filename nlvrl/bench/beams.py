@@ -13,9 +13,11 @@ the same run:
   their defaults (100k volume photons, radius 0.005);
 - ``beams.single_cost_at_equal_noise``: the ``single`` component's camera
   pass (``render_s``) per camera ray × relative noise², beams against photon
-  points. Time × variance is the cost of a given noise (halving the noise
-  takes four times the work), so the ratio compares the two at equal noise;
-  ``extra`` has the beam tree's nodes entered and beams estimated per query.
+  points, at 4 spp with the same camera samples for every seed (the noise of
+  the photon or VRL pass, not the aliasing of a thin line). Time × variance
+  is the cost of a given noise (halving the noise takes four times the
+  work), so the ratio compares the two at equal noise; ``extra`` has the
+  beam tree's nodes entered and beams estimated per query.
 """
 import statistics
 
@@ -29,13 +31,15 @@ RESOLUTION = 128
 SEEDS = 4
 
 
-def _renders(scene, props):
-    """(images over seeds (seeds, H, W), median render_s, the last integrator's record)."""
+def _renders(scene, props, spp=1, render_seeds=True):
+    """(images over seeds (seeds, H, W), median render_s, the last integrator's record). Each
+    render has its own photon seed and, if ``render_seeds``, its own render seed."""
     images, render_s = [], []
     record = {}
     for seed in range(SEEDS):
         integrator = mi.load_dict({"type": "nlvrl_vrl", "seed": seed, **props})
-        image = np.array(mi.render(scene, integrator=integrator, spp=1, seed=seed), np.float64).mean(axis=2)
+        image = np.array(mi.render(scene, integrator=integrator, spp=spp, seed=seed if render_seeds else 0),
+                         np.float64).mean(axis=2)
         images.append(image)
         record = integrator.record
         render_s.append(record["render_s"])
@@ -62,8 +66,11 @@ def beams():
     yield Figure("beams.multiple_noise_vs_photons", noise["beams"], "relative noise",
                  "100k photon points", noise["points"], means)
 
-    single_points, points_s, _ = _renders(scene, {"components": "single", "single_scattering": "photons"})
-    single_beams, beams_s, record = _renders(scene, {"components": "single"})
+    # A thin bright line at 1 spp is mostly aliasing: 4 spp, and the same camera samples for every
+    # seed, so that the noise is the estimator's (the photon or VRL pass).
+    single_points, points_s, _ = _renders(scene, {"components": "single", "single_scattering": "photons"}, 4,
+                                          render_seeds=False)
+    single_beams, beams_s, record = _renders(scene, {"components": "single"}, 4, render_seeds=False)
     cost = {name: seconds / rays * _noise(images) ** 2
             for name, seconds, images in (("points", points_s, single_points), ("beams", beams_s, single_beams))}
     yield Figure("beams.single_cost_at_equal_noise", cost["beams"], "s per ray × noise²", "100k photon points",
