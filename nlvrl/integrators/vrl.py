@@ -84,6 +84,7 @@ from and partition the beams:
 
 So ``single`` + ``multiple`` = ``volume``, and with ``'photons'``
 ``components='single'`` equals ``nlvrl_vpm``'s.
+
 Connections between VRL points and camera or surface points are straight, as
 in the thesis: in a curved medium this is the method's approximation. They
 see the scene as it is (:mod:`nlvrl.media.connections`): surfaces block,
@@ -113,7 +114,10 @@ or paths for atomic queries), ``chords_per_path_mean``/``_max``,
 ``nonfinite_samples`` (NaN or infinite camera samples, not hidden), ``pair_evaluations`` (VRL–query pairs estimated) and, for
 lightcuts, ``mean_cut_size`` and ``mean_leaf_evaluations``, and for
 deterministic lightcuts ``cut_limit_fraction``, the fraction of queries whose
-cut reached ``max_cut``.
+cut reached ``max_cut``. With beams it adds ``beams`` and
+``indirect_beams`` (counts), ``beam_radius`` and ``indirect_beam_radius``
+(scene units), ``beam_queries`` (camera chords), ``beam_nodes_per_query`` and
+``beams_per_query`` (tree nodes entered and beams estimated).
 
 Example::
 
