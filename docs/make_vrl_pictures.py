@@ -8,8 +8,9 @@ rays, 160², 16k VRLs), volume light in three panels from one photon pass:
   reflections off the mirrors and its mirror image in the floor);
 - the same through volume photon points (``single_scattering='photons'``,
   100k photons): the blotches the beams remove;
-- multiple scattering: VRL connections plus the indirect beams (light that
-  scattered, met a mirror, then scattered on the camera ray).
+- multiple scattering (deterministic lightcuts): VRL connections plus the
+  indirect beams (light that scattered, met a mirror, then scattered on the
+  camera ray).
 
 Each panel's title gives the counts and times; the script prints them too.
 ``--quick`` uses a tenth of the VRLs and photons (to check the script).
@@ -48,11 +49,12 @@ def main(argv=None):
     points, record_points = render(laser, 4, vrl_count=vrls, components="single", single_scattering="photons",
                                    volume_photons=100_000 // scale)
     print(f"vrl_laser_single.png photon points: {record_points}")
-    multiple, record_multiple = render(laser, 4, vrl_count=vrls, components="multiple")
+    multiple, record_multiple = render(laser, 4, vrl_count=vrls, components="multiple", lightcut="deterministic")
     print(f"vrl_laser_single.png multiple: {record_multiple}")
-    save_panels(HERE / "vrl_laser_single.png", [beams, points, multiple * 4.0],
-                [f"single, {record['beams']} direct beams\nrender {record['render_s']:.1f} s",
-                 f"single, {record_points['photons'] / 1e3:.0f}k photon points\n"
+    # The single-scattering lines are far brighter than the glow: shown at 1/16.
+    save_panels(HERE / "vrl_laser_single.png", [beams / 16.0, points / 16.0, multiple * 4.0],
+                [f"single (×1/16), {record['beams']} direct beams\nrender {record['render_s']:.1f} s",
+                 f"single (×1/16), {record_points['photons'] / 1e3:.0f}k photon points\n"
                  f"render {record_points['render_s']:.1f} s",
                  f"multiple (×4): {record_multiple['vrls'] / 1e3:.0f}k VRLs,\n"
                  f"{record_multiple['indirect_beams']} indirect beams, render {record_multiple['render_s']:.1f} s"],
