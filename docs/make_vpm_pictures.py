@@ -30,11 +30,12 @@ from nlvrl.io import save_panels
 HERE = pathlib.Path(__file__).resolve().parent
 
 
-def render(scene, spp, **props):
-    integrator = mi.load_dict({"type": "nlvrl_vpm", **props})
+def render(scene, spp, plugin="nlvrl_vpm", **props):
+    """(image, record) of one render (render seed 1); refuses NaN or Inf."""
+    integrator = mi.load_dict({"type": plugin, **props})
     image = np.array(mi.render(scene, integrator=integrator, spp=spp, seed=1))
     if not np.all(np.isfinite(image)):
-        raise RuntimeError(f"nlvrl_vpm {props}: the image holds NaN or Inf")
+        raise RuntimeError(f"{plugin} {props}: the image holds NaN or Inf")
     return image, integrator.record
 
 

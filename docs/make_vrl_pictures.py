@@ -16,9 +16,8 @@ Each panel's title gives the counts and times; the script prints them too.
 ``--quick`` uses a tenth of the VRLs and photons (to check the script).
 """
 import argparse
+import functools
 import pathlib
-
-import numpy as np
 
 import nlvrl  # noqa: F401  (variant and plugins before mitsuba)
 import mitsuba as mi
@@ -26,15 +25,10 @@ import mitsuba as mi
 from nlvrl import scenes
 from nlvrl.io import save_panels
 
+from make_vpm_pictures import render as render_with   # this folder: the scripts run from here
+
 HERE = pathlib.Path(__file__).resolve().parent
-
-
-def render(scene, spp, **props):
-    integrator = mi.load_dict({"type": "nlvrl_vrl", **props})
-    image = np.array(mi.render(scene, integrator=integrator, spp=spp, seed=1))
-    if not np.all(np.isfinite(image)):
-        raise RuntimeError(f"nlvrl_vrl {props}: the image holds NaN or Inf")
-    return image, integrator.record
+render = functools.partial(render_with, plugin="nlvrl_vrl")
 
 
 def main(argv=None):
