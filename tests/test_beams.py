@@ -344,3 +344,28 @@ def test_beams_agree_with_photon_points_at_a_small_radius():
     assert same, f"t = {t}: beams {beams.mean(0)} vs photons {points.mean(0)}"
     error = np.sqrt(beams.var(0, ddof=1) / RENDERS + points.var(0, ddof=1) / RENDERS)
     assert np.all(error < 0.06 * points.mean(0)), error / points.mean(0)
+
+
+def test_the_indirect_beam_map_continues_the_vrl_sets_own():
+    """With ``indirect_beams`` the pass goes on for those flights alone: its first records are
+    exactly the VRL set's indirect flights (same emissions, same random streams), and its powers
+    are per emission of its own, longer, run."""
+    from nlvrl import scenes
+    from nlvrl.integrators.photons import AFTER_MEDIUM, DIRECT, PhotonTargets, trace_photons
+    scene = mi.load_dict(scenes.laser(resolution=(8, 8)))
+    vrls = trace_photons(scene, PhotonTargets(vrls=3000, seed=5))
+    beams = trace_photons(scene, PhotonTargets(indirect_beams=2000, seed=5))
+    own = vrls.vrls.subset((vrls.vrls.flags & (DIRECT | AFTER_MEDIUM)) == 0)
+    extra = beams.indirect_beams
+    assert 20 < own.count < 2000 <= extra.count and np.all(extra.flags & (DIRECT | AFTER_MEDIUM) == 0)
+    n = own.count
+    np.testing.assert_array_equal(extra.origin[:n], own.origin)
+    np.testing.assert_array_equal(extra.length[:n], own.length)
+    ratio = beams.emissions_per_map["indirect_beams"] / vrls.emissions_per_map["vrls"]
+    assert ratio > 3
+    np.testing.assert_allclose(extra.power[:n] * ratio, own.power, rtol=1e-5)
+
+
+def test_a_negative_indirect_beam_count_is_refused():
+    with pytest.raises(Exception, match="indirect_beam_count"):
+        mi.load_dict({"type": "nlvrl_vrl", "indirect_beam_count": -1})

@@ -102,15 +102,15 @@ class PhotonSettings:
                    max_depth=read_depth(props, "max_depth", 32),
                    seed=read_count(props, "seed", 0))
 
-    def targets(self, has_medium, volume=True, vrls=0, vrl_tolerance=None):
+    def targets(self, has_medium, volume=True, vrls=0, indirect_beams=0, vrl_tolerance=None):
         """The :class:`~nlvrl.integrators.photons.PhotonTargets` of these settings; ``volume``
-        False leaves the volume photons out, ``vrls`` asks for that many VRLs."""
+        False leaves the volume photons out, ``vrls`` and ``indirect_beams`` ask for that many."""
         uses_volume = volume and self.components.volume_photons(has_medium)
         uses_surface = self.components.surface
         return PhotonTargets(volume=self.volume_photons if uses_volume else 0,
                              global_surface=self.global_photons if uses_surface else 0,
                              caustic_surface=self.caustic_photons if uses_surface else 0,
-                             vrls=vrls, vrl_tolerance=vrl_tolerance,
+                             vrls=vrls, indirect_beams=indirect_beams, vrl_tolerance=vrl_tolerance,
                              max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
 
     def radii(self, scene):

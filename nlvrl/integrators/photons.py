@@ -55,7 +55,9 @@ FLOATS_PER_VOLUME_PHOTON = 9 + 1 + 1  # position, direction, power, flags, lane
 FLOATS_PER_SURFACE_PHOTON = 13 + 1    # position, direction, power, normal, after_medium, lane
 FLOATS_PER_VRL = 10 + 1 + 1           # origin, direction, length, power, flags, lane
 STRIDES = {"volume": FLOATS_PER_VOLUME_PHOTON, "global": FLOATS_PER_SURFACE_PHOTON,
-           "caustic": FLOATS_PER_SURFACE_PHOTON, "vrls": FLOATS_PER_VRL}
+           "caustic": FLOATS_PER_SURFACE_PHOTON, "vrls": FLOATS_PER_VRL, "indirect_beams": FLOATS_PER_VRL}
+#: Maps of chords of photon flights (VRLs, and the indirect beams alone).
+CHORD_MAPS = ("vrls", "indirect_beams")
 # A batch whose records would need more device memory than this is split.
 MAX_BATCH_BUFFER_BYTES = 1 << 30
 
@@ -67,6 +69,7 @@ class PhotonTargets:
     global_surface: int = 0
     caustic_surface: int = 0
     vrls: int = 0
+    indirect_beams: int = 0       # VRL records of flights from a surface after a medium scattering, alone
     vrl_tolerance: object = None  # chords.FootprintTolerance (or a callable like it); None: exact pieces
     max_depth: int = 32
     seed: int = 0
@@ -74,11 +77,11 @@ class PhotonTargets:
     memory_fraction: float = 0.5
 
     def __post_init__(self):
-        for name in ("volume", "global_surface", "caustic_surface", "vrls"):
+        for name in ("volume", "global_surface", "caustic_surface", "vrls", "indirect_beams"):
             value = getattr(self, name)
             if int(value) != value or value < 0:
                 raise ValueError(f"{name}: photon/VRL counts must be integers >= 0, got {value}")
-        if self.volume + self.global_surface + self.caustic_surface + self.vrls == 0:
+        if self.volume + self.global_surface + self.caustic_surface + self.vrls + self.indirect_beams == 0:
             raise ValueError("photon targets: all counts are zero; ask for at least one photon or VRL")
         if self.vrl_tolerance is not None and not callable(self.vrl_tolerance):
             raise ValueError(f"vrl_tolerance: expected None or a chord tolerance, got {self.vrl_tolerance!r}")
@@ -90,7 +93,7 @@ class PhotonTargets:
     def estimated_bytes(self):
         """Host + device bytes the stored records will take (float32)."""
         floats = (self.volume * FLOATS_PER_VOLUME_PHOTON + (self.global_surface + self.caustic_surface)
-                  * FLOATS_PER_SURFACE_PHOTON + self.vrls * FLOATS_PER_VRL)
+                  * FLOATS_PER_SURFACE_PHOTON + (self.vrls + self.indirect_beams) * FLOATS_PER_VRL)
         return 2 * 4 * floats  # one copy on the host, one on the device
 
     def check_memory(self):
@@ -160,6 +163,7 @@ class PhotonPassResult:
     global_surface: SurfacePhotons
     caustic_surface: SurfacePhotons
     vrls: VRLRecords
+    indirect_beams: VRLRecords  # empty unless targets.indirect_beams
     emissions: int          # photons emitted in all
     emissions_per_map: dict  # emissions it took to fill each map
     trace_s: float
@@ -261,14 +265,15 @@ def trace_photons(scene, targets, progress=None):
         raise ValueError("scene: the photon pass needs at least one emitter")
     targets.check_memory()
     medium = scene_medium(scene)
-    if medium is None and (targets.volume or targets.vrls):
+    if medium is None and (targets.volume or targets.vrls or targets.indirect_beams):
         raise ValueError("scene: volume photons and VRLs need an nlvrl_nonlinear medium, and this scene has "
                          "none; set those counts to 0")
     albedo = medium.albedo if medium is not None else 0.0
     g = medium.g if medium is not None else 0.0
     medium_ptr = mi.MediumPtr(medium) if medium is not None else None
     wanted = _what_the_scene_can_store(scene, {"volume": targets.volume, "global": targets.global_surface,
-                                               "caustic": targets.caustic_surface, "vrls": targets.vrls})
+                                               "caustic": targets.caustic_surface, "vrls": targets.vrls,
+                                               "indirect_beams": targets.indirect_beams})
     stored = {name: [] for name in wanted}
     counts = {name: 0 for name in wanted}
     emissions_per_map = {name: 0 for name in wanted}
@@ -284,7 +289,7 @@ def trace_photons(scene, targets, progress=None):
             if counts[name] == 0 < wanted[name] and emissions >= EMPTY_MAP_EMISSIONS:
                 # Only tracing could tell: light never reaches what this map records.
                 _warn_empty(name, f"{emissions} emissions stored none (does light reach the "
-                                  f"{'medium' if name in ('volume', 'vrls') else 'surfaces'}?)")
+                                  f"{'surfaces' if name in ('global', 'caustic') else 'medium'}?)")
                 wanted[name] = 0
         if not any(counts[n] < wanted[n] for n in wanted):
             break
@@ -296,7 +301,7 @@ def trace_photons(scene, targets, progress=None):
         for n in wanted:
             estimate = 3 * batch_size * counts[n] / emissions if emissions else batch_size * 64
             capacity[n] = int(max(1 << 14, estimate)) if open_maps[n] else 0
-            if n != "vrls":
+            if n not in CHORD_MAPS:
                 capacity[n] = min(capacity[n], batch_size * targets.max_depth)
             capacity[n] = max(capacity[n], retry_capacity.get(n, 0))
         records, produced = _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity,
@@ -349,13 +354,16 @@ def trace_photons(scene, targets, progress=None):
         rows = stack(name, FLOATS_PER_SURFACE_PHOTON)
         return SurfacePhotons(rows[:, 0:3], rows[:, 3:6], rows[:, 6:9] * scale(name), rows[:, 9:12], rows[:, 12] > 0.5)
 
-    vrl_rows = stack("vrls", FLOATS_PER_VRL)
-    vrls = VRLRecords(vrl_rows[:, 0:3], vrl_rows[:, 3:6], vrl_rows[:, 6], vrl_rows[:, 7:10] * scale("vrls"),
-                      vrl_rows[:, 10].astype(np.uint32))
+    def chords_of(name):
+        rows = stack(name, FLOATS_PER_VRL)
+        return VRLRecords(rows[:, 0:3], rows[:, 3:6], rows[:, 6], rows[:, 7:10] * scale(name),
+                          rows[:, 10].astype(np.uint32))
+
+    vrls, indirect_beams = chords_of("vrls"), chords_of("indirect_beams")
     global_surface, caustic_surface = surface("global"), surface("caustic")
-    nbytes = sum(a.nbytes for rec in (volume, global_surface, caustic_surface, vrls)
+    nbytes = sum(a.nbytes for rec in (volume, global_surface, caustic_surface, vrls, indirect_beams)
                  for a in dataclasses.astuple(rec))
-    return PhotonPassResult(volume, global_surface, caustic_surface, vrls, emissions,
+    return PhotonPassResult(volume, global_surface, caustic_surface, vrls, indirect_beams, emissions,
                             emissions_per_map, time.perf_counter() - start, nbytes)
 
 
@@ -363,7 +371,8 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     """Trace emissions ``first_emission`` … ``+ batch_size``. Returns (numpy
     records per open map, or None if a buffer overflowed; records stored per open map)."""
     # VRLs: an event may close two chords (one it could not join, one it ends).
-    buffers = {name: _Buffer(capacity[name], stride, 2 if name == "vrls" else 1) for name, stride in STRIDES.items()}
+    buffers = {name: _Buffer(capacity[name], stride, 2 if name in CHORD_MAPS else 1)
+               for name, stride in STRIDES.items()}
     sampler = _EmissionSampler.seeded(targets.seed, first_emission, batch_size)
     ray, weight, _ = scene.sample_emitter_ray(0.0, sampler.next_1d(), sampler.next_2d(), sampler.next_2d(), True)
     if medium is not None:
@@ -372,6 +381,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
         inside = dr.zeros(mi.Bool, batch_size)
     lane = mi.Float(dr.arange(mi.UInt32, batch_size))
     vrl_tolerance = targets.vrl_tolerance if targets.vrl_tolerance is not None else _exact_pieces
+    traces_chords = any(open_maps[name] for name in CHORD_MAPS)
     max_depth = int(targets.max_depth)
     # Photons carry flux: adjoint BSDFs (no 1/η² radiance scaling at refraction).
     bsdf_context = mi.BSDFContext(mi.TransportMode.Importance)
@@ -394,13 +404,19 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
                  | dr.select(path.previous_medium, AFTER_MEDIUM, 0))
 
         # Virtual ray lights: the chords of the path in the medium, with the power
-        # and the flags at their start (chords of one flight share them).
-        if open_maps["vrls"]:
+        # and the flags at their start (chords of one flight share them). The
+        # indirect-beam map keeps those of flights from a surface after a medium
+        # scattering (neither DIRECT nor AFTER_MEDIUM).
+        if traces_chords:
             path.vrl_chords, before, at, opened = chords.advance(path.vrl_chords, event, vrl_tolerance)
 
             def store_vrl(chord, stream):
-                buffers["vrls"].append(_flatten(chord.origin, chord.direction, chord.length, path.vrl_power,
-                                                path.vrl_flags, lane), chord.valid, stream)
+                record = _flatten(chord.origin, chord.direction, chord.length, path.vrl_power, path.vrl_flags, lane)
+                if open_maps["vrls"]:
+                    buffers["vrls"].append(record, chord.valid, stream)
+                if open_maps["indirect_beams"]:
+                    indirect = (mi.UInt32(path.vrl_flags) & (DIRECT | AFTER_MEDIUM)) == 0
+                    buffers["indirect_beams"].append(record, chord.valid & indirect, stream)
             store_vrl(before, 0)   # with the power at its start
             path.vrl_power = dr.select(opened, path.power * path.index_weight, path.vrl_power)
             path.vrl_flags = dr.select(opened, mi.Float(flags), path.vrl_flags)
@@ -453,7 +469,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
                       index_weight=(squared_index(medium, ray.o, inside) if light_index
                                     else dr.ones(mi.Float, batch_size)))
     # VRL chords follow every piece; the other maps need no FACE event.
-    marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, path, report_faces=open_maps["vrls"])
+    marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, path, report_faces=traces_chords)
     records, stored = {}, {}
     for name, buffer in buffers.items():
         if open_maps[name]:
@@ -467,7 +483,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
 EMPTY_MAP_EMISSIONS = 1 << 16
 #: The integrator parameter behind each map, for messages.
 MAP_PARAMETERS = {"volume": "volume_photons", "global": "global_photons", "caustic": "caustic_photons",
-                  "vrls": "vrl_count"}
+                  "vrls": "vrl_count", "indirect_beams": "indirect_beam_count"}
 
 
 def _emission_order(rows):
@@ -505,6 +521,9 @@ def _what_the_scene_can_store(scene, wanted):
     if wanted["global"] and not non_specular:
         _warn_empty("global", "the scene has no non-specular surface")
         wanted["global"] = 0
+    if wanted["indirect_beams"] and not (specular or non_specular):
+        _warn_empty("indirect_beams", "the scene has no surface for light to leave after a scattering")
+        wanted["indirect_beams"] = 0
     return wanted
 
 

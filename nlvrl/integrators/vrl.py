@@ -51,9 +51,12 @@ beam_radius         float   0.005 ×     ``beams``: half-width of the 1-D blur o
                             ^(1/5)      ``radius_units``; the default shrinks with the VRL
                                         count so that the estimate is consistent
 indirect_beam_      float   0.025 ×     the same for indirect beams (light from a surface
-radius                      (16000 /    after a medium scattering: smooth, and few)
-                            vrl_count)
-                            ^(1/5)
+radius                      (16000 /    after a medium scattering: smooth, and few); N is
+                            N)^(1/5)    ``indirect_beam_count``, or ``vrl_count`` if 0
+indirect_beam_      int     0           0: the indirect beams are the VRL set's own; > 0:
+count                                   the photon pass goes on for them alone until it
+                                        has stored this many (more emissions, the same
+                                        random streams), so they need not be few
 volume_photons      int     100000      ``photons``: photons for that same light
 global_photons,     int     100000,     surface photon maps for surface light not coming
 caustic_photons             10000       from the medium (VRLs carry the rest)
@@ -171,6 +174,14 @@ def default_beam_radius(key, vrl_count):
     return BEAM_RADIUS_AT_16K[key] * (16_000 / max(vrl_count, 1)) ** 0.2
 
 
+def _flight_class_keys(components):
+    """The radius keys of the flight classes ``components`` uses (see :func:`_flight_classes`)."""
+    if components == "surface":
+        return ()
+    return {"single": ("beam_radius",), "multiple": ("indirect_beam_radius",)}.get(
+        components, ("beam_radius", "indirect_beam_radius"))
+
+
 def _flight_classes(flags, components):
     """(radius key, mask) of the flights that carry ``components``' light to a camera ray straight
     from an emitter or a surface (photons at their end, or beams): the direct ones for
@@ -178,12 +189,8 @@ def _flight_classes(flags, components):
     volume. Light straight from a medium scattering is the VRL connections'."""
     direct = (flags & DIRECT) != 0
     from_surface = (flags & AFTER_MEDIUM) == 0
-    classes = []
-    if components in ("all", "volume", "single"):
-        classes.append(("beam_radius", direct))
-    if components in ("all", "volume", "multiple"):
-        classes.append(("indirect_beam_radius", from_surface & ~direct))
-    return classes
+    masks = {"beam_radius": direct, "indirect_beam_radius": from_surface & ~direct}
+    return [(key, masks[key]) for key in _flight_class_keys(components)]
 
 
 def _from_light_mask(flags, components):
@@ -230,7 +237,9 @@ class VirtualRayLights(mi.SamplingIntegrator):
             raise ValueError(f"min_distance_clamp: must be finite and >= 0, got {self.min_distance_clamp}")
         self.photons = PhotonSettings.from_props(props)
         self.single_scattering = read_choice(props, "single_scattering", "beams", SINGLE_SCATTERING)
-        self.beam_radii = {key: read_radius(props, key, default_beam_radius(key, self.vrl_count))
+        self.indirect_beam_count = read_count(props, "indirect_beam_count", 0)
+        beam_counts = {"beam_radius": self.vrl_count, "indirect_beam_radius": self.indirect_beam_count or self.vrl_count}
+        self.beam_radii = {key: read_radius(props, key, default_beam_radius(key, beam_counts[key]))
                            for key in BEAM_RADIUS_AT_16K}
         needs_vrls = self.photons.components.name != "single" or self.single_scattering == "beams"
         if needs_vrls and self.vrl_count == 0:
@@ -251,7 +260,10 @@ class VirtualRayLights(mi.SamplingIntegrator):
         beams = self.single_scattering == "beams"
         uses_vrls = (components.name in ("volume", "multiple") or (components.surface and has_medium)
                      or (components.name == "single" and beams))
+        own_indirect = (beams and has_medium and self.indirect_beam_count > 0
+                        and "indirect_beam_radius" in _flight_class_keys(components.name))
         targets = self.photons.targets(has_medium, volume=not beams, vrls=self.vrl_count if uses_vrls else 0,
+                                       indirect_beams=self.indirect_beam_count if own_indirect else 0,
                                        vrl_tolerance=FootprintTolerance.around(sensor, self.vrl_tolerance))
         photons = trace_photons(scene, targets)
         start = time.perf_counter()
@@ -260,7 +272,11 @@ class VirtualRayLights(mi.SamplingIntegrator):
                                     surface_after_medium=False)
         self._beams = []
         if beams and components.volume and has_medium:
-            self._beams = [PhotonBeams(photons.vrls.subset(mask),
+            def beam_records(key, mask):
+                if key == "indirect_beam_radius" and own_indirect:
+                    return photons.indirect_beams
+                return photons.vrls.subset(mask)
+            self._beams = [PhotonBeams(beam_records(key, mask),
                                        scene_radius(scene, self.beam_radii[key], self.photons.radius_units),
                                        self.tree_method, self.photons.seed)
                            for key, mask in _flight_classes(photons.vrls.flags, components.name)]
