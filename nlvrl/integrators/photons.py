@@ -331,6 +331,12 @@ def trace_photons(scene, targets, progress=None):
                 stored[name].append(rows)
                 counts[name] += len(rows)
                 emissions_per_map[name] = emissions - batch_size + used
+        # The indirect beams continue the VRLs' flights; where they are rare they stop at
+        # INDIRECT_BEAM_EMISSIONS × the VRLs' emissions (whole emissions: still unbiased).
+        if (wanted.get("indirect_beams", 0) > counts.get("indirect_beams", 0) and wanted.get("vrls")
+                and counts["vrls"] >= wanted["vrls"]
+                and emissions >= INDIRECT_BEAM_EMISSIONS * emissions_per_map["vrls"]):
+            wanted["indirect_beams"] = counts["indirect_beams"]
         if progress is not None:
             progress(emissions)
         # Aim the next batch at the largest remaining need, from the rates seen so far.
@@ -481,6 +487,8 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
 
 #: Emissions after which a map that has stored nothing is left empty.
 EMPTY_MAP_EMISSIONS = 1 << 16
+#: The most emissions the indirect-beam map may take, as a multiple of the VRL map's.
+INDIRECT_BEAM_EMISSIONS = 64
 #: The integrator parameter behind each map, for messages.
 MAP_PARAMETERS = {"volume": "volume_photons", "global": "global_photons", "caustic": "caustic_photons",
                   "vrls": "vrl_count", "indirect_beams": "indirect_beam_count"}

@@ -50,13 +50,14 @@ beam_radius         float   0.005 ×     ``beams``: half-width of the 1-D blur o
                             vrl_count)  with no medium scattering before), in
                             ^(1/5)      ``radius_units``; the default shrinks with the VRL
                                         count so that the estimate is consistent
-indirect_beam_      float   0.025 ×     the same for indirect beams (light from a surface
-radius                      (16000 /    after a medium scattering: smooth, and few); N is
-                            N)^(1/5)    ``indirect_beam_count``, or ``vrl_count`` if 0
-indirect_beam_      int     0           0: the indirect beams are the VRL set's own; > 0:
-count                                   the photon pass goes on for them alone until it
-                                        has stored this many (more emissions, the same
-                                        random streams), so they need not be few
+indirect_beam_      float   see right   the same for indirect beams (light from a surface
+radius                                  after a medium scattering): 0.025 × (16000 /
+                                        vrl_count)^(1/5) for the VRL set's own, 0.01 ×
+                                        (8000 / indirect_beam_count)^(1/5) with a budget
+indirect_beam_      int     0           0: the indirect beams are the VRL set's own (few);
+count                                   > 0: the photon pass goes on for them alone until
+                                        it has this many (more emissions, the same random
+                                        streams; at most 64× the VRLs' emissions)
 volume_photons      int     100000      ``photons``: photons for that same light
 global_photons,     int     100000,     surface photon maps for surface light not coming
 caustic_photons             10000       from the medium (VRLs carry the rest)
@@ -159,19 +160,22 @@ SAMPLING = ("importance", "uniform")
 QUERIES = ("segment", "atomic")
 LIGHTCUTS = ("none", "deterministic", "stochastic")
 SINGLE_SCATTERING = ("beams", "photons")
-# Default beam radii at 16k VRLs (relative): direct beams hold the crisp
-# features (a laser and its mirror images); indirect ones are a few percent of
-# the VRLs and their light has scattered diffusely, so a wide blur costs little
-# bias and removes most of their noise (docs/design.md §11).
-BEAM_RADIUS_AT_16K = {"beam_radius": 0.005, "indirect_beam_radius": 0.025}
+# Default beam radii (relative) at a reference count (docs/design.md §11):
+# direct beams hold the crisp features (a laser and its mirror images), at the
+# VRL count; indirect ones have scattered diffusely: the VRL set's own few, at
+# the VRL count, or a budget of their own, at that budget.
+DIRECT_BEAM_RADIUS = (0.005, 16_000)
+VRL_SET_INDIRECT_BEAM_RADIUS = (0.025, 16_000)
+OWN_INDIRECT_BEAM_RADIUS = (0.01, 8_000)
 
 
-def default_beam_radius(key, vrl_count):
-    """The default of ``key``: BEAM_RADIUS_AT_16K[key] × (16000 / vrl_count)^(1/5).
+def default_beam_radius(radius_at, count):
+    """r0 × (N0 / count)^(1/5) for ``radius_at = (r0, N0)``.
 
     Bias O(r²) against variance ∝ 1/(N r) balance at r ∝ N^(−1/5): the estimate is
-    consistent as the VRL count grows (:mod:`nlvrl.integrators.beams`)."""
-    return BEAM_RADIUS_AT_16K[key] * (16_000 / max(vrl_count, 1)) ** 0.2
+    consistent as the count grows (:mod:`nlvrl.integrators.beams`)."""
+    radius, reference = radius_at
+    return radius * (reference / max(count, 1)) ** 0.2
 
 
 def _flight_class_keys(components):
@@ -191,6 +195,11 @@ def _flight_classes(flags, components):
     from_surface = (flags & AFTER_MEDIUM) == 0
     masks = {"beam_radius": direct, "indirect_beam_radius": from_surface & ~direct}
     return [(key, masks[key]) for key in _flight_class_keys(components)]
+
+
+def _has_surfaces(scene):
+    """Whether light can leave a surface of ``scene`` (any shape without a null BSDF)."""
+    return any(not mi.has_flag(shape.bsdf().flags(), mi.BSDFFlags.Null) for shape in scene.shapes())
 
 
 def _from_light_mask(flags, components):
@@ -238,9 +247,11 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self.photons = PhotonSettings.from_props(props)
         self.single_scattering = read_choice(props, "single_scattering", "beams", SINGLE_SCATTERING)
         self.indirect_beam_count = read_count(props, "indirect_beam_count", 0)
-        beam_counts = {"beam_radius": self.vrl_count, "indirect_beam_radius": self.indirect_beam_count or self.vrl_count}
-        self.beam_radii = {key: read_radius(props, key, default_beam_radius(key, beam_counts[key]))
-                           for key in BEAM_RADIUS_AT_16K}
+        indirect = ((OWN_INDIRECT_BEAM_RADIUS, self.indirect_beam_count) if self.indirect_beam_count
+                    else (VRL_SET_INDIRECT_BEAM_RADIUS, self.vrl_count))
+        defaults = {"beam_radius": default_beam_radius(DIRECT_BEAM_RADIUS, self.vrl_count),
+                    "indirect_beam_radius": default_beam_radius(*indirect)}
+        self.beam_radii = {key: read_radius(props, key, value) for key, value in defaults.items()}
         needs_vrls = self.photons.components.name != "single" or self.single_scattering == "beams"
         if needs_vrls and self.vrl_count == 0:
             raise ValueError(f"vrl_count: components={self.photons.components.name!r} with "
@@ -260,7 +271,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         beams = self.single_scattering == "beams"
         uses_vrls = (components.name in ("volume", "multiple") or (components.surface and has_medium)
                      or (components.name == "single" and beams))
-        own_indirect = (beams and has_medium and self.indirect_beam_count > 0
+        own_indirect = (beams and has_medium and self.indirect_beam_count > 0 and _has_surfaces(scene)
                         and "indirect_beam_radius" in _flight_class_keys(components.name))
         targets = self.photons.targets(has_medium, volume=not beams, vrls=self.vrl_count if uses_vrls else 0,
                                        indirect_beams=self.indirect_beam_count if own_indirect else 0,
