@@ -413,3 +413,21 @@ def test_ctrl_c_stops_the_sweep_keeps_the_rows_and_resume_finishes_it(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     keys = [json.loads(line)["key"] for line in results.read_text().splitlines()]
     assert len(keys) == len(set(keys)) == total
+
+
+def test_a_render_that_mitsubas_own_handler_cancelled_stops_the_sweep(monkeypatch):
+    """A SIGINT that reaches Mitsuba's C-level handler during a render cancels the integrator
+    without Python seeing it: render_point must still discard that render and stop."""
+    point = scenes_laser.QUICK.points()[0]
+    real_render = mi.render
+
+    def cancelled_render(scene, integrator, **kwargs):
+        image = real_render(scene, integrator=integrator, **kwargs)
+        integrator.cancel()   # what Mitsuba's handler does on a SIGINT
+        return image
+
+    monkeypatch.setattr(runner.mi, "render", cancelled_render)
+    with runner.Interrupt():
+        with pytest.raises(KeyboardInterrupt):
+            runner.render_point(point, runner.SceneCache())
+        assert runner.Interrupt.requested

@@ -90,7 +90,8 @@ class Interrupt:
 
     The first SIGINT asks the sweep to stop: the render under way is discarded
     (Mitsuba cancels a render that a SIGINT reaches, so its image may be
-    incomplete) and :func:`render_point` raises KeyboardInterrupt once it
+    incomplete; if Mitsuba's handler took the signal, only the integrator's
+    ``should_stop()`` tells) and :func:`render_point` raises KeyboardInterrupt once it
     returns, so that finished results stay and the caller writes its
     summary. A second SIGINT exits at once with status 130.
 
@@ -157,6 +158,10 @@ def render_point(point, scene_cache):
     finally:
         Interrupt.reinstall()
     wall_s = time.perf_counter() - start
+    # A SIGINT that reached Mitsuba's own handler during the render cancelled it (its
+    # image may be incomplete) without Python seeing it: the integrator says so.
+    if integrator.should_stop():
+        Interrupt.requested = True
     if Interrupt.requested:
         raise KeyboardInterrupt
     record = getattr(integrator, "record", None)
