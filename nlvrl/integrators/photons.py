@@ -507,13 +507,9 @@ def _warn_empty(name, reason):
     mi.Log(mi.LogLevel.Warn, f"photon pass: the {name} map stays empty ({MAP_PARAMETERS[name]} ignored): {reason}")
 
 
-def _what_the_scene_can_store(scene, wanted):
-    """``wanted`` with the surface maps that the scene's BSDFs rule out set to 0 (with a warning).
-
-    Caustic photons need a specular (delta) surface and a non-specular one to
-    land on; global photons need a non-specular surface. Null BSDFs (medium
-    boundaries) are neither.
-    """
+def surface_kinds(scene):
+    """(specular, non_specular): whether ``scene`` has a delta surface, and one that is not
+    (null BSDFs, medium boundaries, are neither)."""
     specular = non_specular = False
     for shape in scene.shapes():
         flags = shape.bsdf().flags()
@@ -521,6 +517,17 @@ def _what_the_scene_can_store(scene, wanted):
             continue
         specular |= mi.has_flag(flags, mi.BSDFFlags.Delta)
         non_specular |= mi.has_flag(flags, mi.BSDFFlags.Smooth)
+    return specular, non_specular
+
+
+def _what_the_scene_can_store(scene, wanted):
+    """``wanted`` with the surface maps that the scene's BSDFs rule out set to 0 (with a warning).
+
+    Caustic photons need a specular (delta) surface and a non-specular one to
+    land on; global photons need a non-specular surface. Null BSDFs (medium
+    boundaries) are neither.
+    """
+    specular, non_specular = surface_kinds(scene)
     wanted = dict(wanted)
     if wanted["caustic"] and not (specular and non_specular):
         _warn_empty("caustic", "the scene has no specular surface" if not specular

@@ -136,12 +136,11 @@ import numpy as np
 
 from nlvrl.integrators._props import PhotonSettings, read_count, read_radius, scene_radius
 from nlvrl.integrators.beams import BeamCounters, PhotonBeams
-from nlvrl.tree.ranges import RangeResult
 from nlvrl.integrators.camera_path import (PathCounters, gather_camera_path, read_chord_tolerance,
                                            sensor_of)
 from nlvrl.integrators.common import render_with_prepass
 from nlvrl.integrators.photon_estimates import PhotonEstimates
-from nlvrl.integrators.photons import AFTER_MEDIUM, DIRECT, trace_photons
+from nlvrl.integrators.photons import AFTER_MEDIUM, DIRECT, surface_kinds, trace_photons
 from nlvrl.integrators.vrl_kernels import (VRLSet, lane_seeds, pair_samples, pair_samples_3d, sum_over_vrls,
                                            vrl_camera_estimate, vrl_camera_sum, vrl_polyline_estimate,
                                            vrl_surface_sum)
@@ -153,6 +152,7 @@ from nlvrl.params import read_choice
 from nlvrl.tree import (DeviceLightTree, PolylineQuery, Query, build_tree, lightcut_deterministic,
                         lightcut_stochastic)
 from nlvrl.tree.build import METHODS as TREE_METHODS
+from nlvrl.tree.ranges import RangeResult
 
 PLUGIN_NAME = "nlvrl_vrl"
 PLUGIN_KIND = "integrator"
@@ -195,11 +195,6 @@ def _flight_classes(flags, components):
     from_surface = (flags & AFTER_MEDIUM) == 0
     masks = {"beam_radius": direct, "indirect_beam_radius": from_surface & ~direct}
     return [(key, masks[key]) for key in _flight_class_keys(components)]
-
-
-def _has_surfaces(scene):
-    """Whether light can leave a surface of ``scene`` (any shape without a null BSDF)."""
-    return any(not mi.has_flag(shape.bsdf().flags(), mi.BSDFFlags.Null) for shape in scene.shapes())
 
 
 def _from_light_mask(flags, components):
@@ -271,7 +266,8 @@ class VirtualRayLights(mi.SamplingIntegrator):
         beams = self.single_scattering == "beams"
         uses_vrls = (components.name in ("volume", "multiple") or (components.surface and has_medium)
                      or (components.name == "single" and beams))
-        own_indirect = (beams and has_medium and self.indirect_beam_count > 0 and _has_surfaces(scene)
+        # Without a surface, light cannot leave one after a scattering (no warning: the VRL set has none either).
+        own_indirect = (beams and has_medium and self.indirect_beam_count > 0 and any(surface_kinds(scene))
                         and "indirect_beam_radius" in _flight_class_keys(components.name))
         targets = self.photons.targets(has_medium, volume=not beams, vrls=self.vrl_count if uses_vrls else 0,
                                        indirect_beams=self.indirect_beam_count if own_indirect else 0,

@@ -68,11 +68,14 @@ class DeviceLightTree:
             return dr.gather(mi.Float, self.records, node * _RECORD + offset, active)
         return dtype(*(dr.gather(mi.Float, self.records, node * _RECORD + offset + k, active) for k in range(3)))
 
+    def box(self, node, active=True):
+        """(bbox_min, bbox_max) of ``node``."""
+        return self._record(mi.Point3f, node, 0, active), self._record(mi.Point3f, node, 3, active)
+
     def cluster(self, node, active=True):
         """(bbox_min, bbox_max, Σ Φ, Σ Φt, longest length) of ``node``."""
-        return (self._record(mi.Point3f, node, 0, active), self._record(mi.Point3f, node, 3, active),
-                self._record(mi.Color3f, node, 6, active), self._record(mi.Color3f, node, 9, active),
-                self._record(mi.Float, node, 12, active))
+        return (*self.box(node, active), self._record(mi.Color3f, node, 6, active),
+                self._record(mi.Color3f, node, 9, active), self._record(mi.Float, node, 12, active))
 
     def rep_intensity(self, node, active=True):
         """Φ t of the representative of ``node`` (RGB)."""

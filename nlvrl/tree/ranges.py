@@ -83,7 +83,7 @@ def segment_range_sum(tree, origin, direction, length, radius, leaf_estimate, ac
     def step(walk):
         node = walk.node
         entering = walk.alive & (walk.heading == _DOWN)
-        bmin, bmax, _, _, _ = tree.cluster(node, entering)
+        bmin, bmax = tree.box(node, entering)
         meets = entering & segment_meets_box(origin, direction, length, bmin - grow, bmax + grow, entering)
         left, _, is_leaf = tree.children(node, walk.alive)
         at_leaf = meets & is_leaf
