@@ -369,3 +369,25 @@ def test_the_indirect_beam_map_continues_the_vrl_sets_own():
 def test_a_negative_indirect_beam_count_is_refused():
     with pytest.raises(Exception, match="indirect_beam_count"):
         mi.load_dict({"type": "nlvrl_vrl", "indirect_beam_count": -1})
+
+
+def test_the_default_indirect_budget_is_half_the_vrl_count_at_its_documented_radius():
+    """By default the pass goes on for indirect beams until it holds vrl_count / 2 of them, at
+    the radius 0.006 × (8000 / budget)^(1/5) of the diagonal; ``indirect_beam_count=0`` keeps
+    the VRL set's own (few in the tank), at 0.025 × (16000 / vrl_count)^(1/5)."""
+    from nlvrl import scenes
+    from nlvrl.integrators._props import scene_radius
+    scene = mi.load_dict(scenes.laser(resolution=(8, 8)))
+    records = {}
+    for budget in (None, 0):
+        props = {"type": "nlvrl_vrl", "vrl_count": 2000, "seed": 5}
+        if budget is not None:
+            props["indirect_beam_count"] = budget
+        integrator = mi.load_dict(props)
+        integrator.prepare(scene)
+        records[budget] = integrator.record
+    assert 1000 <= records[None]["indirect_beams"] < 1100          # whole emissions: a few more
+    assert 10 < records[0]["indirect_beams"] < 200
+    for budget, radius in ((None, 0.006 * (8000 / 1000) ** 0.2), (0, 0.025 * (16000 / 2000) ** 0.2)):
+        np.testing.assert_allclose(records[budget]["indirect_beam_radius"], scene_radius(scene, radius, "relative"),
+                                   rtol=1e-6)

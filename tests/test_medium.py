@@ -11,7 +11,7 @@ import nlvrl  # noqa: F401
 import mitsuba as mi
 
 from nlvrl import scenes
-from nlvrl.media.nonlinear import scene_medium
+from nlvrl.media.nonlinear import FIELD_PROPERTIES, scene_medium
 
 BOX = {"bbox_min": [-1, -1, -1], "bbox_max": [1, 1, 1]}
 
@@ -59,6 +59,34 @@ def test_bad_medium_properties_raise_naming_the_parameter(props, name):
         mi.load_dict({"type": "nlvrl_nonlinear", **props})
     assert name in str(info.value)
     assert "nlvrl_nonlinear" in str(info.value) or "ior" in str(info.value) or "bbox" in str(info.value)
+
+
+MISTYPED_FIELD_PROPERTIES = [
+    ({"ior_type": "smooth", "ior_gradient": [0.0, 0.1, 0.0], **BOX}, "smooth", "ior_gradient"),
+    ({"ior_gradient_n2": [0.0, 0.1, 0.0], "ior_steps": 0.1, **BOX}, "smooth", "ior_steps"),
+    ({"ior_bottom": 1.0, "ior_top": 0.9, "ior_res": 4, "ior_axes": "x", **BOX}, "layered", "ior_axes"),
+    ({"ior_grid": tensor(np.ones((2, 2, 2))), "ior_res": 2, **BOX}, "grid", "ior_res"),
+    ({"ior": 1.2, "ior_n0": 1.3}, "constant", "ior_n0"),
+    ({"ior_type": "constant", "ior_grid": tensor(np.ones((2, 2, 2))), **BOX}, "constant", "ior_grid"),
+]
+
+
+@pytest.mark.parametrize("props, ior_type, key", MISTYPED_FIELD_PROPERTIES,
+                         ids=[key for _, _, key in MISTYPED_FIELD_PROPERTIES])
+def test_a_field_property_its_type_does_not_read_is_refused_naming_the_ones_it_does(props, ior_type, key):
+    """The medium reads every ior*/bbox* key (the box may come from the boundary shape later),
+    so Mitsuba's own check of unreferenced properties cannot catch a mistyped one: before
+    this check, a mistyped ``ior_gradient`` left a constant field without a word."""
+    with pytest.raises((RuntimeError, ValueError)) as info:
+        mi.load_dict({"type": "nlvrl_nonlinear", **props})
+    message = str(info.value)
+    assert f"ior_type {ior_type!r} does not take {key!r}" in message
+    assert all(name in message for name in FIELD_PROPERTIES[ior_type])
+
+
+def test_any_other_unknown_medium_property_is_refused_by_mitsuba():
+    with pytest.raises(RuntimeError, match="(?s)unreferenced property.*albdo"):
+        mi.load_dict({"type": "nlvrl_nonlinear", "albdo": 0.5})
 
 
 @pytest.mark.parametrize("value", ["physical", "Basic", ""])

@@ -400,21 +400,20 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
             return path.power
         return path.power * (path.index_weight / squared_index(medium, point, inside))
 
+    def flight_flags(path):
+        """Where the light of this flight came from (the vertices before it)."""
+        return (dr.select(path.medium_events == 0, DIRECT, 0)
+                | dr.select(path.specular_seen & ~path.diffuse_seen & (path.medium_events == 0), CAUSTIC, 0)
+                | dr.select(path.previous_medium, AFTER_MEDIUM, 0))
+
     def on_event(event, path, sampler):
-        kind = event.kind
-        end = event.origin + event.direction * dr.select(dr.isfinite(event.length), event.length, 0.0)
-
-        # Where the light of this flight came from (the vertices before it).
-        flags = (dr.select(path.medium_events == 0, DIRECT, 0)
-                 | dr.select(path.specular_seen & ~path.diffuse_seen & (path.medium_events == 0), CAUSTIC, 0)
-                 | dr.select(path.previous_medium, AFTER_MEDIUM, 0))
-
         # Virtual ray lights: the chords of the path in the medium, with the power
         # and the flags at their start (chords of one flight share them). The
         # indirect-beam map keeps those of flights from a surface after a medium
         # scattering (neither DIRECT nor AFTER_MEDIUM).
         if traces_chords:
             path.vrl_chords, before, at, opened = chords.advance(path.vrl_chords, event, vrl_tolerance)
+            flags = flight_flags(path)
 
             def store_vrl(chord, stream):
                 record = _flatten(chord.origin, chord.direction, chord.length, path.vrl_power, path.vrl_flags, lane)
@@ -428,6 +427,26 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
             path.vrl_flags = dr.select(opened, mi.Float(flags), path.vrl_flags)
             store_vrl(at, 1)       # a chord opened here has today's power
 
+            # A FACE event only bends the chords: the rest is skipped where a whole packet
+            # of lanes is at a face (most events of a layered field), as the marcher skips
+            # it for the other maps. Every random number is drawn under its event's mask,
+            # so the streams are the same. The sampler is returned so that its state
+            # leaves the branch.
+            path, next_dir, keep, after = dr.if_stmt((event, path, sampler), event.kind != marcher.FACE,
+                                                     interact, pass_face)
+            sampler.rng = after.rng
+            return path, next_dir, keep
+        path, next_dir, keep, _ = interact(event, path, sampler)
+        return path, next_dir, keep
+
+    def pass_face(event, path, sampler):
+        return path, mi.Vector3f(event.direction), dr.ones(mi.Bool, dr.width(event.kind)), sampler
+
+    def interact(event, path, sampler):
+        """A scattering, a surface or the medium's boundary: photons, survival and the next direction."""
+        kind = event.kind
+        end = event.origin + event.direction * dr.select(dr.isfinite(event.length), event.length, 0.0)
+        flags = flight_flags(path)
         # Volume photons at medium scattering; the albedo decides survival.
         scatter = kind == marcher.SCATTER
         if open_maps["volume"]:
@@ -466,7 +485,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
                                                           dr.select(kind == marcher.PASS, event.direction, next_dir))
         keep = ((~scatter | survives_scatter) & (~surface | survives_surface)
                 & ((~scatter & ~surface) | (event.depth + 1 < max_depth)))
-        return path, next_dir, keep
+        return path, next_dir, keep, sampler
 
     path = _PathState(power=mi.Spectrum(weight), medium_events=dr.zeros(mi.UInt32, batch_size),
                       diffuse_seen=dr.zeros(mi.Bool, batch_size), specular_seen=dr.zeros(mi.Bool, batch_size),

@@ -51,13 +51,14 @@ beam_radius         float   0.005 ×     ``beams``: half-width of the 1-D blur o
                             ^(1/5)      ``radius_units``; the default shrinks with the VRL
                                         count so that the estimate is consistent
 indirect_beam_      float   see right   the same for indirect beams (light from a surface
-radius                                  after a medium scattering): 0.025 × (16000 /
-                                        vrl_count)^(1/5) for the VRL set's own, 0.01 ×
-                                        (8000 / indirect_beam_count)^(1/5) with a budget
-indirect_beam_      int     0           0: the indirect beams are the VRL set's own (few);
-count                                   > 0: the photon pass goes on for them alone until
-                                        it has this many (more emissions, the same random
-                                        streams; at most 64× the VRLs' emissions)
+radius                                  after a medium scattering): 0.006 × (8000 /
+                                        indirect_beam_count)^(1/5) with a budget, 0.025 ×
+                                        (16000 / vrl_count)^(1/5) for the VRL set's own
+indirect_beam_      int     vrl_count   > 0: the photon pass goes on for indirect beams
+count               / 2                 alone until it has this many (more emissions, the
+                                        same random streams; at most 64× the VRLs'
+                                        emissions); 0: only the VRL set's own (few where
+                                        surfaces are rarely met after a scattering)
 volume_photons      int     100000      ``photons``: photons for that same light
 global_photons,     int     100000,     surface photon maps for surface light not coming
 caustic_photons             10000       from the medium (VRLs carry the rest)
@@ -166,7 +167,7 @@ SINGLE_SCATTERING = ("beams", "photons")
 # the VRL count, or a budget of their own, at that budget.
 DIRECT_BEAM_RADIUS = (0.005, 16_000)
 VRL_SET_INDIRECT_BEAM_RADIUS = (0.025, 16_000)
-OWN_INDIRECT_BEAM_RADIUS = (0.01, 8_000)
+OWN_INDIRECT_BEAM_RADIUS = (0.006, 8_000)
 
 
 def default_beam_radius(radius_at, count):
@@ -241,7 +242,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
             raise ValueError(f"min_distance_clamp: must be finite and >= 0, got {self.min_distance_clamp}")
         self.photons = PhotonSettings.from_props(props)
         self.single_scattering = read_choice(props, "single_scattering", "beams", SINGLE_SCATTERING)
-        self.indirect_beam_count = read_count(props, "indirect_beam_count", 0)
+        self.indirect_beam_count = read_count(props, "indirect_beam_count", self.vrl_count // 2)
         indirect = ((OWN_INDIRECT_BEAM_RADIUS, self.indirect_beam_count) if self.indirect_beam_count
                     else (VRL_SET_INDIRECT_BEAM_RADIUS, self.vrl_count))
         defaults = {"beam_radius": default_beam_radius(DIRECT_BEAM_RADIUS, self.vrl_count),

@@ -62,6 +62,24 @@ from nlvrl.params import read_choice, read_integer
 PLUGIN_NAME = "nlvrl_nonlinear"
 PLUGIN_KIND = "medium"
 IOR_TYPES = ("constant", "layered", "grid", "smooth")
+# The properties each field type reads. The medium hands every ior*/bbox* key to
+# field_from_properties (the box may come later), which marks them all read for
+# Mitsuba's check of unreferenced properties: a mistyped one is refused here.
+_BOX = ("bbox_min", "bbox_max")
+FIELD_PROPERTIES = {
+    "constant": ("ior",) + _BOX,
+    "layered": ("ior_bottom", "ior_top", "ior_res", "ior_values", "ior_axis") + _BOX,
+    "grid": ("ior_grid",) + _BOX,
+    "smooth": ("ior_n0", "ior_origin", "ior_gradient_n2", "ior_n2_grid", "ior_step") + _BOX,
+}
+
+
+def _refuse_other_properties(keys, ior_type):
+    """A ValueError naming the ior*/bbox* keys that ``ior_type`` does not read, and the ones it does."""
+    unknown = sorted(set(keys) - set(FIELD_PROPERTIES[ior_type]) - {"ior_type"})
+    if unknown:
+        raise ValueError(f"{PLUGIN_NAME}: ior_type {ior_type!r} does not take {', '.join(map(repr, unknown))}; "
+                         f"its properties: {', '.join(FIELD_PROPERTIES[ior_type])}")
 
 
 def _finite_float(props, key, default, minimum=None, maximum=None):
@@ -98,6 +116,7 @@ def field_from_properties(props, box=None):
                     else "smooth" if keys & {"ior_gradient_n2", "ior_n2_grid"} else "constant")
     if ior_type not in IOR_TYPES:
         raise ValueError(f"{PLUGIN_NAME}: unknown ior_type {ior_type!r}; allowed: {', '.join(IOR_TYPES)}")
+    _refuse_other_properties(keys, ior_type)
     if ior_type == "constant":
         props.get("bbox_min"), props.get("bbox_max")  # optional here: the box is the boundary shape's
         ior = float(props.get("ior", 1.0))
