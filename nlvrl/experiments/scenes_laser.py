@@ -34,7 +34,8 @@ FULL = Experiment(
         Reference(VRL_BRUTE, spp=2, count_factor=8,
                   note="the most converged VRL render (brute force, 8× the largest VRL count, one query "
                        "per camera chord; the light from the mirrors after a scattering through photon "
-                       "beams from the VRL set, whose radius shrinks with the count), as the thesis did: "
+                       "beams that continue the VRL set's indirect flights, half as many as the VRLs, "
+                       "whose radius shrinks with their count), as the thesis did: "
                        "the laser is a delta emitter that nlvrl_volpath cannot hit"),
     ),
     # Mirrors are specular: no surface photon maps. VRLs take the light that reached
