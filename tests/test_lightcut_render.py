@@ -40,7 +40,10 @@ from nlvrl import scenes
 
 SIGNIFICANCE = 0.01
 SPP = 4
-BASE = dict(type="nlvrl_vrl", components="multiple", vrl_count=4000, volume_photons=5000,
+# The beams' light is the same in a lightcut render and the brute-force one (same photon pass,
+# same camera rays), so D holds none of it: the VRL set's own indirect beams are enough, and
+# spare each of the many renders' photon passes the ~20x emissions of a budget of their own.
+BASE = dict(type="nlvrl_vrl", components="multiple", vrl_count=4000, indirect_beam_count=0,
             camera_rays="linear", seed=2)
 ERROR_THRESHOLD = 0.02
 DETERMINISTIC_RENDERS = 16

@@ -406,37 +406,46 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
                 | dr.select(path.specular_seen & ~path.diffuse_seen & (path.medium_events == 0), CAUSTIC, 0)
                 | dr.select(path.previous_medium, AFTER_MEDIUM, 0))
 
+    def is_indirect(flags):
+        """Flights from a surface after a medium scattering: neither DIRECT nor AFTER_MEDIUM."""
+        return (mi.UInt32(flags) & (DIRECT | AFTER_MEDIUM)) == 0
+
+    def follow_chords(event, path, sampler):
+        """Virtual ray lights: the chords of the path in the medium, with the power and the
+        flags at their start (chords of one flight share them); then the event itself."""
+        path.vrl_chords, before, at, opened = chords.advance(path.vrl_chords, event, vrl_tolerance)
+        flags = flight_flags(path)
+
+        def store_vrl(chord, stream):
+            record = _flatten(chord.origin, chord.direction, chord.length, path.vrl_power, path.vrl_flags, lane)
+            if open_maps["vrls"]:
+                buffers["vrls"].append(record, chord.valid, stream)
+            if open_maps["indirect_beams"]:
+                buffers["indirect_beams"].append(record, chord.valid & is_indirect(path.vrl_flags), stream)
+        store_vrl(before, 0)   # with the power at its start
+        path.vrl_power = dr.select(opened, path.power * path.index_weight, path.vrl_power)
+        path.vrl_flags = dr.select(opened, mi.Float(flags), path.vrl_flags)
+        store_vrl(at, 1)       # a chord opened here has today's power
+
+        # A FACE event only bends the chords: the rest is skipped where a whole packet of
+        # lanes is at a face (most events of a layered field), as the marcher skips it for
+        # the other maps. Every random number is drawn under its event's mask, so the
+        # streams are the same. The sampler is returned so that its state leaves the branch.
+        return dr.if_stmt((event, path, sampler), event.kind != marcher.FACE, interact, pass_face)
+
     def on_event(event, path, sampler):
-        # Virtual ray lights: the chords of the path in the medium, with the power
-        # and the flags at their start (chords of one flight share them). The
-        # indirect-beam map keeps those of flights from a surface after a medium
-        # scattering (neither DIRECT nor AFTER_MEDIUM).
-        if traces_chords:
-            path.vrl_chords, before, at, opened = chords.advance(path.vrl_chords, event, vrl_tolerance)
-            flags = flight_flags(path)
-
-            def store_vrl(chord, stream):
-                record = _flatten(chord.origin, chord.direction, chord.length, path.vrl_power, path.vrl_flags, lane)
-                if open_maps["vrls"]:
-                    buffers["vrls"].append(record, chord.valid, stream)
-                if open_maps["indirect_beams"]:
-                    indirect = (mi.UInt32(path.vrl_flags) & (DIRECT | AFTER_MEDIUM)) == 0
-                    buffers["indirect_beams"].append(record, chord.valid & indirect, stream)
-            store_vrl(before, 0)   # with the power at its start
-            path.vrl_power = dr.select(opened, path.power * path.index_weight, path.vrl_power)
-            path.vrl_flags = dr.select(opened, mi.Float(flags), path.vrl_flags)
-            store_vrl(at, 1)       # a chord opened here has today's power
-
-            # A FACE event only bends the chords: the rest is skipped where a whole packet
-            # of lanes is at a face (most events of a layered field), as the marcher skips
-            # it for the other maps. Every random number is drawn under its event's mask,
-            # so the streams are the same. The sampler is returned so that its state
-            # leaves the branch.
-            path, next_dir, keep, after = dr.if_stmt((event, path, sampler), event.kind != marcher.FACE,
-                                                     interact, pass_face)
-            sampler.rng = after.rng
+        if not traces_chords:
+            path, next_dir, keep, _ = interact(event, path, sampler)
             return path, next_dir, keep
-        path, next_dir, keep, _ = interact(event, path, sampler)
+        if open_maps["vrls"]:
+            path, next_dir, keep, after = follow_chords(event, path, sampler)
+        else:
+            # The pass goes on for the indirect beams alone: at a FACE event of any other
+            # flight nothing is stored, and the chord it bends is closed, unstored, by the
+            # flight's last event (never a FACE), before the next flight opens its own.
+            follows = (event.kind != marcher.FACE) | is_indirect(flight_flags(path))
+            path, next_dir, keep, after = dr.if_stmt((event, path, sampler), follows, follow_chords, pass_face)
+        sampler.rng = after.rng
         return path, next_dir, keep
 
     def pass_face(event, path, sampler):
