@@ -311,7 +311,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
                        "vrls_per_emission": (photons.vrls.count / photons.emissions_per_map["vrls"]
                                              if photons.emissions_per_map["vrls"] else 0.0),
                        "photons": photons.volume.count}
-        for (key, _), beam_set in zip(_flight_classes(photons.vrls.flags, components.name), self._beams):
+        for key, beam_set in zip(_flight_class_keys(components.name), self._beams):
             name = key.replace("_radius", "s")
             self.record.update({name: beam_set.count, key: beam_set.radius})
         return photons
