@@ -10,7 +10,7 @@ run: setup
 	$(PY) -m nlvrl.experiments laser
 
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: setup
 	$(PY) -m nlvrl.bench all

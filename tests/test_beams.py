@@ -199,7 +199,7 @@ def test_beam_set_equals_the_sum_of_its_kernels():
 
 @pytest.mark.parametrize("radius", [0.0, -1.0, float("nan"), float("inf")])
 def test_bad_beam_radius_is_refused(radius):
-    with pytest.raises(Exception, match="beam_radius: must be finite and > 0"):
+    with pytest.raises(Exception, match="beam_radius: must be a finite number > 0"):
         mi.load_dict({"type": "nlvrl_vrl", "beam_radius": radius})
     with pytest.raises(Exception, match="single_scattering: unknown value .*allowed: beams, photons"):
         mi.load_dict({"type": "nlvrl_vrl", "single_scattering": "points"})

@@ -123,13 +123,14 @@ def layered_medium(radiance):
 @pytest.mark.parametrize("radiance", ["basic", "plain"])
 def test_the_index_factor_follows_the_radiance_model(radiance):
     """A two-layer field (1.0 below y = 0, 1.5 above) in a unit cube. From V in the top layer
-    out through the side x = 1 to B in vacuum: 1/n²(V) in both models, and under ``basic`` the
-    boundary's ñ²(before)/ñ²(after) = 1.5²/1, so 1 in all (radiance is continuous there)."""
+    out through the side x = 1 to B in vacuum: 1/n²(V) in both models, and nothing at the
+    boundary: under ``plain`` radiance passes it unchanged, under ``basic`` basic radiance
+    does (the old factor ñ²(before)/ñ²(after) = 1.5² there made the medium-in-vacuum furnace
+    read 14% bright, ``tests/test_furnace.py``)."""
     scene = mi.load_dict({"type": "scene", "fog": layered_medium(radiance), "cube": box((0, 0, 0), (1, 1, 1))})
     transmittance = math.exp(-SIGMA_T * 0.5)
     weight = weights(scene, [[0.5, 0.5, 0.0]], [[2.0, 0.5, 0.0]])[0]
-    expected = transmittance * (1.0 if radiance == "basic" else 1 / 1.5 ** 2)
-    assert weight == pytest.approx(expected, rel=1e-3)
+    assert weight == pytest.approx(transmittance / 1.5 ** 2, rel=1e-3)
     inside = weights(scene, [[0.5, 0.5, 0.0]], [[-0.5, -0.5, 0.0]])[0]   # into the lower layer
     assert inside == pytest.approx(math.exp(-SIGMA_T * math.sqrt(2)) / 1.5 ** 2, rel=1e-3)
 

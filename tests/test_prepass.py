@@ -1,5 +1,6 @@
 """The pre-pass integrators run their pre-pass once per render, however the
-sensor is named, and the reason they need a re-entry guard to do so."""
+sensor is named, and their camera pass is Mitsuba's, sample for sample."""
+import numpy as np
 import pytest
 
 import nlvrl  # noqa: F401
@@ -7,7 +8,6 @@ import drjit as dr
 import mitsuba as mi
 
 from nlvrl import scenes
-from nlvrl.integrators.common import render_with_prepass
 
 SMALL = {
     "nlvrl_volpath": {},
@@ -41,39 +41,32 @@ def test_one_prepass_per_render(plugin, named_by):
     assert integrator.record["render_s"] > 0 and integrator.record["total_s"] >= integrator.record["render_s"]
 
 
-class _Reentering(mi.SamplingIntegrator):
-    """Counts how often ``render`` is entered during one render."""
+class _MitsubasCameraPass(mi.SamplingIntegrator):
+    """Another integrator's ``sample`` under Mitsuba's own camera pass (no ``render`` override)."""
 
-    def __init__(self, props):
-        super().__init__(props)
-        self.entered = 0
-
-    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
-        self.entered += 1
-        return render_with_prepass(self, scene, sensor, seed, spp, develop, evaluate)
-
-    def prepare(self, scene, sensor=0):
-        self.record = {"trace_s": 0.0, "build_s": 0.0}
+    def __init__(self, inner):
+        super().__init__(mi.Properties())
+        self.inner = inner
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        return mi.Spectrum(1.0), mi.Bool(active), []
+        return self.inner.sample(scene, sampler, ray, medium, active)
 
     def aov_names(self):
         return []
 
-    def traverse(self, callback):
-        pass
 
-
-@pytest.mark.parametrize("named_by", ["index", "sensor"])
-def test_mitsubas_camera_pass_enters_render_again(named_by):
-    """Why the guard exists (and why a shared base class would not remove it):
-    ``mi.SamplingIntegrator.render`` dispatches to the Python override again,
-    even when it is handed a sensor object. If Mitsuba stops doing so, this
-    fails and the guard in ``render_with_prepass`` can go."""
-    scene = mi.load_dict({"type": "scene", "sensor": {"type": "perspective",
-                                                      "film": {"type": "hdrfilm", "width": 2, "height": 2}}})
-    integrator = _Reentering(mi.Properties())
-    image = integrator.render(scene, 0 if named_by == "index" else scene.sensors()[0], spp=1)
-    assert integrator.entered == 2
-    assert dr.allclose(image, 1.0)
+@pytest.mark.parametrize("rfilter", ["box", "gaussian"])
+def test_our_camera_pass_is_mitsubas(rfilter):
+    """``camera_pass`` (opaque sizes, docs/design.md §12) draws the same samples in the same
+    order as Mitsuba's ``SamplingIntegrator.render``: the same image, bit for bit with a box
+    filter (float rounding of the splat weights with a wider one), on a cropped film
+    rendered at another spp than the sensor's."""
+    scene_dict = scenes.cornell(resolution=(24, 16), nonlinear=False, spp=3)
+    scene_dict["sensor"]["film"].update({"rfilter": {"type": rfilter}, "crop_offset_x": 3, "crop_offset_y": 2,
+                                         "crop_width": 17, "crop_height": 11})
+    scene = mi.load_dict(scene_dict)
+    integrator = mi.load_dict({"type": "nlvrl_volpath"})
+    ours = np.array(mi.render(scene, integrator=integrator, spp=5, seed=3))
+    mitsubas = np.array(mi.render(scene, integrator=_MitsubasCameraPass(integrator), spp=5, seed=3))
+    assert ours.shape == mitsubas.shape == (11, 17, 3) and ours.mean() > 0
+    np.testing.assert_allclose(ours, mitsubas, rtol=0 if rfilter == "box" else 1e-5, atol=0 if rfilter == "box" else 1e-6)

@@ -73,6 +73,16 @@ class Results:
                 and r["camera_rays"] == study["camera_rays"]]
 
 
+def compiles_note(rows):
+    """What the timed renders of ``rows`` compiled, from their records' kernel history."""
+    kernels = [r.get("kernels_compiled") for r in rows if isinstance(r.get("kernels_compiled"), (int, float))]
+    if not kernels:
+        return ""
+    seconds = max((r.get("compile_s") or 0.0) for r in rows)
+    return (f"; the timed renders compiled {int(sum(kernels))} kernels in all "
+            f"({_fmt(seconds)} s at most in one render)")
+
+
 def load_results(folder):
     """Read an output folder (see :mod:`nlvrl.experiments.store`)."""
     folder = pathlib.Path(folder)
@@ -433,8 +443,9 @@ def summary_markdown(results):
                   "point with the largest total time not above it (its fastest point when all are slower). "
                   "'(wall)': the integrator reports no "
                   "timings, the wall time around mi.render is shown. Timings "
-                  + ("exclude JIT compilation (each series warmed up untimed)." if experiment.get("warm_up")
-                     else "include JIT compilation (no warm-up in this preset)."), "", table, "",
+                  + ("exclude JIT compilation (each series warmed up untimed)" if experiment.get("warm_up")
+                     else "include JIT compilation (no warm-up in this preset)") + compiles_note(rows) + ".",
+                  "", table, "",
                   f"Finding: {finding(target, chosen)}"]
     if sweep:
         lines += ["", "## All points", "",

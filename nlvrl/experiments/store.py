@@ -31,7 +31,8 @@ reports them, ``wall_s`` measured around ``mi.render``, ``load_s`` for scene
 and integrator set-up; ``total_s`` falls back to ``wall_s`` and
 ``total_source`` says which; with ``Experiment.warm_up`` the first point of
 each series is rendered once untimed first, so no timing includes JIT
-compilation), counts and memory (``map_bytes``,
+compilation; ``compile_s`` and ``kernels_compiled`` are what the timed render
+compiled all the same, from the kernel history), counts and memory (``map_bytes``,
 ``tree_bytes``, ``emissions``, ``photons``, ``vrls``, ``queries``,
 ``mean_cut_size``, ``mean_leaf_evaluations``), ``image_mean`` per
 channel, ``reference`` (the reference point's key), ``exr``/``png`` (paths
@@ -54,8 +55,8 @@ REFERENCES_FILE = "references.json"
 FORMAT_VERSION = 1
 
 # What an integrator's ``record`` may hold; missing keys become null/NaN.
-RECORD_FIELDS = ("trace_s", "build_s", "render_s", "total_s", "map_bytes", "tree_bytes", "emissions",
-                 "photons", "vrls", "queries", "mean_cut_size", "mean_leaf_evaluations")
+RECORD_FIELDS = ("trace_s", "build_s", "render_s", "total_s", "compile_s", "kernels_compiled", "map_bytes",
+                 "tree_bytes", "emissions", "photons", "vrls", "queries", "mean_cut_size", "mean_leaf_evaluations")
 NUMERIC_FIELDS = RECORD_FIELDS + ("rmse", "relative_mse", "mean_relative_bias", "error_top1_share",
                                   "wall_s", "load_s")
 

@@ -6,10 +6,9 @@ Every reader raises a ValueError that names the property and the allowed range.
 import dataclasses
 
 import drjit as dr
-import numpy as np
 
 from nlvrl.integrators.photons import PhotonTargets
-from nlvrl.params import read_choice, read_integer
+from nlvrl.params import read_choice, read_float, read_integer
 
 CAMERA_RAYS = ("curved", "linear")
 RADIUS_UNITS = ("relative", "absolute")
@@ -32,10 +31,7 @@ def read_count(props, key, default):
 
 
 def read_radius(props, key, default):
-    value = float(props.get(key, default))
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{key}: must be finite and > 0, got {value}")
-    return value
+    return read_float(props, key, default, minimum=0.0, exclusive_minimum=True)
 
 
 @dataclasses.dataclass(frozen=True)

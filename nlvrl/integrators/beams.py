@@ -109,6 +109,7 @@ class PhotonBeams:
         if not (np.isfinite(radius) and radius > 0):
             raise ValueError(f"beam_radius: must be finite and > 0, got {radius}")
         self.radius = float(radius)
+        self._radius = dr.opaque(mi.Float, self.radius, 1)   # renders at other radii reuse the kernels
         self.count = records.count
         self.beams = self.tree = None
         self.nbytes = 0
@@ -127,10 +128,10 @@ class PhotonBeams:
 
         def leaf_estimate(beam, mask):
             y, ωb, t, Φ = self.beams.gather(beam, mask)
-            value, point = beam_camera_estimate(origin, direction, length, y, ωb, t, Φ, self.radius, σs, σt, g,
+            value, point = beam_camera_estimate(origin, direction, length, y, ωb, t, Φ, self._radius, σs, σt, g,
                                                 mask)
             if squared_index is not None:
                 value /= squared_index(point)
             return value
 
-        return segment_range_sum(self.tree, origin, direction, length, self.radius, leaf_estimate, active)
+        return segment_range_sum(self.tree, origin, direction, length, self._radius, leaf_estimate, active)

@@ -21,8 +21,10 @@ import functools
 import drjit as dr
 import mitsuba as mi
 
+from nlvrl._device import medium_pointer
 from nlvrl.media import chords, marcher
-from nlvrl.media.radiance import camera_carries_index, crossing_factor, squared_index
+from nlvrl.params import read_float
+from nlvrl.media.radiance import camera_weight, crossing_factor, initial_weight, squared_index
 
 POLYLINE_CAPACITY = 24  # chords kept per camera path (the mirage needs up to 23 at its full 1024×512)
 
@@ -87,7 +89,7 @@ MAX_CHORD_TOLERANCE = 4.0  # pixels; beyond this the image would visibly shift
 
 def read_chord_tolerance(props, key="chord_tolerance", default=chords.DEFAULT_CHORD_TOLERANCE):
     """A chord tolerance from plugin properties: a fraction of a pixel, in (0, 4]."""
-    value = float(props.get(key, default))
+    value = read_float(props, key, default)
     if not (0.0 < value <= MAX_CHORD_TOLERANCE):
         raise ValueError(f"{key}: must be in (0, {MAX_CHORD_TOLERANCE:g}] pixels (the tube around a curved "
                          f"camera path that its chords stay in), got {value}")
@@ -137,8 +139,8 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
     bsdf_context = mi.BSDFContext()
     width = dr.width(ray.o)
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
-    carries_index = camera_carries_index(medium)
-    medium_ptr = mi.MediumPtr(medium) if medium is not None else None
+    index_weight = camera_weight(medium)
+    medium_ptr = medium_pointer(medium) if medium is not None else None
 
     def on_event(event, state, sampler):
         # Chords: the weight at a chord's start is the throughput and the index
@@ -158,7 +160,7 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
         if include_emission:
             emitter = si.emitter(scene, surface | escape)
             emitted = emitter.eval(si, surface | escape)
-            if carries_index:
+            if index_weight is not None:
                 emitted /= squared_index(medium, dr.select(surface, si.p, event.origin), event.inside)
             state.radiance += camera_tr_end * emitted
         bsdf = si.bsdf()
@@ -169,16 +171,15 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
         bs, weight = bsdf.sample(bsdf_context, si, sampler.next_1d(specular), sampler.next_2d(specular), specular)
         state.throughput = dr.select(specular, state.throughput * weight, state.throughput)
         next_dir = si.to_world(bs.wo)
-        if carries_index:
+        if index_weight is not None:
             state.index_weight *= crossing_factor(
-                medium, medium_ptr, event, dr.select(event.kind == marcher.PASS, event.direction, next_dir))
+                index_weight, medium, medium_ptr, event, dr.select(event.kind == marcher.PASS, event.direction, next_dir))
         keep = ~surface | (specular & (event.depth + 1 < max_depth) & dr.any(weight > 0))
         return state, next_dir, keep
 
-    index_weight = (squared_index(medium, ray.o, inside) if carries_index
-                    else dr.ones(mi.Float, width))
     state = CameraPathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width),
-                            travelled=dr.zeros(mi.Float, width), index_weight=index_weight,
+                            travelled=dr.zeros(mi.Float, width),
+                            index_weight=initial_weight(index_weight, medium, ray.o, inside),
                             chords=chords.ChordState.empty(width),
                             polyline=CameraPolyline.empty(width))
     state, _ = marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, state,

@@ -42,10 +42,11 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl._device import medium_pointer
 from nlvrl.media import chords, marcher
 from nlvrl.media.nonlinear import scene_medium
 from nlvrl.media.phase import hg_sample
-from nlvrl.media.radiance import crossing_factor, light_carries_index, rescales, squared_index
+from nlvrl.media.radiance import crossing_factor, initial_weight, light_weight, squared_index
 
 # Flags of volume photons.
 DIRECT, CAUSTIC, AFTER_MEDIUM = 1, 2, 4
@@ -270,7 +271,7 @@ def trace_photons(scene, targets, progress=None):
                          "none; set those counts to 0")
     albedo = medium.albedo if medium is not None else 0.0
     g = medium.g if medium is not None else 0.0
-    medium_ptr = mi.MediumPtr(medium) if medium is not None else None
+    medium_ptr = medium_pointer(medium) if medium is not None else None
     wanted = _what_the_scene_can_store(scene, {"volume": targets.volume, "global": targets.global_surface,
                                                "caustic": targets.caustic_surface, "vrls": targets.vrls,
                                                "indirect_beams": targets.indirect_beams})
@@ -391,12 +392,11 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     max_depth = int(targets.max_depth)
     # Photons carry flux: adjoint BSDFs (no 1/η² radiance scaling at refraction).
     bsdf_context = mi.BSDFContext(mi.TransportMode.Importance)
-    stores_index = rescales(medium)
-    light_index = light_carries_index(medium)
+    light_index = light_weight(medium)
 
     def at_store(path, point, inside):
-        """A photon's stored power: flux, w (plain) and 1/ñ² where it is stored."""
-        if not stores_index:
+        """A photon's stored power: flux, w and 1/ñ² where it is stored."""
+        if light_index is None:
             return path.power
         return path.power * (path.index_weight / squared_index(medium, point, inside))
 
@@ -489,9 +489,9 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
         path.previous_medium = dr.select(scatter, True, dr.select(surface, False, path.previous_medium))
 
         next_dir = dr.select(scatter, phase_dir, si.to_world(bs.wo))
-        if light_index:
-            path.index_weight *= crossing_factor(medium, medium_ptr, event,
-                                                          dr.select(kind == marcher.PASS, event.direction, next_dir))
+        if light_index is not None:
+            path.index_weight *= crossing_factor(light_index, medium, medium_ptr, event,
+                                                 dr.select(kind == marcher.PASS, event.direction, next_dir))
         keep = ((~scatter | survives_scatter) & (~surface | survives_surface)
                 & ((~scatter & ~surface) | (event.depth + 1 < max_depth)))
         return path, next_dir, keep, sampler
@@ -500,8 +500,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
                       diffuse_seen=dr.zeros(mi.Bool, batch_size), specular_seen=dr.zeros(mi.Bool, batch_size),
                       previous_medium=dr.zeros(mi.Bool, batch_size), vrl_chords=chords.ChordState.empty(batch_size),
                       vrl_power=dr.zeros(mi.Spectrum, batch_size), vrl_flags=dr.zeros(mi.Float, batch_size),
-                      index_weight=(squared_index(medium, ray.o, inside) if light_index
-                                    else dr.ones(mi.Float, batch_size)))
+                      index_weight=initial_weight(light_index, medium, ray.o, inside))
     # VRL chords follow every piece; the other maps need no FACE event.
     marcher.march(scene, medium, ray.o, ray.d, inside, sampler, on_event, path, report_faces=traces_chords)
     records, stored = {}, {}

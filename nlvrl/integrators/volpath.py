@@ -38,12 +38,13 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
+from nlvrl._device import medium_pointer
 from nlvrl.integrators._props import read_depth, read_positive_int
 from nlvrl.integrators.common import render_with_prepass
 from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_sample
-from nlvrl.media.radiance import camera_carries_index, crossing_factor, squared_index
+from nlvrl.media.radiance import camera_weight, crossing_factor, initial_weight, squared_index
 
 PLUGIN_NAME = "nlvrl_volpath"
 PLUGIN_KIND = "integrator"
@@ -92,8 +93,8 @@ class NonlinearVolpath(mi.SamplingIntegrator):
         max_depth, rr_depth = self.max_depth, self.rr_depth
         width = dr.width(ray.o)
         bsdf_context = mi.BSDFContext()
-        carries_index = camera_carries_index(nl_medium)
-        medium_ptr = mi.MediumPtr(nl_medium) if nl_medium is not None else None
+        index_weight = camera_weight(nl_medium)
+        medium_ptr = medium_pointer(nl_medium) if nl_medium is not None else None
 
         def on_event(event, state, sampler):
             # Emission reached by this piece (surface emitters or the environment).
@@ -102,7 +103,7 @@ class NonlinearVolpath(mi.SamplingIntegrator):
             reaches_emitter = (event.kind == marcher.SURFACE) | (event.kind == marcher.ESCAPE)
             emitter = event.si.emitter(scene, reaches_emitter & counts)
             emitted = emitter.eval(event.si, reaches_emitter & counts)
-            if carries_index:
+            if index_weight is not None:
                 at = dr.select(event.kind == marcher.SURFACE, event.si.p, event.origin)
                 emitted *= state.index_weight / squared_index(nl_medium, at, event.inside)
             state.radiance += state.throughput * emitted
@@ -121,9 +122,9 @@ class NonlinearVolpath(mi.SamplingIntegrator):
             surface_dir = event.si.to_world(bs.wo)
 
             next_dir = dr.select(scatter, phase_dir, surface_dir)
-            if carries_index:
+            if index_weight is not None:
                 state.index_weight *= crossing_factor(
-                    nl_medium, medium_ptr, event, dr.select(event.kind == marcher.PASS, event.direction, next_dir))
+                    index_weight, nl_medium, medium_ptr, event, dr.select(event.kind == marcher.PASS, event.direction, next_dir))
             bounced = scatter | surface
             keep = ~bounced | ((path_length < max_depth) & dr.any(state.throughput != 0.0))
 
@@ -136,10 +137,8 @@ class NonlinearVolpath(mi.SamplingIntegrator):
             return state, next_dir, keep
 
         inside = starts_inside(medium, nl_medium, width)
-        index_weight = (squared_index(nl_medium, ray.o, inside) if carries_index
-                        else dr.ones(mi.Float, width))
         state = PathState(radiance=dr.zeros(mi.Spectrum, width), throughput=dr.ones(mi.Spectrum, width),
-                          index_weight=index_weight)
+                          index_weight=initial_weight(index_weight, nl_medium, ray.o, inside))
         state, _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event, state,
                                  max_pieces=self.max_pieces, active=active)
         radiance = state.radiance

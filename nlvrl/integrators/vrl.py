@@ -149,7 +149,7 @@ from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.connections import straight_connection
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.radiance import rescales, squared_index
-from nlvrl.params import read_choice
+from nlvrl.params import read_bool, read_choice, read_float
 from nlvrl.tree import (DeviceLightTree, PolylineQuery, Query, build_tree, lightcut_deterministic,
                         lightcut_stochastic)
 from nlvrl.tree.build import METHODS as TREE_METHODS
@@ -228,18 +228,14 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self.sampling = read_choice(props, "sampling", "importance", SAMPLING)
         self.query = read_choice(props, "query", "segment", QUERIES)
         self.lightcut = read_choice(props, "lightcut", "none", LIGHTCUTS)
-        self.error_threshold = float(props.get("error_threshold", 0.02))
-        if not (np.isfinite(self.error_threshold) and self.error_threshold >= 0):
-            raise ValueError(f"error_threshold: must be finite and >= 0, got {self.error_threshold}")
+        self.error_threshold = read_float(props, "error_threshold", 0.02, minimum=0.0)
         self.max_cut = read_count(props, "max_cut", 1024)
         self.max_leaves = read_count(props, "max_leaves", 1)
         if self.max_cut < 1 or self.max_leaves < 1:
             raise ValueError(f"max_cut/max_leaves: must be >= 1, got {self.max_cut}/{self.max_leaves}")
         self.tree_method = read_choice(props, "tree_method", "ploc", TREE_METHODS)
-        self.visibility = bool(props.get("visibility", True))
-        self.min_distance_clamp = float(props.get("min_distance_clamp", 0.0))
-        if not (np.isfinite(self.min_distance_clamp) and self.min_distance_clamp >= 0):
-            raise ValueError(f"min_distance_clamp: must be finite and >= 0, got {self.min_distance_clamp}")
+        self.visibility = read_bool(props, "visibility", True)
+        self.min_distance_clamp = read_float(props, "min_distance_clamp", 0.0, minimum=0.0)
         self.photons = PhotonSettings.from_props(props)
         self.single_scattering = read_choice(props, "single_scattering", "beams", SINGLE_SCATTERING)
         self.indirect_beam_count = read_count(props, "indirect_beam_count", self.vrl_count // 2)

@@ -73,7 +73,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from nlvrl._device import owned
+from nlvrl._device import opaque_count, owned
 from nlvrl.luminance import luminance
 from nlvrl.media.phase import hg_eval
 
@@ -466,6 +466,8 @@ class VRLSet:
     """Φ: RGB flux at the origin."""
     count: int
     """Number of VRLs."""
+    loop_count: mi.UInt32
+    """The count as an opaque variable: loops over the VRLs compile once for every count."""
 
     @classmethod
     def from_numpy(cls, origin, direction, length, power):
@@ -477,7 +479,7 @@ class VRLSet:
             if array.shape != (count, 3):
                 raise ValueError(f"{name}: expected shape ({count}, 3), got {array.shape}")
         return cls(owned(mi.Point3f, origin.T), owned(mi.Vector3f, direction.T), owned(mi.Float, length),
-                   owned(mi.Spectrum, power.T), count)
+                   owned(mi.Spectrum, power.T), count, opaque_count(mi.UInt32, count))
 
     def gather(self, index, active=True):
         """(y, ωl, t, Φ) of the VRLs at ``index``."""
@@ -545,7 +547,7 @@ def sum_over_vrls(width, vrls, seed, pair_fn, samples=pair_samples, active=True,
         total += Φ * pair_fn(y, ωl, t, samples(seeds, index), active)
         return index + 1, total
 
-    return dr.while_loop((index, total), lambda index, total: active & (index < vrls.count), body,
+    return dr.while_loop((index, total), lambda index, total: active & (index < vrls.loop_count), body,
                          labels=("index", "total"), label="vrl_sum", mode=loop_mode)[1]
 
 

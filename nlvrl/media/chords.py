@@ -34,9 +34,12 @@ distance d from a sensor, ``spatial + angular · d``.
 import dataclasses
 import math
 
+import numpy as np
+
 import drjit as dr
 import mitsuba as mi
 
+from nlvrl._device import owned
 from nlvrl.media import marcher
 
 MAX_TURNING = math.pi / 4   # radians of total turning after which a chord closes regardless
@@ -211,11 +214,13 @@ class FootprintTolerance:
         return cls._of_sensor(sensor, fraction, False)
 
     def __call__(self, vertex, path_distance):
+        # Opaque: the footprint changes with the resolution, the kernels need not.
         if self.follows_path:
             distance = path_distance
         else:
-            distance = dr.norm(vertex - mi.Point3f(*self.eye))
-        return self.fraction * (self.spatial + self.angular * distance)
+            distance = dr.norm(vertex - dr.opaque(mi.Point3f, self.eye, 1))
+        return (dr.opaque(mi.Float, self.fraction * self.spatial, 1)
+                + dr.opaque(mi.Float, self.fraction * self.angular, 1) * distance)
 
 
 def pixel_footprint(sensor):
@@ -231,8 +236,9 @@ def pixel_footprint(sensor):
     width, height = (int(v) for v in sensor.film().crop_size())
     spatial, angular, eye = math.inf, math.inf, None
     for px, py in ((width / 2, height / 2), (0.5, 0.5)):
-        xs = mi.Float([px / width, (px + 1) / width, px / width])
-        ys = mi.Float([py / height, py / height, (py + 1) / height])
+        # From numpy, not Python floats: the positions reach the kernel as data.
+        xs = owned(mi.Float, np.array([px, px + 1, px], np.float32) / np.float32(width))
+        ys = owned(mi.Float, np.array([py, py, py + 1], np.float32) / np.float32(height))
         rays, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(xs, ys), mi.Point2f(0.5, 0.5))
         o = [mi.ScalarPoint3f(*(float(rays.o[a][k]) for a in range(3))) for k in range(3)]
         d = [mi.ScalarVector3f(*(float(rays.d[a][k]) for a in range(3))) for k in range(3)]

@@ -12,12 +12,10 @@ things:
   in a medium whose index varies. In both models it includes 1/n²(V): the
   light at V is flux (a VRL's power), and the connection carries radiance
   from V to B as the model says, straight.
-  - Under ``plain``, radiance is conserved along the connection: nothing
-    more.
-  - Under ``basic``, basic radiance is conserved inside the medium, and
-    radiance is continuous at the boundaries. So the connection also takes
-    ñ²(before)/ñ²(after) at each boundary it crosses. The camera side's
-    weight w holds the rest (``docs/design.md`` §7).
+  In both models the connection needs nothing more: under ``plain``
+  radiance is conserved along it, and under ``basic`` basic radiance L/n²
+  is, inside the medium and across the null boundary alike. The camera
+  side's weight w holds the rest (``docs/design.md`` §7).
 
 Null-BSDF surfaces (the medium's boundary) are transparent. Each of them
 ends one straight segment, and the side the connection leaves it on
@@ -29,6 +27,7 @@ against Mitsuba's ``volpath``.
 import drjit as dr
 import mitsuba as mi
 
+from nlvrl._device import medium_pointer
 from nlvrl.media import radiance
 
 MAX_CROSSINGS = 16
@@ -53,8 +52,7 @@ def straight_connection(scene, medium, see_scene=True):
         def assumed_inside(V, B, active):
             return dr.exp(-sigma_t * dr.norm(mi.Point3f(B) - mi.Point3f(V))) / radiance.squared_index(medium, V, True)
         return assumed_inside
-    medium_ptr = mi.MediumPtr(medium)
-    across_boundaries = radiance.camera_carries_index(medium)
+    medium_ptr = medium_pointer(medium)
     box = scene.bbox()
     step_over = _STEP_OVER * max(float(dr.max(dr.abs(box.min))), float(dr.max(dr.abs(box.max))), 1.0)
 
@@ -72,10 +70,10 @@ def straight_connection(scene, medium, see_scene=True):
         ray.maxt = reach
         walking = connecting & scene.ray_test(ray, connecting)
         state = (mi.Point3f(V), reach, dr.full(mi.Bool, True, width),
-                 dr.select(walking, 0.0, reach), dr.ones(mi.Float, width), mi.Bool(connecting), mi.Bool(walking),
+                 dr.select(walking, 0.0, reach), mi.Bool(connecting), mi.Bool(walking),
                  dr.zeros(mi.UInt32, width))
 
-        def step(origin, remaining, inside, inside_length, factor, visible, walking, crossings):
+        def step(origin, remaining, inside, inside_length, visible, walking, crossings):
             ray = mi.Ray3f(origin, direction)
             ray.maxt = dr.maximum(remaining, 0.0)
             si = scene.ray_intersect(ray, mi.RayFlags.Minimal, False, walking)
@@ -85,10 +83,6 @@ def straight_connection(scene, medium, see_scene=True):
             null = hit & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
             visible &= ~(hit & ~null)
             after = si.target_medium(direction) == medium_ptr
-            if across_boundaries:
-                n = medium.field.index_at(si.p)
-                ratio = dr.select(inside, n * n, 1.0) / dr.select(after, n * n, 1.0)
-                factor = dr.select(null, factor * ratio, factor)
             inside_length += dr.select(null & after, step_over, 0.0)   # the step over the surface
             inside = dr.select(null, after, inside)
             crossings = dr.select(null, crossings + 1, crossings)
@@ -96,14 +90,13 @@ def straight_connection(scene, medium, see_scene=True):
             walking = null & (crossings <= MAX_CROSSINGS) & (remaining - travelled > step_over)
             origin = dr.select(null, dr.fma(direction, step_over, si.p), origin)
             remaining = remaining - travelled - step_over
-            return origin, remaining, inside, inside_length, factor, visible, walking, crossings
+            return origin, remaining, inside, inside_length, visible, walking, crossings
 
-        _, _, inside, inside_length, factor, visible, _, _ = dr.while_loop(
-            state, lambda *s: s[6], step,
-            labels=("origin", "remaining", "inside", "inside_length", "factor", "visible", "walking",
-                    "crossings"))
+        _, _, inside, inside_length, visible, _, _ = dr.while_loop(
+            state, lambda origin, remaining, inside, inside_length, visible, walking, crossings: walking, step,
+            labels=("origin", "remaining", "inside", "inside_length", "visible", "walking", "crossings"))
         inside_length += dr.select(inside, distance * _END_MARGIN, 0.0)
-        weight = dr.exp(-sigma_t * inside_length) * factor
+        weight = dr.exp(-sigma_t * inside_length)
         if rescales:
             weight /= radiance.squared_index(medium, V, True)
         return dr.select(visible, weight, 0.0)

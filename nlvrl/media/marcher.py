@@ -36,6 +36,8 @@ import dataclasses
 
 import drjit as dr
 import mitsuba as mi
+
+from nlvrl._device import medium_pointer
 from nlvrl.media import surface_culling
 
 SCATTER, SURFACE, PASS, FACE, ESCAPE = 0, 1, 2, 3, 4
@@ -123,7 +125,7 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
     width = dr.width(origin)
     field = medium.field if medium is not None else None
     sigma_t = float(medium.sigma_t) if medium is not None else 0.0
-    medium_ptr = mi.MediumPtr(medium) if medium is not None else None
+    medium_ptr = medium_pointer(medium) if medium is not None else None
     scatter_here = bool(sample_scattering) and sigma_t > 0.0
     curved = field is not None and not field.is_constant and bool(follow_field)
     culling = surface_culling.SurfaceCulling.of_scene(scene) if medium is not None else None

@@ -54,10 +54,11 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl._device import medium_pointer
 from nlvrl.media.fields import ConstantField, GridField, LayeredField, SmoothField
 from nlvrl.media.phase import phase_g
 from nlvrl.media.radiance import RADIANCE_MODELS
-from nlvrl.params import read_choice, read_integer
+from nlvrl.params import read_choice, read_float, read_integer
 
 PLUGIN_NAME = "nlvrl_nonlinear"
 PLUGIN_KIND = "medium"
@@ -80,14 +81,6 @@ def _refuse_other_properties(keys, ior_type):
     if unknown:
         raise ValueError(f"{PLUGIN_NAME}: ior_type {ior_type!r} does not take {', '.join(map(repr, unknown))}; "
                          f"its properties: {', '.join(FIELD_PROPERTIES[ior_type])}")
-
-
-def _finite_float(props, key, default, minimum=None, maximum=None):
-    value = float(props.get(key, default))
-    if not math.isfinite(value) or (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
-        bounds = f"[{minimum if minimum is not None else '-inf'}, {maximum if maximum is not None else 'inf'}]"
-        raise ValueError(f"{PLUGIN_NAME}: '{key}' must be a finite number in {bounds}, got {value}")
-    return value
 
 
 def _array_property(props, key):
@@ -165,9 +158,9 @@ class NonlinearMedium(mi.Medium):
 
     def __init__(self, props):
         super().__init__(props)
-        scale = _finite_float(props, "scale", 1.0, minimum=0.0)
-        self.sigma_t = _finite_float(props, "sigma_t", 1.0, minimum=0.0) * scale
-        self.albedo = _finite_float(props, "albedo", 0.8, minimum=0.0, maximum=1.0)
+        scale = read_float(props, "scale", 1.0, minimum=0.0)
+        self.sigma_t = read_float(props, "sigma_t", 1.0, minimum=0.0) * scale
+        self.albedo = read_float(props, "albedo", 0.8, minimum=0.0, maximum=1.0)
         self.sigma_s = self.sigma_t * self.albedo
         self.g = phase_g(self.phase_function())
         self.radiance = read_choice(props, "radiance", "basic", RADIANCE_MODELS)
@@ -262,7 +255,7 @@ def starts_inside(ray_medium, medium, width):
     ``medium`` argument of ``sample()``) start inside the nlvrl ``medium``."""
     if medium is None:
         return dr.zeros(mi.Bool, width)
-    return mi.Bool(ray_medium == mi.MediumPtr(medium)) | dr.zeros(mi.Bool, width)
+    return mi.Bool(ray_medium == medium_pointer(medium)) | dr.zeros(mi.Bool, width)
 
 
 mi.register_medium(PLUGIN_NAME, lambda props: NonlinearMedium(props))

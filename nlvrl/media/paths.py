@@ -14,6 +14,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl._device import medium_pointer
 from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium
 
@@ -28,7 +29,7 @@ def pixel_rays(scene, resolution=None):
     rays, _ = sensor.sample_ray(0.0, 0.5, position, mi.Point2f(0.5))
     medium = scene_medium(scene)
     starts_inside = medium is not None and sensor.get_medium() is not None and \
-        sensor.get_medium() == mi.MediumPtr(medium)
+        sensor.get_medium() == medium_pointer(medium)
     return rays, dr.full(mi.Bool, bool(starts_inside), width * height)
 
 

@@ -72,6 +72,11 @@ class SurfaceCulling:
     def __init__(self, boxes, margin):
         self.boxes = np.asarray(boxes, float)
         self.margin = float(margin)
+        # Opaque corners: kernels do not depend on the geometry (objects moved between
+        # renders, or the order in which Mitsuba lists the shapes).
+        self._corners = [tuple(tuple(dr.opaque(mi.Float, float(v), 1) for v in corner) for corner in box)
+                         for box in self.boxes]
+        self._margin = dr.opaque(mi.Float, self.margin, 1)
 
     @classmethod
     def of_scene(cls, scene, max_boxes=MAX_SURFACE_BOXES):
@@ -87,23 +92,23 @@ class SurfaceCulling:
     def distance(self, p):
         """Distance from ``p`` to the nearest box, less the margin (negative near one)."""
         nearest_sq = dr.full(mi.Float, dr.inf, dr.width(p))
-        for lo, hi in self.boxes:
+        for lo, hi in self._corners:
             gap_sq = mi.Float(0.0)
             for a in range(3):
-                gap = dr.maximum(dr.maximum(float(lo[a]) - p[a], p[a] - float(hi[a])), 0.0)
+                gap = dr.maximum(dr.maximum(lo[a] - p[a], p[a] - hi[a]), 0.0)
                 gap_sq = dr.fma(gap, gap, gap_sq)
             nearest_sq = dr.minimum(nearest_sq, gap_sq)
-        return dr.sqrt(nearest_sq) - self.margin
+        return dr.sqrt(nearest_sq) - self._margin
 
     def segment_touches(self, p, d, t):
         """Whether the segment p + [0, t]·d, its bounding box grown by the margin, overlaps a box."""
         q = dr.fma(d, dr.minimum(t, dr.largest(mi.Float)), p)
-        seg_lo, seg_hi = dr.minimum(p, q) - self.margin, dr.maximum(p, q) + self.margin
+        seg_lo, seg_hi = dr.minimum(p, q) - self._margin, dr.maximum(p, q) + self._margin
         touches = ~dr.isfinite(t)
-        for lo, hi in self.boxes:
+        for lo, hi in self._corners:
             overlap = mi.Bool(True)
             for a in range(3):
-                overlap &= (seg_lo[a] <= float(hi[a])) & (seg_hi[a] >= float(lo[a]))
+                overlap &= (seg_lo[a] <= hi[a]) & (seg_hi[a] >= lo[a])
             touches |= overlap
         return touches
 

@@ -13,6 +13,8 @@ linear case), and scene-specific ones. Units are the thesis's.
 - :func:`furnace`: a closed box with emitting floor and ceiling and mirror
   sides, filled with a non-absorbing medium, whose exact image is known under
   both radiance models (a test scene).
+- :func:`furnace_in_vacuum`: the furnace's medium in vacuum, inside an
+  emitting enclosure, seen from outside (a test scene: L = Le).
 
 ``SCENES`` maps names to builders (used by ``python -m nlvrl render``).
 """
@@ -245,14 +247,28 @@ def _furnace_field(field):
     return {"ior_type": "smooth", "ior_n2_grid": mi.TensorXf(n2.astype(np.float32))}
 
 
-def _furnace_wall(translate, axis, angle, bsdf, emitter=None):
-    """A 2×2 wall of the furnace, its normal (the side it faces) into the box; a little
-    larger than the box so that the walls leave no crack at the edges."""
-    wall = {"type": "rectangle", "bsdf": bsdf, "exterior": _medium_ref(),
-            "to_world": mi.ScalarTransform4f().translate(translate).rotate(axis, angle).scale([1.001, 1.001, 1.0])}
+def _furnace_wall(translate, axis, angle, bsdf, emitter=None, half_side=1.0, exterior=MEDIUM_ID):
+    """A square wall of side 2·``half_side``, its normal (the side it faces) into the box; a
+    little larger than the box so that the walls leave no crack at the edges. Its side facing
+    the box lies in the medium ``exterior`` (None: in vacuum)."""
+    size = 1.001 * half_side
+    wall = {"type": "rectangle", "bsdf": bsdf,
+            "to_world": mi.ScalarTransform4f().translate(translate).rotate(axis, angle).scale([size, size, 1.0])}
+    if exterior is not None:
+        wall["exterior"] = _medium_ref()
     if emitter is not None:
         wall["emitter"] = emitter
     return wall
+
+
+def _checked_wall_radiance(wall_radiance, field):
+    """The furnace builders' checks: a finite, positive ``wall_radiance`` and a known ``field``."""
+    wall_radiance = float(wall_radiance)
+    if not (math.isfinite(wall_radiance) and wall_radiance > 0):
+        raise ValueError(f"wall_radiance: the furnace walls' radiance must be finite and > 0, got {wall_radiance}")
+    if field not in FURNACE_FIELDS:
+        raise ValueError(f"field: unknown furnace field {field!r}; known: {', '.join(FURNACE_FIELDS)}")
+    return wall_radiance
 
 
 def furnace(resolution=(16, 16), spp=4, nonlinear=True, medium=None, wall_radiance=1.0, field="layered"):
@@ -280,11 +296,7 @@ def furnace(resolution=(16, 16), spp=4, nonlinear=True, medium=None, wall_radian
     - Under ``plain`` every path ends on a wall of radiance Le.
     There is no null boundary: nothing lies between the walls and the medium.
     """
-    wall_radiance = float(wall_radiance)
-    if not (math.isfinite(wall_radiance) and wall_radiance > 0):
-        raise ValueError(f"wall_radiance: the furnace walls' radiance must be finite and > 0, got {wall_radiance}")
-    if field not in FURNACE_FIELDS:
-        raise ValueError(f"field: unknown furnace field {field!r}; known: {', '.join(FURNACE_FIELDS)}")
+    wall_radiance = _checked_wall_radiance(wall_radiance, field)
     box_min, box_max = FURNACE_BOX
     base = {"sigma_t": FURNACE_SIGMA_T, "albedo": 1.0, **_furnace_field(field)}
     black = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
@@ -305,7 +317,47 @@ def furnace(resolution=(16, 16), spp=4, nonlinear=True, medium=None, wall_radian
     }
 
 
-SCENES = {"laser": laser, "mirage": mirage, "cornell": cornell, "furnace": furnace}
+VACUUM_FURNACE_ENCLOSURE = 2.0              # the emitting enclosure's half side
+VACUUM_FURNACE_CAMERA = (0.13, 0.07, 1.8)   # outside the medium, in vacuum
+
+
+def furnace_in_vacuum(resolution=(16, 16), spp=4, nonlinear=True, medium=None, wall_radiance=1.0,
+                      field="layered"):
+    """A furnace whose medium sits in vacuum: the medium of :func:`furnace` (the
+    box [-1, 1]³, albedo 1, the same ``field``), bounded by a null surface, inside
+    the closed box [-2, 2]³ whose six black walls all emit ``wall_radiance`` Le
+    inwards. The camera (fov 45°, looking along −z) sits outside the medium, in
+    vacuum, at VACUUM_FURNACE_CAMERA; every pixel sees through the medium.
+
+    Exact answer: L = Le in every pixel, under both radiance models.
+    - Under ``basic`` the radiance over n² is conserved along every ray, across
+      the medium's null boundary included (as at a refracting interface, where
+      L/n² is what passes). The walls give Le/1² = Le, so Le is the equilibrium
+      basic radiance everywhere and the camera, at index 1, sees Le.
+    - Under ``plain`` every path ends on a wall of radiance Le.
+    Unlike :func:`furnace`, paths cross the medium's boundary, in and out at
+    different indices: the weights of the index at the boundary are tested here.
+    """
+    wall_radiance = _checked_wall_radiance(wall_radiance, field)
+    box_min, box_max = FURNACE_BOX
+    base = {"sigma_t": FURNACE_SIGMA_T, "albedo": 1.0, **_furnace_field(field)}
+    black = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
+    emitter = {"type": "area", "radiance": {"type": "rgb", "value": [wall_radiance] * 3}}
+    h = VACUUM_FURNACE_ENCLOSURE
+    walls = {"ceiling": ([0, h, 0], [1, 0, 0], 90), "floor": ([0, -h, 0], [1, 0, 0], -90),
+             "left": ([-h, 0, 0], [0, 1, 0], 90), "right": ([h, 0, 0], [0, 1, 0], -90),
+             "back": ([0, 0, -h], [0, 1, 0], 0), "front": ([0, 0, h], [0, 1, 0], 180)}
+    scene = {"type": "scene", MEDIUM_ID: _medium(box_min, box_max, base, nonlinear, medium),
+             "boundary": _boundary(box_min, box_max)}
+    for name, (translate, axis, angle) in walls.items():
+        scene[name] = _furnace_wall(translate, axis, angle, black, emitter, half_side=h, exterior=None)
+    target = [VACUUM_FURNACE_CAMERA[0], VACUUM_FURNACE_CAMERA[1], -1.0]
+    scene["sensor"] = _sensor(list(VACUUM_FURNACE_CAMERA), target, [0, 1, 0], 45.0, resolution, spp)
+    return scene
+
+
+SCENES = {"laser": laser, "mirage": mirage, "cornell": cornell, "furnace": furnace,
+          "furnace_in_vacuum": furnace_in_vacuum}
 
 
 def build(name, **overrides):

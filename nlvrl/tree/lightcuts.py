@@ -113,6 +113,7 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         raise ValueError(f"error_threshold: expected a number ≥ 0, got {error_threshold!r}")
     if int(max_cut) != max_cut or max_cut < 1:
         raise ValueError(f"max_cut: expected an integer ≥ 1, got {max_cut!r}")
+    error_threshold = dr.opaque(mi.Float, float(error_threshold), 1)   # sweeps over ε compile once
     width = query.width
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
     HeapEntry, CutSlot = local_heap.entry_type(mi.variant()), _cut_slot_type(mi.variant())
