@@ -385,16 +385,31 @@ def test_an_unwritable_out_is_refused_before_any_work():
     assert "cannot write --out" in result.stderr and "Traceback" not in result.stderr
 
 
+SMALL_VPM_EXPERIMENT = """
+from nlvrl.experiments.config import VPM, Experiment, Reference, geometric
+QUICK = Experiment(name="small", scene="laser", resolution=(32, 32), methods=(VPM,),
+                   references=(Reference(VPM, spp=2, count_factor=2, note="VPM at twice the largest count"),),
+                   plugin_params={"nlvrl_vpm": {"components": "multiple", "global_photons": 0,
+                                                "caustic_photons": 0}},
+                   counts={"volume_photons": geometric(2000, 256_000, 2)}, warm_up=False)
+PRESETS = {"full": QUICK, "default": QUICK, "quick": QUICK}
+"""
+
+
 @pytest.mark.slow
 def test_ctrl_c_stops_the_sweep_keeps_the_rows_and_resume_finishes_it(tmp_path):
-    """SIGINT to a running ``laser --quick`` once two rows exist: exit 130, the rows kept and
-    complete, the summary written; ``--resume`` then renders only the rest, no row twice."""
+    """SIGINT to a running sweep (a small VPM experiment file of eight points, in a process of
+    its own) once two rows exist: exit 130, the rows kept and complete, the summary written;
+    ``--resume`` then renders only the rest, no row twice."""
     import signal
     import subprocess
     import sys
     import time
-    out = tmp_path / "laser"
-    command = [sys.executable, "-m", "nlvrl.experiments", "laser", "--quick", "--out", str(out), "--no-progress"]
+    experiment = tmp_path / "small_vpm.py"
+    experiment.write_text(SMALL_VPM_EXPERIMENT)
+    out = tmp_path / "small"
+    command = [sys.executable, "-m", "nlvrl.experiments", str(experiment), "--quick", "--out", str(out),
+               "--no-progress"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "results.jsonl"
     deadline = time.time() + 300

@@ -219,14 +219,16 @@ def test_vpm_image_mean_is_exact(field):
 @pytest.mark.slow
 @pytest.mark.parametrize("field", FIELDS)
 def test_vrl_image_mean_is_exact(field):
-    """K = 10 renders of all components, 8000 VRLs, 8×8 at 4 spp, under ``basic``. One render's
-    mean spreads by ~7% in the grid field (the photon pass: some 1000 emissions), so the standard
+    """K = 10 renders of all components, 8000 VRLs, 4×4 at 4 spp, under ``basic``. One render's
+    mean spreads by ~7% in the grid field (the photon pass: some 1000 emissions; the camera rays
+    add little: in the smooth field 10 renders spread by 5.8% at 4×4 and 5.2% at 8×8, at a third
+    of the time), so the standard
     error is ~2% of the answer and the test resolves a bias of ~6%. (The first six seeds alone
     average +5% there; 24 other seeds gave 0.992 ± 0.012 of the answer.) VRL connections are straight.
     In the furnace's equilibrium, where basic radiance is uniform, a straight connection that
     carries basic radiance from the VRL point is exact. One that carried it from the camera
     point measured −3.3% (three fields, 12 renders each)."""
-    scene = furnace(field, "basic")
+    scene = furnace(field, "basic", resolution=(4, 4))
     means = [render(scene, VRL_MEANS, 4, k).mean() for k in range(VRL_MEAN_RENDERS)]
     check_mean(means, exact(scene, "basic"), 0.03, f"nlvrl_vrl, {field}")
     if field != "constant":
@@ -327,8 +329,8 @@ def test_vpm_in_the_vacuum_furnace_is_exact(field):
 @pytest.mark.slow
 @pytest.mark.parametrize("field", FIELDS)
 def test_vrl_in_the_vacuum_furnace_is_exact(field):
-    """K = 6 renders of all components, 4000 VRLs (brute force), 8×8 at 4 spp, under ``basic``:
+    """K = 6 renders of all components, 4000 VRLs (brute force), 4×4 at 4 spp, under ``basic``:
     standard error ~2% of the answer (the photon pass), so the test resolves a bias of ~6%."""
-    scene = furnace_in_vacuum(field, "basic")
+    scene = furnace_in_vacuum(field, "basic", resolution=(4, 4))
     means = [render(scene, VACUUM_VRL, 4, k).mean() for k in range(6)]
     check_mean(means, LE, 0.03, f"nlvrl_vrl in vacuum, {field}")

@@ -51,7 +51,33 @@ def test_vrl_visibility_given_as_the_string_false_is_false():
     ({"type": "nlvrl_vpm", "chord_tolerance": math.inf}, "chord_tolerance"),
     ({"type": "nlvrl_nonlinear", "sigma_t": "thick"}, "sigma_t"),
     ({"type": "nlvrl_nonlinear", "albedo": 1.5}, "albedo"),
+    ({"type": "nlvrl_nonlinear", "ior": "water"}, "ior: must be a finite number > 0"),
+    ({"type": "nlvrl_nonlinear", "ior_type": "smooth", "ior_step": 0.0, "bbox_min": [0, 0, 0],
+      "bbox_max": [1, 1, 1]}, "ior_step"),
+    ({"type": "nlvrl_laser", "origin": [math.nan, 0.0, 0.0]}, "origin"),
+    ({"type": "nlvrl_laser", "power": "lots"}, "power"),
+    ({"type": "nlvrl_vrl", "max_cut": 65536}, r"max_cut: must be in \[1, 65535\]"),
+    ({"type": "nlvrl_vrl", "max_leaves": 100_000}, "max_leaves"),
 ])
 def test_plugins_refuse_bad_values_at_load_naming_them(props, named):
     with pytest.raises(Exception, match=named):
         mi.load_dict(props)
+
+
+def test_a_mitsuba_medium_beside_ours_is_refused_by_name():
+    """It was passed through as vacuum: the image was that of the scene without it."""
+    from nlvrl import scenes
+    from nlvrl.media.nonlinear import scene_medium
+    scene = scenes.cornell(resolution=(4, 4))
+    scene["fog"] = {"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.5}
+    scene["fog-box"] = {"type": "cube", "to_world": mi.ScalarTransform4f().scale(0.2), "bsdf": {"type": "null"},
+                        "interior": {"type": "ref", "id": "fog"}}
+    loaded = mi.load_dict(scene)
+    with pytest.raises(ValueError, match="render nlvrl_nonlinear media only.*a HomogeneousMedium \\(id 'fog'\\)"):
+        scene_medium(loaded)
+    with pytest.raises(Exception) as raised:   # mi.render wraps what the integrator raised
+        mi.render(loaded, integrator=mi.load_dict({"type": "nlvrl_vpm", "volume_photons": 1000}), spp=1)
+    error = raised.value
+    while error.__cause__ is not None or error.__context__ is not None:
+        error = error.__cause__ or error.__context__
+    assert isinstance(error, ValueError) and "HomogeneousMedium" in str(error)

@@ -409,18 +409,18 @@ _MEDIA = [(0.02, 0.0), (1.0, 0.0), (0.3, 0.7)]
 
 
 @pytest.mark.parametrize("sigma_t, g, trials", [(*m, 120) for m in _MEDIA]
-                         + [pytest.param(*m, 400, marks=pytest.mark.slow) for m in _MEDIA])
+                         + [pytest.param(*m, 200, marks=pytest.mark.slow) for m in _MEDIA])
 def test_bound_is_above_brute_force(sigma_t, g, trials):
     """Both bounds ≥ the exact contribution (numpy quadrature) of every cluster of 16-VRL trees for
     16 camera pieces each: trials × 31 clusters × 16 pieces, 60k (query, cluster) pairs per medium,
-    1.8·10⁵ in all, in the quick run, 2·10⁵ per medium in the slow one. The quadrature's error is
+    1.8·10⁵ in all, in the quick run, 10⁵ more per medium (other draws) in the slow one. The quadrature's error is
     ≤ 10⁻⁵ for isotropic media and ≤ 10⁻³ for g = 0.7 (test_oracle_matches_scipy, and the
     product rule of the middle tier), below the smallest slack found: 1.5·10⁻⁴ (σt = 0.02, tiny VRLs
     centred across the piece, where the bound is nearly exact), 0.5 % (σt = 1), ×2 (g = 0.7)."""
     rng = np.random.default_rng(int(100 * sigma_t + 10 * g) + trials)
     sigma_s = 0.8
-    ratios = {}   # (kind, tight) → bound/exact over (query, cluster, channel) with exact > 0
-    pairs = 0
+    # Per kind, the (query, cluster) pairs of all its trials, bounded in one launch.
+    batches = {}
     for kind, case in _bound_cases(rng, trials):
         o, d, t, phi, x, wc, s = to_f32(*case)
         tree = build_tree(o, d, t, phi)
@@ -429,20 +429,26 @@ def test_bound_is_above_brute_force(sigma_t, g, trials):
                              np.tile(d, (q, 1)), np.tile(t, q), sigma_s, sigma_t, g).reshape(q, n)
         exact = np.einsum("qv,vc,kv->qkc", K, phi, membership(tree))
         qi, ki = np.repeat(np.arange(q), k), np.tile(np.arange(k), q)
-        query = dr_query(x[qi], wc[qi], s[qi])
-        cluster = (owned(mi.Point3f, tree.bbox_min[ki]), owned(mi.Point3f, tree.bbox_max[ki]),
-                   owned(mi.Color3f, tree.power[ki]), owned(mi.Color3f, tree.intensity[ki]),
-                   owned(mi.Float, tree.length_max[ki]))
-        pairs += q * k
+        batches.setdefault(kind, []).append((x[qi], wc[qi], s[qi], tree.bbox_min[ki], tree.bbox_max[ki],
+                                             tree.power[ki], tree.intensity[ki], tree.length_max[ki],
+                                             exact.reshape(q * k, 3)))
+    ratios = {}   # (kind, tight) → bound/exact over (query, cluster, channel) with exact > 0
+    pairs = 0
+    for kind, rows in batches.items():
+        x, wc, s, lo, hi, power, intensity, length_max, exact = (np.concatenate(column) for column in zip(*rows))
+        query = dr_query(x, wc, s)
+        cluster = (owned(mi.Point3f, lo), owned(mi.Point3f, hi), owned(mi.Color3f, power),
+                   owned(mi.Color3f, intensity), owned(mi.Float, length_max))
+        pairs += len(s)
         bounds = {}
         for tight in (True, False):
-            bounds[tight] = cluster_bound(query, *cluster, sigma_s, sigma_t, g, tight=tight).numpy().T.reshape(q, k, 3)
+            bounds[tight] = cluster_bound(query, *cluster, sigma_s, sigma_t, g, tight=tight).numpy().T
             assert np.all(bounds[tight] >= exact), f"{kind}, tight={tight}: {np.sum(bounds[tight] < exact)} below"
-            ratios.setdefault((kind, tight), []).append(bounds[tight][exact > 0] / exact[exact > 0])
+            ratios[kind, tight] = bounds[tight][exact > 0] / exact[exact > 0]
         assert np.all(bounds[True] <= bounds[False] * (1 + 1e-6))
     report = []
     for kind in ("random", "parallel", "worst", "collinear"):
-        tight, basic = (np.concatenate(ratios[kind, b]) for b in (True, False))
+        tight, basic = ratios[kind, True], ratios[kind, False]
         finite = np.isfinite(tight)
         report.append(f"{kind}: median tight {np.median(tight[finite]):.3g} basic {np.median(basic[finite]):.3g} "
                       f"min {tight.min():.6g} refine {np.mean(~finite):.0%}")

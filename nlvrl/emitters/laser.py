@@ -31,6 +31,7 @@ import mitsuba as mi
 import numpy as np
 
 from nlvrl.luminance import LUMINANCE
+from nlvrl.params import read_float
 
 PLUGIN_NAME = "nlvrl_laser"
 PLUGIN_KIND = "emitter"
@@ -61,14 +62,14 @@ class Laser(mi.Emitter):
     def __init__(self, props):
         super().__init__(props)
         self.origin = np.array(props.get("origin", mi.ScalarPoint3f(0, 0, 0)), float)
+        if not np.all(np.isfinite(self.origin)):
+            raise ValueError(f"{PLUGIN_NAME}: 'origin' must be a finite point, got {self.origin.tolist()}")
         direction = np.array(props.get("direction", mi.ScalarVector3f(0, 0, 1)), float)
         norm = float(np.linalg.norm(direction))
         if not (math.isfinite(norm) and norm > 0):
             raise ValueError(f"{PLUGIN_NAME}: 'direction' must be a non-zero finite vector, got {direction.tolist()}")
         self.direction = direction / norm
-        power = float(props.get("power", 1.0))
-        if not (math.isfinite(power) and power >= 0):
-            raise ValueError(f"{PLUGIN_NAME}: 'power' must be finite and >= 0, got {power}")
+        power = read_float(props, "power", 1.0, minimum=0.0)
         if "color" in props.keys() and "wavelength" in props.keys():
             raise ValueError(f"{PLUGIN_NAME}: give either 'color' or 'wavelength', not both")
         if "color" in props.keys():
@@ -82,11 +83,13 @@ class Laser(mi.Emitter):
 
     def sample_ray(self, time, wavelength_sample, spatial_sample, directional_sample, active=True):
         width = dr.width(spatial_sample)
-        origin = mi.Point3f(*(float(v) for v in self.origin))
-        direction = mi.Vector3f(*(float(v) for v in self.direction))
+        # Opaque: a laser moved, turned or dimmed between renders reuses the photon pass's kernels.
+        origin = dr.opaque(mi.Point3f, [float(v) for v in self.origin], 1)
+        direction = dr.opaque(mi.Vector3f, [float(v) for v in self.direction], 1)
+        flux = dr.opaque(mi.Spectrum, [float(v) for v in self.flux_rgb], 1)
         ray = mi.Ray3f(origin + dr.zeros(mi.Point3f, width), direction + dr.zeros(mi.Vector3f, width),
                        dr.zeros(mi.Float, width) + time)
-        return ray, dr.select(active, mi.Spectrum(*(float(v) for v in self.flux_rgb)), 0.0)
+        return ray, dr.select(active, flux, 0.0)
 
     def sample_direction(self, it, sample, active=True):
         # A collimated beam reaches no point by a connection: zero-weight sample.

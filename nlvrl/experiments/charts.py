@@ -75,10 +75,14 @@ class Results:
 
 def compiles_note(rows):
     """What the timed renders of ``rows`` compiled, from their records' kernel history."""
-    kernels = [r.get("kernels_compiled") for r in rows if isinstance(r.get("kernels_compiled"), (int, float))]
+    def finite(row, key):
+        value = row.get(key)
+        return value if isinstance(value, (int, float)) and math.isfinite(value) else None
+
+    kernels = [finite(r, "kernels_compiled") for r in rows if finite(r, "kernels_compiled") is not None]
     if not kernels:
         return ""
-    seconds = max((r.get("compile_s") or 0.0) for r in rows)
+    seconds = max(finite(r, "compile_s") or 0.0 for r in rows)
     return (f"; the timed renders compiled {int(sum(kernels))} kernels in all "
             f"({_fmt(seconds)} s at most in one render)")
 

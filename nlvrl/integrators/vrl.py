@@ -206,6 +206,7 @@ def _from_light_mask(flags, components):
     return mask
 
 
+MAX_LOCAL_ARRAY = 65535     # Dr.Jit's limit on a local array's entries ("limited to 65536" refuses 65536)
 SURFACE_QUERY = 0xFFFFFFFF  # query_seed key of a path's surface query (chords count from 0)
 
 
@@ -231,8 +232,10 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self.error_threshold = read_float(props, "error_threshold", 0.02, minimum=0.0)
         self.max_cut = read_count(props, "max_cut", 1024)
         self.max_leaves = read_count(props, "max_leaves", 1)
-        if self.max_cut < 1 or self.max_leaves < 1:
-            raise ValueError(f"max_cut/max_leaves: must be >= 1, got {self.max_cut}/{self.max_leaves}")
+        for key in ("max_cut", "max_leaves"):
+            if not 1 <= getattr(self, key) <= MAX_LOCAL_ARRAY:
+                raise ValueError(f"{key}: must be in [1, {MAX_LOCAL_ARRAY}] (it sizes a per-lane array, which "
+                                 f"Dr.Jit limits to {MAX_LOCAL_ARRAY} entries), got {getattr(self, key)}")
         self.tree_method = read_choice(props, "tree_method", "ploc", TREE_METHODS)
         self.visibility = read_bool(props, "visibility", True)
         self.min_distance_clamp = read_float(props, "min_distance_clamp", 0.0, minimum=0.0)

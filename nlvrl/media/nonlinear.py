@@ -48,7 +48,6 @@ Example::
               'ior_bottom': 1.0, 'ior_top': 0.95, 'ior_res': 640,
               'bbox_min': [-400, -150, -400], 'bbox_max': [400, 150, 400]}
 """
-import math
 
 import drjit as dr
 import mitsuba as mi
@@ -112,10 +111,7 @@ def field_from_properties(props, box=None):
     _refuse_other_properties(keys, ior_type)
     if ior_type == "constant":
         props.get("bbox_min"), props.get("bbox_max")  # optional here: the box is the boundary shape's
-        ior = float(props.get("ior", 1.0))
-        if not (math.isfinite(ior) and ior > 0):
-            raise ValueError(f"{PLUGIN_NAME}: 'ior' must be finite and > 0, got {ior}")
-        return ConstantField(ior)
+        return ConstantField(read_float(props, "ior", 1.0, minimum=0.0, exclusive_minimum=True))
     if ("bbox_min" in keys) != ("bbox_max" in keys):
         raise ValueError(f"{PLUGIN_NAME}: give both 'bbox_min' and 'bbox_max', or neither (the box of the "
                          "medium's boundary shape)")
@@ -140,15 +136,17 @@ def field_from_properties(props, box=None):
             if key not in keys:
                 raise ValueError(f"{PLUGIN_NAME}: a layered field needs '{key}' (or 'ior_values')")
         resolution = read_integer(props, "ior_res", None, minimum=1)
-        return LayeredField.linear(float(props["ior_bottom"]), float(props["ior_top"]), resolution, lo, hi, axis)
+        bottom, top = (read_float(props, key, None, minimum=0.0, exclusive_minimum=True)
+                       for key in ("ior_bottom", "ior_top"))
+        return LayeredField.linear(bottom, top, resolution, lo, hi, axis)
     if ior_type == "grid":
         if "ior_grid" not in keys:
             raise ValueError(f"{PLUGIN_NAME}: a grid field needs 'ior_grid' (tensor [z, y, x] or gridvolume)")
         return GridField(_array_property(props, "ior_grid"), lo, hi)
-    step = float(props.get("ior_step", 0.01 * float(np.linalg.norm(hi - lo))))
+    step = read_float(props, "ior_step", 0.01 * float(np.linalg.norm(hi - lo)), minimum=0.0, exclusive_minimum=True)
     if "ior_n2_grid" in keys:
         return SmoothField(lo, hi, step, n2_grid=_array_property(props, "ior_n2_grid"))
-    return SmoothField(lo, hi, step, n0=float(props.get("ior_n0", 1.0)),
+    return SmoothField(lo, hi, step, n0=read_float(props, "ior_n0", 1.0, minimum=0.0, exclusive_minimum=True),
                        origin=np.array(props.get("ior_origin", lo), float),
                        gradient_n2=np.array(props.get("ior_gradient_n2", [0.0, 0.0, 0.0]), float))
 
@@ -229,17 +227,24 @@ class NonlinearMedium(mi.Medium):
 def scene_medium(scene):
     """The scene's single ``nlvrl_nonlinear`` medium, or None.
 
-    Raises ValueError when several distinct ones are present: the marcher
-    follows one medium.
+    Raises ValueError when several distinct ones are present (the marcher
+    follows one medium), and when the scene holds a medium of another kind
+    (Mitsuba's ``homogeneous`` or ``heterogeneous``), which the integrators
+    would otherwise pass through as vacuum: an image silently without it.
     """
     found = []
-    for shape in scene.shapes():
-        for medium in (shape.interior_medium(), shape.exterior_medium()):
-            if isinstance(medium, NonlinearMedium) and all(medium is not m for m in found):
-                found.append(medium)
     sensor_medium = scene.sensors()[0].get_medium() if scene.sensors() else None
-    if isinstance(sensor_medium, NonlinearMedium) and all(sensor_medium is not m for m in found):
-        found.append(sensor_medium)
+    media = [m for shape in scene.shapes() for m in (shape.interior_medium(), shape.exterior_medium())]
+    for medium in media + [sensor_medium]:
+        if medium is None:
+            continue
+        if not isinstance(medium, NonlinearMedium):
+            kind = str(medium).split("[")[0]
+            raise ValueError(f"scene: nlvrl integrators render {PLUGIN_NAME} media only; the scene holds "
+                             f"a {kind} (id {medium.id()!r}). Use {PLUGIN_NAME} (ior_type='constant' for a "
+                             "medium of constant index)")
+        if all(medium is not m for m in found):
+            found.append(medium)
     if len(found) > 1:
         raise ValueError(f"scene: nlvrl integrators support one {PLUGIN_NAME} medium per scene, found {len(found)}")
     if not found:
