@@ -21,11 +21,12 @@ def tensor(values):
 
 
 BAD_MEDIA = [
-    ({"ior_type": "constant", "ior": 0.0}, "'ior'"),
-    ({"ior_type": "constant", "ior": -1.5}, "'ior'"),
-    ({"ior_type": "constant", "ior": math.nan}, "'ior'"),
-    ({"ior_bottom": 1.0, "ior_top": -0.5, "ior_res": 10, **BOX}, "ior_bottom/ior_top"),
-    ({"ior_bottom": math.nan, "ior_top": 1.0, "ior_res": 10, **BOX}, "ior_bottom/ior_top"),
+    ({"ior_type": "constant", "ior": 0.0}, "ior: must be a finite number > 0"),
+    ({"ior_type": "constant", "ior": -1.5}, "ior: must be a finite number > 0"),
+    ({"ior_type": "constant", "ior": math.nan}, "ior: must be a finite number > 0"),
+    ({"ior_type": "constant", "ior": "water"}, "ior: must be a finite number > 0"),
+    ({"ior_bottom": 1.0, "ior_top": -0.5, "ior_res": 10, **BOX}, "ior_top: must be a finite number > 0"),
+    ({"ior_bottom": math.nan, "ior_top": 1.0, "ior_res": 10, **BOX}, "ior_bottom: must be a finite number > 0"),
     ({"ior_values": tensor([1.0, 0.0, 1.2]), **BOX}, "ior_values"),
     ({"ior_values": tensor([1.0, math.nan]), **BOX}, "ior_values"),
     ({"ior_values": tensor(np.ones((2, 3))), **BOX}, "ior_values"),

@@ -50,4 +50,4 @@ def compile_once():
         cached_s, _ = _render(changed, 96, seed)
         yield Figure(f"compile.{name}_other_count_seed_resolution", new_s, "s",
                      "the same render again, every kernel cached", cached_s,
-                     {"kernels_compiled": record["kernels_compiled"], "compile_s": record["compile_s"]})
+                     {"kernels_compiled": record.get("kernels_compiled"), "compile_s": record.get("compile_s")})

@@ -338,6 +338,17 @@ def trace_photons(scene, targets, progress=None):
                 and counts["vrls"] >= wanted["vrls"]
                 and emissions >= INDIRECT_BEAM_EMISSIONS * emissions_per_map["vrls"]):
             wanted["indirect_beams"] = counts["indirect_beams"]
+        # A surface map that fills far slower than the maps already full (caustics seen only
+        # through a rare path) stops at RARE_SURFACE_MAP_EMISSIONS × their emissions, with a
+        # warning: its photons are whole emissions, so its estimate stays unbiased, only sparser.
+        full = [emissions_per_map[n] for n in wanted if 0 < wanted[n] <= counts[n]]
+        for name in ("global", "caustic"):
+            if (full and counts.get(name, 0) < wanted.get(name, 0)
+                    and emissions >= RARE_SURFACE_MAP_EMISSIONS * max(full)):
+                mi.Log(mi.LogLevel.Warn, f"photon pass: the {name} map stops at {counts[name]} of "
+                                         f"{MAP_PARAMETERS[name]}={wanted[name]} after {emissions} emissions, "
+                                         f"{RARE_SURFACE_MAP_EMISSIONS}x what the other maps needed")
+                wanted[name] = counts[name]
         if progress is not None:
             progress(emissions)
         # Aim the next batch at the largest remaining need, from the rates seen so far.
@@ -514,6 +525,11 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
 
 #: Emissions after which a map that has stored nothing is left empty.
 EMPTY_MAP_EMISSIONS = 1 << 16
+#: The most emissions a surface map may take, as a multiple of those of the maps already full.
+#: A map that needs more lies where little light goes (a scene of mirrors whose only diffuse
+#: surface is the light itself took 19M emissions and 11 s for the default 100k photons,
+#: against 0.4M for the volume map; with this limit, 5.8M).
+RARE_SURFACE_MAP_EMISSIONS = 16
 #: The most emissions the indirect-beam map may take, as a multiple of the VRL map's.
 INDIRECT_BEAM_EMISSIONS = 64
 #: The integrator parameter behind each map, for messages.
