@@ -258,7 +258,9 @@ def trace_photons(scene, targets, progress=None):
     A map the scene cannot fill stays empty, with a warning in Mitsuba's log:
     found before tracing where the BSDFs say so (no specular surface: no
     caustic map; no non-specular one: no global or caustic map), else after
-    :data:`EMPTY_MAP_EMISSIONS` emissions that stored nothing in it. Raises
+    :data:`EMPTY_MAP_EMISSIONS` emissions that stored nothing in it. A surface map
+    that fills far slower than the others stops, with a warning, at
+    :data:`RARE_SURFACE_MAP_EMISSIONS` × the emissions of the maps already full. Raises
     ValueError for a scene without emitters, MemoryError when the targets
     would not fit in memory (the estimate is in the message).
     """
