@@ -1,6 +1,6 @@
 """The photon-tracing pass shared by ``nlvrl_vpm`` and ``nlvrl_vrl``.
 
-Photons leave the scene's emitters (``scene.sample_emitter_ray``: area
+Photons leave the scene's emitters (as ``scene.sample_emitter_ray``, in a fixed order: area
 lights, ``nlvrl_laser``, environment maps — which pick a direction, then an
 origin on a disc covering the scene), follow curved paths through
 :func:`nlvrl.media.marcher.march`, and in one pass store, up to target counts:
@@ -394,7 +394,7 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     buffers = {name: _Buffer(capacity[name], stride, 2 if name in CHORD_MAPS else 1)
                for name, stride in STRIDES.items()}
     sampler = _EmissionSampler.seeded(targets.seed, first_emission, batch_size)
-    ray, weight, _ = scene.sample_emitter_ray(0.0, sampler.next_1d(), sampler.next_2d(), sampler.next_2d(), True)
+    ray, weight = _sample_emitter_ray(scene, sampler.next_1d(), sampler.next_2d(), sampler.next_2d())
     if medium is not None:
         inside = _emitted_inside(scene, medium_ptr, ray)
     else:
@@ -590,6 +590,28 @@ def _what_the_scene_can_store(scene, wanted):
 def _exact_pieces(vertex, path_distance):
     """A zero tolerance: only collinear pieces share a chord."""
     return dr.zeros(mi.Float, dr.width(vertex))
+
+
+def _emitter_order_key(emitter):
+    """A key that orders a scene's emitters the same way on every load: the id of the
+    emitter's shape (an area light) or its own, then its description."""
+    shape = emitter.get_shape()
+    return (shape.id() if shape is not None else emitter.id(), str(emitter))
+
+
+def _sample_emitter_ray(scene, u_emitter, u_position, u_direction):
+    """``scene.sample_emitter_ray``, with the emitter picked uniformly from the scene's
+    emitters in a fixed order. Mitsuba lists them in an order that changes from one load
+    of a scene to the next, so its own pick gave a multi-emitter scene other photons,
+    and another image, for the same seed each time it was loaded."""
+    emitters = sorted(scene.emitters(), key=_emitter_order_key)
+    count = len(emitters)
+    scaled = u_emitter * count
+    index = dr.minimum(mi.UInt32(scaled), count - 1)
+    emitter = dr.gather(mi.EmitterPtr, mi.EmitterPtr(emitters), index)
+    # The pick's leftover fraction is the wavelength sample, as in Mitsuba's own.
+    ray, weight = emitter.sample_ray(0.0, scaled - mi.Float(index), u_position, u_direction, True)
+    return ray, weight * count
 
 
 def _emitted_inside(scene, medium_ptr, ray):
