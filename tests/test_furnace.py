@@ -193,10 +193,11 @@ PHOTON_METHODS = {"nlvrl_vpm": (VPM, (8, 8)), "nlvrl_vrl": (VRL, (16, 16))}
 @pytest.mark.slow
 @pytest.mark.parametrize("field", FIELDS)
 def test_vpm_image_mean_is_exact(field):
-    """K = 6 renders, 30k volume photons, 8×8 at 4 spp, under ``basic``: standard error ~1% of
-    the answer, so the test resolves a bias of ~4%."""
+    """K = 10 renders, 30k volume photons, 8×8 at 4 spp, under ``basic``: standard error ~1% of
+    the answer, so the test resolves a bias of ~4%. (With K = 6 the estimated standard error
+    came out at 0.6–1.55%, at the bound's edge.)"""
     scene = furnace(field, "basic")
-    means = [render(scene, VPM, 4, k).mean() for k in range(6)]
+    means = [render(scene, VPM, 4, k).mean() for k in range(10)]
     check_mean(means, exact(scene, "basic"), 0.015, f"nlvrl_vpm, {field}")
     if field != "constant":
         check_wrong_exponent_is_rejected(means, scene, "nlvrl_vpm")
