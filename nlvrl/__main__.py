@@ -78,10 +78,17 @@ def positive_int(text):
     return value
 
 
-def non_negative_int(text):
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+MAX_SEED = 2 ** 32 - 1   # seeds reach the samplers as 32-bit integers
+
+
+def seed_argument(text):
+    """A ``--seed`` value: an integer in [0, 2^32 - 1]."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer in [0, {MAX_SEED}], got {text!r}") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be an integer in [0, {MAX_SEED}], got {value}")
     return value
 
 
@@ -234,7 +241,7 @@ def build_parser():
         "--spp", type=positive_int, metavar="N",
         help="samples per pixel (default: the scene sampler's sample_count)")
     render_parser.add_argument(
-        "--seed", type=non_negative_int, default=0, metavar="S",
+        "--seed", type=seed_argument, default=0, metavar="S",
         help="seed of the render (default 0): the camera sampler, and for nlvrl_vpm and nlvrl_vrl "
              "also the photon pass unless --param seed=... sets it apart; equal seeds give equal "
              "images")

@@ -176,3 +176,12 @@ def test_volpath_warns_when_it_can_hit_no_emitter(tmp_path):
     result = run_cli("render", "laser", "--integrator", "nlvrl_volpath", "--resolution", "4x4",
                      "--out", str(tmp_path / "black"))
     assert result.returncode == 0 and "delta emitter" in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize("seed", ["99999999999999", "-1", "seven"])
+def test_a_seed_beyond_32_bits_is_refused_with_exit_2_naming_it(scene_file, tmp_path, capsys, seed):
+    """It ended in a raw traceback inside the render."""
+    status, message = run_main_failing(["render", str(scene_file), "--integrator", "path", "--seed", seed,
+                                        "--out", str(tmp_path / "a")], capsys)
+    assert status == 2 and "--seed" in message and "[0, 4294967295]" in message and "Traceback" not in message
+    assert not list(tmp_path.glob("a.*"))

@@ -401,3 +401,10 @@ def test_a_render_that_mitsubas_own_handler_cancelled_stops_the_sweep(monkeypatc
         with pytest.raises(KeyboardInterrupt):
             runner.render_point(point, runner.SceneCache())
         assert runner.Interrupt.requested
+
+
+def test_a_seed_beyond_32_bits_is_refused_before_anything_is_written(capsys, tmp_path):
+    """It ended in a raw traceback and left config.json and an empty reference/ behind."""
+    message = usage_error(capsys, ["laser", "--seed", "99999999999", "--out", str(tmp_path / "run")])
+    assert "--seed" in message and "[0, 4294967295]" in message
+    assert not (tmp_path / "run").exists()

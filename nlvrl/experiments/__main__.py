@@ -14,7 +14,7 @@ import tempfile
 
 import nlvrl  # noqa: F401  (variant, LLVM path and plugins before anything else)
 from nlvrl.experiments import SCENE_EXPERIMENTS, charts, load_experiment, runner, stability, store
-from nlvrl.__main__ import non_negative_int
+from nlvrl.__main__ import seed_argument
 from nlvrl.errors import log_to_stderr, report
 from nlvrl.media.radiance import RADIANCE_MODELS
 
@@ -85,7 +85,7 @@ def build_parser():
                              "whole experiment's identity, so other methods can follow with --resume")
     parser.add_argument("--studies", type=parse_methods, metavar="A,B",
                         help=f"stability only: run these studies ({', '.join(stability.STUDY_NAMES)})")
-    parser.add_argument("--seed", type=non_negative_int, metavar="S",
+    parser.add_argument("--seed", type=seed_argument, metavar="S",
                         help="seed of every point (default: the preset's, 0); references use "
                              "S + 1009. A different seed is a different configuration")
     parser.add_argument("--radiance", choices=RADIANCE_MODELS, default="basic",
