@@ -8,6 +8,7 @@ repeats after a warm-up call; the warm-up (kernel compilation) is reported
 apart as ``compile_s``.
 """
 import dataclasses
+import gc
 import importlib
 import math
 import pkgutil
@@ -15,6 +16,9 @@ import statistics
 import time
 
 import drjit as dr
+import mitsuba as mi
+
+from nlvrl import scenes
 
 BENCHMARKS = {}
 
@@ -97,6 +101,21 @@ def time_call_with_cpu(fn, repeats=5, warmup=1):
         cpu.append(time.process_time() - start)
 
     return time_call(call, repeats, warmup), statistics.median(cpu[warmup:])
+
+
+def timed_laser_render(props, resolution, seed=0):
+    """(wall seconds, record) of one render of the laser tank at ``resolution``² by the
+    integrator ``props``, from ``mi.render`` to finished kernels. The previous scene is
+    freed first: a scene alive while the next loads makes its kernels compile anew
+    (docs/design.md §12)."""
+    gc.collect()
+    scene = mi.load_dict(scenes.laser(resolution=(resolution, resolution)))
+    integrator = mi.load_dict(props)
+    start = time.perf_counter()
+    image = mi.render(scene, integrator=integrator, spp=1, seed=seed)
+    dr.eval(image)
+    dr.sync_thread()
+    return time.perf_counter() - start, integrator.record
 
 
 def benchmark(name):

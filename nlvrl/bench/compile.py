@@ -8,15 +8,9 @@ run). A ratio near 1 means nothing was compiled; ``kernels_compiled`` and
 ``compile_s`` come from the figure render's record (``dr.kernel_history()``).
 Each scene is freed before the next is loaded (``docs/design.md`` §12).
 """
-import gc
 import random
-import time
 
-import drjit as dr
-import mitsuba as mi
-
-from nlvrl import scenes
-from nlvrl.bench import Figure, benchmark
+from nlvrl.bench import Figure, benchmark, timed_laser_render
 
 CONFIGS = {
     "vpm": ({"type": "nlvrl_vpm"}, "volume_photons", 50_000),
@@ -28,26 +22,15 @@ CONFIGS = {
 }
 
 
-def _render(props, resolution, seed):
-    gc.collect()
-    scene = mi.load_dict(scenes.laser(resolution=(resolution, resolution)))
-    integrator = mi.load_dict({**props, "seed": seed})
-    start = time.perf_counter()
-    image = mi.render(scene, integrator=integrator, spp=1, seed=seed)
-    dr.eval(image)
-    dr.sync_thread()
-    return time.perf_counter() - start, integrator.record
-
-
 @benchmark("compile")
 def compile_once():
     draw = random.Random()
     for name, (props, count_key, count) in CONFIGS.items():
-        _render({**props, count_key: count}, 32, 0)
-        changed = {**props, count_key: count + draw.randrange(1, 1000)}
+        timed_laser_render({**props, count_key: count, "seed": 0}, 32)
         seed = draw.randrange(1, 2 ** 31)
-        new_s, record = _render(changed, 96, seed)
-        cached_s, _ = _render(changed, 96, seed)
+        changed = {**props, count_key: count + draw.randrange(1, 1000), "seed": seed}
+        new_s, record = timed_laser_render(changed, 96, seed)
+        cached_s, _ = timed_laser_render(changed, 96, seed)
         yield Figure(f"compile.{name}_other_count_seed_resolution", new_s, "s",
                      "the same render again, every kernel cached", cached_s,
                      {"kernels_compiled": record.get("kernels_compiled"), "compile_s": record.get("compile_s")})

@@ -7,14 +7,7 @@ happens; ``compile_s`` and ``kernels_compiled`` of the timed render are
 beside it. The baseline is the thesis's C++ code timed on this machine kind
 (issue 19, ``docs/design.md`` §10): a published number, not one of this run.
 """
-import gc
-import time
-
-import drjit as dr
-import mitsuba as mi
-
-from nlvrl import scenes
-from nlvrl.bench import Figure, benchmark
+from nlvrl.bench import Figure, benchmark, timed_laser_render
 
 THESIS_CODE = "the thesis's C++ code on this machine kind (issue 19)"
 VRL = {"type": "nlvrl_vrl", "vrl_count": 16_000, "components": "multiple"}
@@ -29,18 +22,6 @@ CONFIGS = (
 )
 
 
-def timed_render(props, resolution):
-    """(wall seconds, record) of one render of the laser tank at ``resolution``²."""
-    gc.collect()   # the previous scene: a scene alive while the next loads compiles anew
-    scene = mi.load_dict(scenes.laser(resolution=(resolution, resolution)))
-    integrator = mi.load_dict(props)
-    start = time.perf_counter()
-    image = mi.render(scene, integrator=integrator, spp=1)
-    dr.eval(image)
-    dr.sync_thread()
-    return time.perf_counter() - start, integrator.record
-
-
 @benchmark("thesis_table")
 def thesis_table():
     for name, props, thesis_s in CONFIGS:
@@ -48,8 +29,8 @@ def thesis_table():
         if props["type"] == "nlvrl_vrl":
             variants.append((f"{name}_without_indirect_beams", {**props, **NO_INDIRECT_BEAMS}))
         for label, variant in variants:
-            timed_render(variant, 32)
-            wall_s, record = timed_render(variant, 256)
+            timed_laser_render(variant, 32)
+            wall_s, record = timed_laser_render(variant, 256)
             extra = {key: record.get(key) for key in ("trace_s", "build_s", "render_s", "compile_s",
                                                       "kernels_compiled", "mean_cut_size", "pair_evaluations")}
             yield Figure(f"thesis_table.{label}", wall_s, "s", THESIS_CODE, thesis_s,

@@ -23,8 +23,8 @@ import mitsuba as mi
 
 from nlvrl._device import medium_pointer
 from nlvrl.media import chords, marcher
-from nlvrl.params import read_float
 from nlvrl.media.radiance import camera_weight, crossing_factor, initial_weight, squared_index
+from nlvrl.params import read_float
 
 POLYLINE_CAPACITY = 24  # chords kept per camera path (the mirage needs up to 23 at its full 1024×512)
 
