@@ -56,8 +56,6 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
-from nlvrl.media import marcher
-
 RADIANCE_MODELS = ("basic", "plain")
 
 
@@ -109,9 +107,8 @@ def crossing_factor(weight, medium, medium_ptr, event, next_direction):
     path goes along ``next_direction``: the event's own direction through a null
     boundary, the sampled one at a surface."""
     si = event.si
-    # SURFACE and PASS events: the marcher gives the others no surface, and has already
-    # told a null boundary (PASS) from a BSDF surface.
-    null = event.kind == marcher.PASS
+    # SURFACE and PASS events: the marcher gives the others no surface.
+    null = mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
     crosses = si.is_valid()
     if not weight.at_null_boundaries:
         crosses &= ~null
