@@ -2,8 +2,10 @@
 
 Exit status: 0 when every point ran or was already done, 1 when a point
 failed or nothing could run (no reference can be made), 2 for bad arguments
-(unknown scene or method, an output folder holding another configuration),
-130 when interrupted (finished points are kept: rerun with --resume).
+(unknown scene or method, a bad experiment file, an output folder holding
+another configuration or in use by another run), 130 when interrupted by
+Ctrl-C or SIGTERM (finished points, the run's line and the summary are kept:
+rerun with --resume).
 """
 import argparse
 import dataclasses
@@ -11,9 +13,10 @@ import os
 import pathlib
 import sys
 import tempfile
+import traceback
 
 import nlvrl  # noqa: F401  (variant, LLVM path and plugins before anything else)
-from nlvrl.experiments import SCENE_EXPERIMENTS, charts, load_experiment, runner, stability, store
+from nlvrl.experiments import SCENE_EXPERIMENTS, charts, config, load_experiment, runner, stability, store
 from nlvrl.__main__ import seed_argument
 from nlvrl.errors import log_to_stderr, report
 from nlvrl.media.radiance import RADIANCE_MODELS
@@ -33,13 +36,20 @@ path of a .py file that defines PRESETS = {'quick': ..., 'default': ...,
 'full': ...} of nlvrl.experiments.config.Experiment.
 
 A method whose plugin Mitsuba does not know (an experiment file written for
-a build with more plugins) is skipped with a message."""
+a build with more plugins) is skipped with a message.
+
+The output folder checks itself: every row records its files' sizes and
+SHA-256 checksums, and --resume renders again a point whose files are missing
+or damaged, rebuilds a damaged reference and scores again the points scored
+against the old one, and drops (naming it) a line of results.jsonl that is
+not a row. One run at a time holds a folder: a second is refused (exit 2)."""
 
 EPILOG = """\
 output folder:
   config.json      the resolved experiment and all its points (the folder's identity)
   results.jsonl    one JSON row per finished point (metrics, timings, counts, memory)
   runs.jsonl       one line per invocation; references.json  the current references
+  .lock            the PID of the run that holds the folder
   reference/       reference render(s) with provenance (.json); renders/  every point
   charts/          error_vs_time, error_vs_count, time_breakdown, slc_error_vs_spp (.png, .svg)
   summary.md       reference, skipped methods, Table-1-style equal-time comparison
@@ -47,6 +57,7 @@ output folder:
 examples:
   python -m nlvrl.experiments cornell --quick --out /tmp/cornell
   python -m nlvrl.experiments laser --methods vpm,vrl_lc --resume
+  python -m nlvrl.experiments laser --rebuild-config   # config.json damaged, results.jsonl intact
   python -m nlvrl.experiments all --full --out results_full"""
 
 
@@ -80,6 +91,11 @@ def build_parser():
     again.add_argument("--overwrite", action="store_true",
                        help="delete the folder's previous results (only the files this command writes) "
                             "and start again, even if their configuration differs")
+    again.add_argument("--rebuild-config", action="store_true",
+                       help="rewrite the folder's config.json (damaged or missing) from this command's "
+                            "configuration, keep every row whose point belongs to it (others are set aside "
+                            "in results.other.jsonl), then resume; for laser, mirage, cornell or an "
+                            "experiment file")
     parser.add_argument("--methods", type=parse_methods, metavar="A,B",
                         help="render only these methods (names as in --list); the folder keeps the "
                              "whole experiment's identity, so other methods can follow with --resume")
@@ -123,7 +139,9 @@ def scene_methods(experiment, names, strict):
 
 
 def run_scene(name, args, out, argv, strict=True):
-    experiment = dataclasses.replace(load_experiment(name, args.preset), radiance=args.radiance)
+    loaded = (config.load_experiment_file(name, args.preset) if name.endswith(".py")
+              else load_experiment(name, args.preset))
+    experiment = dataclasses.replace(loaded, radiance=args.radiance)
     if args.seed is not None:
         experiment = dataclasses.replace(experiment, seed=args.seed)
     if args.list:
@@ -136,8 +154,8 @@ def run_scene(name, args, out, argv, strict=True):
         return 0
     try:
         report = runner.run_experiment(experiment, out, preset=args.preset, resume=args.resume,
-                                       overwrite=args.overwrite, methods=methods, argv=argv,
-                                       progress=not args.no_progress)
+                                       overwrite=args.overwrite, rebuild_config=args.rebuild_config,
+                                       methods=methods, argv=argv, progress=not args.no_progress)
     except KeyboardInterrupt:
         if (pathlib.Path(out) / store.RESULTS_FILE).is_file():
             charts.draw_all(out)   # the charts and summary of what finished
@@ -188,6 +206,8 @@ def main(argv=None):
         parser.error("--studies applies to the stability target only")
     if args.methods and args.target == "stability":
         parser.error("--methods selects scene methods; choose stability studies with --studies")
+    if args.rebuild_config and args.target in ("stability", "all"):
+        parser.error("--rebuild-config applies to one folder: laser, mirage, cornell or an experiment file")
     if args.target == "all":
         base = args.out or pathlib.Path("results")
         jobs = [(t, base / t) for t in (*SCENE_EXPERIMENTS, "stability")]
@@ -211,6 +231,14 @@ def main(argv=None):
             except runner.NoReferenceError as error:
                 print(f"{parser.prog}: {error}", file=sys.stderr)
                 status = max(status, 1)
+    except config.ExperimentFileError as error:
+        if args.debug:
+            traceback.print_exception(error)
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 2
+    except store.FolderInUseError as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 2
     except (runner.UnknownNameError, store.OutputFolderError) as error:
         parser.error(str(error))
     except ValueError as error:  # experiment file or preset problems
@@ -218,8 +246,8 @@ def main(argv=None):
     except (RuntimeError, OSError, MemoryError) as error:
         return report(parser.prog, error, args.debug)
     except KeyboardInterrupt:
-        print(f"{parser.prog}: interrupted; finished points, charts and summary are saved: rerun with "
-              "--resume", file=sys.stderr)
+        print(f"{parser.prog}: interrupted ({runner.Interrupt.signal_name or 'SIGINT'}); finished points, "
+              "charts and summary are saved: rerun with --resume", file=sys.stderr)
         return 130
     return status
 

@@ -20,10 +20,17 @@ Integrator dictionaries are built in layers, later ones winning:
 2. ``Method.integrator``: what makes the method (``lightcut``, ``query``, ...);
 3. the sweep: ``Method.count_param`` set to the count, ``camera_rays`` (when
    ``Method.camera_rays_param``) and ``seed`` (when ``Method.seeded``).
+
+A user's experiment file (a ``.py`` defining ``PRESETS``) is loaded by
+:func:`load_experiment_file`, which names the file and what is wrong with it
+(:class:`ExperimentFileError`).
 """
 import dataclasses
 import hashlib
+import importlib.util
 import json
+import pathlib
+import traceback
 from typing import Mapping, Optional
 
 from nlvrl.media.radiance import RADIANCE_MODELS
@@ -318,3 +325,58 @@ def vrl_salc(max_leaves):
     return Method(f"vrl_salc{max_leaves}", f"VRL SALC {max_leaves}",
                   {**_VRL, "query": "atomic", "lightcut": "stochastic", "max_leaves": int(max_leaves)},
                   count_param="vrl_count")
+
+
+# ------------------------------------------------------ experiment files
+
+class ExperimentFileError(ValueError):
+    """A user's experiment file that cannot be used; the message names the file and what is wrong."""
+
+
+def _failing_line(error, path):
+    """The line of ``path`` where ``error`` was raised (its innermost frame in that file), or None."""
+    lines = [frame.lineno for frame in traceback.extract_tb(error.__traceback__)
+             if pathlib.Path(frame.filename) == path]
+    return lines[-1] if lines else None
+
+
+def load_experiment_file(path, preset):
+    """The :class:`Experiment` at ``preset`` of the experiment file ``path``: a Python file that
+    defines ``PRESETS``, a dict of preset name (``quick``, ``default``, ``full``) to Experiment.
+
+    Raises :class:`ExperimentFileError` naming the file and what is wrong: it is
+    missing or unreadable, has a syntax error, raises while it runs (the exception
+    and the file's line), or its ``PRESETS`` is missing, not a dict, lacks
+    ``preset`` or holds something other than an Experiment. The exception it
+    wraps, if any, is its ``__cause__``.
+    """
+    path = pathlib.Path(path)
+    where = f"experiment file {str(path)!r}"
+    if not path.is_file():
+        raise ExperimentFileError(f"{where} not found")
+    spec = importlib.util.spec_from_file_location(f"nlvrl_experiment_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except SyntaxError as error:
+        raise ExperimentFileError(f"{where}: syntax error at line {error.lineno}: {error.msg}") from error
+    except Exception as error:  # whatever the file's own code raises
+        line = _failing_line(error, path.resolve()) or _failing_line(error, path)
+        at = f" at line {line}" if line else ""
+        message = " ".join(str(error).split())   # one line, as the command line reports it
+        raise ExperimentFileError(f"{where}: {type(error).__name__}{at}: {message}") from error
+    presets = getattr(module, "PRESETS", None)
+    if presets is None:
+        raise ExperimentFileError(f"{where} defines no PRESETS (a dict of preset name to "
+                                  "nlvrl.experiments.config.Experiment: 'quick', 'default', 'full')")
+    if not isinstance(presets, dict):
+        raise ExperimentFileError(f"{where}: PRESETS is a {type(presets).__name__}; it must be a dict of "
+                                  "preset name to nlvrl.experiments.config.Experiment")
+    for name, value in presets.items():
+        if not isinstance(value, Experiment):
+            raise ExperimentFileError(f"{where}: PRESETS[{name!r}] is a {type(value).__name__}, not an "
+                                      "nlvrl.experiments.config.Experiment")
+    if preset not in presets:
+        raise ExperimentFileError(f"{where}: PRESETS has no preset {preset!r}; it has: "
+                                  f"{', '.join(map(str, presets)) or 'none'}")
+    return presets[preset]

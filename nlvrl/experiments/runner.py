@@ -86,14 +86,15 @@ class Render:
 
 
 class Interrupt:
-    """Ctrl-C during a sweep, as a request rather than an exception in the middle of a render.
+    """Ctrl-C or SIGTERM during a sweep, as a request rather than an exception in the middle of a render.
 
-    The first SIGINT asks the sweep to stop: the render under way is discarded
-    (Mitsuba cancels a render that a SIGINT reaches, so its image may be
-    incomplete; if Mitsuba's handler took the signal, only the integrator's
-    ``should_stop()`` tells) and :func:`render_point` raises KeyboardInterrupt once it
-    returns, so that finished results stay and the caller writes its
-    summary. A second SIGINT exits at once with status 130.
+    The first SIGINT or SIGTERM asks the sweep to stop: the render under way
+    is discarded (Mitsuba cancels a render that a SIGINT reaches, so its
+    image may be incomplete; if Mitsuba's handler took the signal, only the
+    integrator's ``should_stop()`` tells) and :func:`render_point` raises
+    KeyboardInterrupt once it returns, so that finished results stay and the
+    caller writes the run's line and its summary. ``signal_name`` says which
+    signal asked. A second signal exits at once with status 130.
 
     ``mi.render`` leaves its own C-level SIGINT handler installed after it
     returns (measured with Mitsuba 3.9.1: Python's handler is still named by
@@ -101,34 +102,47 @@ class Interrupt:
     the finished integrator and crashes the process), so :meth:`reinstall`
     puts this handler back after every render.
     """
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
     requested = False
     active = False
+    signal_name = None
 
     def __enter__(self):
         Interrupt.requested = False
+        Interrupt.signal_name = None
         Interrupt.active = threading.current_thread() is threading.main_thread()
         if Interrupt.active:
-            self.previous = signal.signal(signal.SIGINT, self._handle)
+            self.previous = {number: signal.signal(number, self._handle) for number in self.SIGNALS}
         return self
 
     def __exit__(self, *exc):
         if Interrupt.active:
-            signal.signal(signal.SIGINT, self.previous)
+            for number, handler in self.previous.items():
+                signal.signal(number, handler)
             Interrupt.active = False
         return False
 
     @staticmethod
     def reinstall():
         if Interrupt.active:
-            signal.signal(signal.SIGINT, Interrupt._handle)
+            for number in Interrupt.SIGNALS:
+                signal.signal(number, Interrupt._handle)
+
+    @staticmethod
+    def request(name):
+        """Record a stop request by ``name`` (a signal's), unless one is already recorded."""
+        Interrupt.requested = True
+        Interrupt.signal_name = Interrupt.signal_name or name
 
     @staticmethod
     def _handle(signum, frame):
         if Interrupt.requested:
             os._exit(130)
-        Interrupt.requested = True
-        print("interrupted: stopping after the current render (which is discarded); Ctrl-C again quits at once",
-              file=sys.stderr, flush=True)
+        name = signal.Signals(signum).name
+        Interrupt.request(name)
+        again = "Ctrl-C" if signum == signal.SIGINT else name
+        print(f"interrupted ({name}): stopping after the current render (which is discarded); "
+              f"{again} again quits at once", file=sys.stderr, flush=True)
 
 
 def render_point(point, scene_cache):
@@ -152,7 +166,7 @@ def render_point(point, scene_cache):
     except Exception as error:
         # A Ctrl-C that Python saw inside the render arrives wrapped by drjit.custom.
         if isinstance(root_cause(error), KeyboardInterrupt):
-            Interrupt.requested = True
+            Interrupt.request("SIGINT")
             raise KeyboardInterrupt from error
         raise
     finally:
@@ -161,7 +175,7 @@ def render_point(point, scene_cache):
     # A SIGINT that reached Mitsuba's own handler during the render cancelled it (its
     # image may be incomplete) without Python seeing it: the integrator says so.
     if integrator.should_stop():
-        Interrupt.requested = True
+        Interrupt.request("SIGINT")
     if Interrupt.requested:
         raise KeyboardInterrupt
     record = getattr(integrator, "record", None)
@@ -200,19 +214,24 @@ def now():
 
 # ------------------------------------------------------------ references
 
-def ensure_reference(folder, point, note, scene_cache, log=print):
+def ensure_reference(folder, point, note, scene_cache, log=print, need_image=True):
     """The reference image of ``point``: from ``folder``'s reference cache if there
-    (same key), else rendered and cached with its provenance.
+    (same key, its files whole: :func:`~nlvrl.experiments.store.cached_reference`),
+    else rendered and cached with its provenance, which records its files' sizes
+    and checksums. A damaged cached reference is rendered again, saying why.
 
-    Returns ``(image, provenance)``.
+    Returns ``(image, provenance)``; ``image`` is None when ``need_image`` is
+    false and the cached reference is whole (it is not read then).
     """
     folder.reference_dir.mkdir(parents=True, exist_ok=True)
     stem = folder.reference_stem(point)
-    provenance = store.cached_provenance(folder, point)
+    provenance, problem = store.cached_reference(folder, point)
     if provenance is not None:
-        image, _ = io.read_exr(f"{stem}.exr")
+        image = io.read_exr(f"{stem}.exr")[0] if need_image else None
         log(f"reference (cached): {store.describe_reference(provenance)}")
         return image, provenance
+    if problem:
+        log(f"the reference {point.label} ({stem.name}) is damaged: {problem}; rendering it again")
     log(f"rendering the reference: {point.label}, {point.spp} spp, as two independent halves ...")
     halves = [render_point(half, scene_cache) for half in reference_halves(point)]
     image = (halves[0].image.astype(np.float64) + halves[1].image) / 2
@@ -227,8 +246,11 @@ def ensure_reference(folder, point, note, scene_cache, log=print):
                   "finished_at": now(), "nlvrl": nlvrl.__version__, "mitsuba": mi.__version__,
                   "variant": mi.variant(), "exr": f"reference/{point.stem}.exr",
                   "png": f"reference/{point.stem}.png"}
+    if problem:
+        provenance["rebuilt_because"] = problem
     image = image.astype(np.float32)
-    io.save_render(stem, image, store.json_ready(provenance))
+    paths = io.save_render(stem, image, store.json_ready(provenance))
+    provenance.update(store.file_fields(dict(zip(store.IMAGE_FILES, paths))))
     store.write_json_atomic(f"{stem}.json", provenance)
     log(f"reference: {store.describe_reference(provenance)}")
     return image, provenance
@@ -291,6 +313,10 @@ class RunReport:
     unavailable: dict = dataclasses.field(default_factory=dict)   # method name -> reason
     failed: dict = dataclasses.field(default_factory=dict)        # point key -> error
     references: dict = dataclasses.field(default_factory=dict)    # group -> provenance
+    damaged: dict = dataclasses.field(default_factory=dict)       # point key -> why its files were rendered again
+    rescored: list = dataclasses.field(default_factory=list)      # keys scored again against a rebuilt reference
+    rebuilt_references: dict = dataclasses.field(default_factory=dict)  # group -> why its reference was rebuilt
+    dropped_lines: list = dataclasses.field(default_factory=list)  # (file, line number, why) dropped on opening
 
     @property
     def ok(self):
@@ -338,8 +364,8 @@ def experiment_sweep(experiment, preset, methods=None, log=print):
                  methods=tuple(wanted), unavailable=unavailable)
 
 
-def run_experiment(experiment, out, *, preset="default", resume=False, overwrite=False, methods=None,
-                   argv=(), progress=True, log=None, reference_dir=None):
+def run_experiment(experiment, out, *, preset="default", resume=False, overwrite=False, rebuild_config=False,
+                   methods=None, argv=(), progress=True, log=None, reference_dir=None):
     """Render every missing point of ``experiment`` into ``out``.
 
     Parameters
@@ -349,8 +375,9 @@ def run_experiment(experiment, out, *, preset="default", resume=False, overwrite
         The output folder (see :mod:`nlvrl.experiments.store`).
     preset : str
         Name of the preset, recorded in config.json.
-    resume, overwrite : bool
-        See :class:`~nlvrl.experiments.store.OutputFolder`.
+    resume, overwrite, rebuild_config : bool
+        See :class:`~nlvrl.experiments.store.OutputFolder`; ``rebuild_config``
+        resumes after rewriting config.json.
     methods : list of str, optional
         Render only these methods (the folder's identity stays the whole experiment).
     argv : sequence of str
@@ -365,58 +392,120 @@ def run_experiment(experiment, out, *, preset="default", resume=False, overwrite
 
     Returns a :class:`RunReport`. Raises
     :class:`~nlvrl.experiments.store.OutputFolderError` for a folder it must
-    not write into, :class:`NoReferenceError` when no reference can be made,
-    :class:`UnknownNameError` for unknown methods, KeyboardInterrupt after a
-    Ctrl-C (:class:`Interrupt`: the rows finished so far are kept).
+    not write into (:class:`~nlvrl.experiments.store.FolderInUseError` while
+    another run holds it), :class:`NoReferenceError` when no reference can be
+    made, :class:`UnknownNameError` for unknown methods, KeyboardInterrupt
+    after a Ctrl-C or SIGTERM (:class:`Interrupt`: the rows finished so far
+    are kept, the run's line is written).
     """
     log = log or _log_to_stderr
     return run_sweep(experiment_sweep(experiment, preset, methods, log), out, preset=preset, resume=resume,
-                     overwrite=overwrite, argv=argv, progress=progress, log=log, reference_dir=reference_dir)
+                     overwrite=overwrite, rebuild_config=rebuild_config, argv=argv, progress=progress, log=log,
+                     reference_dir=reference_dir)
 
 
 def _log_to_stderr(message):
     tqdm.write(message, file=sys.stderr)
 
 
-def run_sweep(sweep, out, *, preset, resume=False, overwrite=False, argv=(), progress=True, log=None,
-              reference_dir=None):
-    """Render every point of ``sweep`` that ``out`` lacks; the options are :func:`run_experiment`'s."""
+def run_sweep(sweep, out, *, preset, resume=False, overwrite=False, rebuild_config=False, argv=(), progress=True,
+              log=None, reference_dir=None):
+    """Render every point of ``sweep`` that ``out`` lacks, or whose files are damaged; rows
+    scored against a reference that was rebuilt are scored again. The options are
+    :func:`run_experiment`'s."""
+    log = log or _log_to_stderr
     with Interrupt():
-        return _run_sweep(sweep, out, preset, resume, overwrite, argv, progress, log or _log_to_stderr,
-                          reference_dir)
+        folder = store.OutputFolder(out, sweep.identity, resume=resume or rebuild_config, overwrite=overwrite,
+                                    rebuild_config=rebuild_config, reference_dir=reference_dir, log=log)
+        with folder:
+            return _run_sweep(sweep, folder, preset, argv, progress, log)
 
 
-def _run_sweep(sweep, out, preset, resume, overwrite, argv, progress, log, reference_dir):
-    folder = store.OutputFolder(out, sweep.identity, resume=resume, overwrite=overwrite,
-                                reference_dir=reference_dir)
-    report = RunReport(folder=folder.path, unavailable=dict(sweep.unavailable))
+def describe_point(point):
+    """``series n=count spp=spp`` of a point, as the log and runs.jsonl name it."""
+    return f"{point.series} n={point.count} spp={point.spp}"
+
+
+def finished_rows(sweep, folder, reference_key, report, log):
+    """The latest row of each point of ``sweep`` scored against its group's reference key
+    and whose files are whole; a point whose files are damaged is named through ``log``
+    and in ``report.damaged`` (it is rendered again, its new row supersedes the old)."""
+    latest = {}
+    for row in store.read_jsonl(folder.results):
+        if row["key"] in reference_key and row.get("reference") == reference_key[row["key"]]:
+            latest[row["key"]] = row
+    by_key = {p.key(): p for p in sweep.points}
+    for key, row in list(latest.items()):
+        problem = store.row_damage(folder.path, row)
+        if problem:
+            report.damaged[key] = problem
+            log(f"{sweep.name}: {describe_point(by_key[key])} ({key}): {problem}; rendering it again")
+            del latest[key]
+    return latest
+
+
+def rescore(folder, row, reference_image, provenance, run_id):
+    """``row`` scored again against ``reference_image`` from its own (whole) EXR: the
+    same render, new metrics; the EXR's metadata is rewritten to match."""
+    path = folder.path / row["exr"]
+    image, _ = io.read_exr(path)
+    file_fields = {f"{name}_{kind}" for name in store.IMAGE_FILES for kind in ("bytes", "sha256")}
+    fresh = {name: value for name, value in row.items() if name not in file_fields}
+    fresh.update(score(image, reference_image), reference_sha256=provenance.get("exr_sha256"),
+                 rescored_at=now(), rescored_by=run_id)
+    io.write_exr(path, image, store.json_ready(fresh))
+    fresh.update(store.file_fields({name: folder.path / row[name] for name in store.IMAGE_FILES}))
+    return fresh
+
+
+def _run_sweep(sweep, folder, preset, argv, progress, log):
+    report = RunReport(folder=folder.path, unavailable=dict(sweep.unavailable),
+                       dropped_lines=list(folder.dropped_lines))
     run_id = uuid.uuid4().hex[:12]
     started = now()
-
-    # A row is current when it was scored against its group's reference of this run.
-    reference_key = {p.key(): sweep.references[sweep.group(p)][1].key() for p in sweep.points}
-    done = {row["key"] for row in store.read_jsonl(folder.results)
-            if row.get("reference") == reference_key.get(row["key"])}
-    todo = [p for p in sweep.points if p.key() not in done]
-    report.skipped_done = len(sweep.points) - len(todo)
-    if report.skipped_done:
-        log(f"{sweep.name}: {report.skipped_done} point(s) already done, {len(todo)} to render")
-    scene_cache = SceneCache()
-    images = {}
-    for group, (note, reference) in sweep.references.items():
-        if any(sweep.group(p) == group for p in todo):
-            images[group], report.references[group] = ensure_reference(folder, reference, note, scene_cache, log)
-        else:
-            report.references[group] = store.cached_provenance(folder, reference)
-    store.record_references(folder, report.references)
-
-    renders = folder.subfolder("renders")
-    bar = tqdm(todo, desc=sweep.name, unit="render", disable=not progress, file=sys.stderr,
-               dynamic_ncols=True)
+    bar = None
     try:
+        # A row is current when it was scored against its group's reference of this run (by
+        # key, and by checksum of the reference file) and its own files are whole.
+        reference_key = {p.key(): sweep.references[sweep.group(p)][1].key() for p in sweep.points}
+        done = finished_rows(sweep, folder, reference_key, report, log)
+        todo = [p for p in sweep.points if p.key() not in done]
+        report.skipped_done = len(sweep.points) - len(todo)
+        if report.skipped_done:
+            log(f"{sweep.name}: {report.skipped_done} point(s) already done, {len(todo)} to render")
+        scene_cache = SceneCache()
+        images = {}
+        for group, (note, reference) in sweep.references.items():
+            members = {p.key() for p in sweep.points if sweep.group(p) == group}
+            pending = any(p.key() in members for p in todo)
+            if not pending and not members & done.keys():
+                report.references[group] = store.cached_provenance(folder, reference)
+                continue
+            damage = store.cached_reference(folder, reference)[1]
+            image, provenance = ensure_reference(folder, reference, note, scene_cache, log, need_image=pending)
+            report.references[group] = provenance
+            if damage:
+                report.rebuilt_references[group] = damage
+            stale = [key for key in sorted(members & done.keys())
+                     if done[key].get("reference_sha256") != provenance.get("exr_sha256")]
+            if stale:
+                if image is None:
+                    image = io.read_exr(f"{folder.reference_stem(reference)}.exr")[0]
+                log(f"{sweep.name}: scoring {len(stale)} finished point(s) again against the reference "
+                    f"{reference.label}, which is not the file they were scored against")
+                for key in stale:
+                    done[key] = rescore(folder, done[key], image, provenance, run_id)
+                    folder.append_row(done[key])
+                    report.rescored.append(key)
+            images[group] = image
+        store.record_references(folder, report.references)
+
+        renders = folder.subfolder("renders")
+        bar = tqdm(todo, desc=sweep.name, unit="render", disable=not progress, file=sys.stderr,
+                   dynamic_ncols=True)
         warmed = set()
         for point in bar:
-            bar.set_postfix_str(f"{point.series} n={point.count} spp={point.spp}", refresh=True)
+            bar.set_postfix_str(describe_point(point), refresh=True)
             try:
                 if sweep.warm_up and point.series not in warmed:
                     # Untimed: the series' kernels are compiled (or loaded from the cache) here.
@@ -426,22 +515,31 @@ def _run_sweep(sweep, out, preset, resume, overwrite, argv, progress, log, refer
                 scores = score(result.image, images[sweep.group(point)])
                 extra = sweep.extra_fields(point, scene_cache.get(point)) if sweep.extra_fields else {}
             except Exception as error:  # a broken integrator must not stop the sweep
-                report.failed[point.key()] = f"{point.series} n={point.count} spp={point.spp}: {one_line(error)}"
+                report.failed[point.key()] = f"{describe_point(point)}: {one_line(error)}"
                 log(f"{sweep.name}: FAILED {report.failed[point.key()]}")
                 continue
+            provenance = report.references[sweep.group(point)]
             row = {**store.point_fields(point), **scores, **timing_fields(result), **extra, "run_id": run_id,
-                   "finished_at": now(), "reference": reference_key[point.key()], "warm_up": sweep.warm_up,
+                   "finished_at": now(), "reference": reference_key[point.key()],
+                   "reference_sha256": provenance.get("exr_sha256"), "warm_up": sweep.warm_up,
                    "image_mean": result.image.mean(axis=(0, 1), dtype=np.float64).tolist(),
                    "exr": f"renders/{point.stem}.exr", "png": f"renders/{point.stem}.png",
                    "record": result.record}
-            io.save_render(renders / point.stem, result.image, store.json_ready(row))
+            paths = io.save_render(renders / point.stem, result.image, store.json_ready(row))
+            # After the images: a file cannot hold its own checksum.
+            row.update(store.file_fields(dict(zip(store.IMAGE_FILES, paths))))
             folder.append_row(row)
             report.rendered.append(point.key())
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         folder.append_run({"run_id": run_id, "started_at": started, "finished_at": now(), "argv": list(argv),
                            "preset": preset, "methods": list(sweep.methods), "rendered": len(report.rendered),
                            "already_done": report.skipped_done, "unavailable": report.unavailable,
-                           "failed": report.failed, "nlvrl": nlvrl.__version__, "mitsuba": mi.__version__,
+                           "failed": report.failed, "damaged": report.damaged, "rescored": report.rescored,
+                           "dropped_lines": [list(entry) for entry in report.dropped_lines],
+                           "rebuilt_references": report.rebuilt_references,
+                           "interrupted": Interrupt.signal_name if Interrupt.requested else None,
+                           "nlvrl": nlvrl.__version__, "mitsuba": mi.__version__,
                            "drjit": dr.__version__, "variant": mi.variant()})
     return report

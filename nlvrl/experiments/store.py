@@ -7,17 +7,34 @@ holds::
 
     config.json      the fully resolved experiment and its points (the folder's identity)
     results.jsonl    one JSON row per finished point, appended with flush + fsync
-    runs.jsonl       one line per invocation (argv, versions, what was skipped or failed)
+    runs.jsonl       one line per invocation (argv, versions, what was skipped, failed or redone)
     references.json  per reference group (camera-ray model), the provenance of the reference rows are scored against
     reference/       the reference image(s): STEM.exr, STEM.png, STEM.json (provenance)
     renders/         STEM.exr and STEM.png of every point (STEM = Point.stem)
     charts/          written by nlvrl.experiments.charts
     summary.md       written by nlvrl.experiments.charts
+    .lock            the PID of the run that holds the folder (empty when none does)
+    results.other.jsonl  rows set aside by ``--rebuild-config`` (points of another configuration)
 
 A row is written only after its images, so a row means a finished point.
 ``--resume`` skips points whose key has a row scored against the current
 reference; an interruption loses at most the point being rendered (a
 half-written last line is cut off when the folder is opened again).
+
+The folder checks itself. A row records the size and SHA-256 of its EXR and
+PNG (``exr_bytes``, ``exr_sha256``, ``png_bytes``, ``png_sha256``) and the
+SHA-256 of the reference EXR it was scored against (``reference_sha256``); a
+reference's provenance records its own files' likewise. On opening, a line
+of results.jsonl that is not a JSON row is dropped with a warning naming it
+(its point is rendered again); the runner then re-renders a point whose files
+are missing or differ from its row (:func:`files_damage`), rebuilds a
+damaged reference (:func:`cached_reference`) and re-scores the rows scored
+against another reference file than the current one. Rows and references
+written before checksums were recorded are accepted when their EXR opens
+with the recorded resolution and their PNG is whole (its signature and its
+IEND trailer). ``fcntl.flock`` on ``.lock`` keeps a second run out of the
+folder while the first is alive; the kernel releases it when a process
+dies, so a killed run leaves no live lock.
 
 Rows are flat JSON objects; numbers an integrator did not report are
 ``null`` (NaN once read by :func:`load_rows`). Fields: ``key``, ``run_id``,
@@ -39,6 +56,8 @@ channel, ``reference`` (the reference point's key), ``exr``/``png`` (paths
 relative to the folder), ``record`` (the integrator's whole record) and the
 fields a study adds (the TIR study's ``ior_res``, ``tir_fraction``, ...).
 """
+import fcntl
+import hashlib
 import json
 import math
 import os
@@ -48,11 +67,19 @@ from typing import Mapping
 
 import numpy as np
 
+from nlvrl import io
+
 CONFIG_FILE = "config.json"
 RESULTS_FILE = "results.jsonl"
 RUNS_FILE = "runs.jsonl"
 REFERENCES_FILE = "references.json"
+LOCK_FILE = ".lock"
+SET_ASIDE_FILE = "results.other.jsonl"
 FORMAT_VERSION = 1
+# The files of a render or a reference, by the field that names them.
+IMAGE_FILES = ("exr", "png")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_TRAILER = b"IEND\xaeB`\x82"   # the IEND chunk's type and CRC end every whole PNG
 
 # What an integrator's ``record`` may hold; missing keys become null/NaN.
 RECORD_FIELDS = ("trace_s", "build_s", "render_s", "total_s", "compile_s", "kernels_compiled", "map_bytes",
@@ -67,6 +94,10 @@ class ExperimentError(RuntimeError):
 
 class OutputFolderError(ExperimentError):
     """An output folder this run must not write into (a usage error)."""
+
+
+class FolderInUseError(OutputFolderError):
+    """The output folder is locked by a run that is still alive."""
 
 
 # ---------------------------------------------------------------- JSON rows
@@ -131,8 +162,49 @@ def read_jsonl(path):
         try:
             rows.append(json.loads(line))
         except json.JSONDecodeError as error:
-            raise ExperimentError(f"{path}: line {number} is not JSON ({error}); fix or delete it") from None
+            raise ExperimentError(f"{path}: line {number} is not JSON ({error}); fix or delete it, or run "
+                                  "the experiment with --resume, which drops it") from None
     return rows
+
+
+def _line_problem(line, required):
+    """Why one line of a JSONL file is not a row (None when it is one)."""
+    try:
+        value = json.loads(line)
+    except json.JSONDecodeError as error:
+        return f"not JSON: {error.msg} at column {error.colno}"
+    if not isinstance(value, dict):
+        return f"a JSON {type(value).__name__}, not an object"
+    missing = [name for name in required if not isinstance(value.get(name), str)]
+    return f"no {', '.join(missing)}" if missing else None
+
+
+def damaged_lines(path, required=()):
+    """``[(line number, why, the line)]`` of the lines of ``path`` that are not
+    JSON objects with string fields ``required``; a torn last line is not listed."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        return []
+    text = path.read_text(encoding="utf-8", errors="replace")
+    found = []
+    for number, line in enumerate(text.split("\n")[:-1], 1):
+        if line.strip():
+            problem = _line_problem(line, required)
+            if problem:
+                found.append((number, problem, line))
+    return found
+
+
+def drop_damaged_lines(path, required=()):
+    """Rewrite ``path`` without its :func:`damaged_lines` (atomically); returns them."""
+    path = pathlib.Path(path)
+    found = damaged_lines(path, required)
+    if found:
+        bad = {number for number, _, _ in found}
+        lines = path.read_text(encoding="utf-8", errors="replace").split("\n")[:-1]
+        kept = "".join(line + "\n" for number, line in enumerate(lines, 1) if number not in bad)
+        write_text_atomic(path, kept)
+    return found
 
 
 def load_rows(folder):
@@ -163,6 +235,77 @@ def point_fields(point):
     return fields
 
 
+# ------------------------------------------------------------- checksums
+
+def file_checksum(path):
+    """``(size in bytes, SHA-256 hex digest)`` of the file at ``path``."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as file:
+        for block in iter(lambda: file.read(1 << 20), b""):
+            digest.update(block)
+    return os.path.getsize(path), digest.hexdigest()
+
+
+def file_fields(paths):
+    """``{NAME_bytes, NAME_sha256}`` for each ``{NAME: path}`` (NAME: exr, png)."""
+    fields = {}
+    for name, path in paths.items():
+        fields[f"{name}_bytes"], fields[f"{name}_sha256"] = file_checksum(path)
+    return fields
+
+
+def _legacy_damage(name, path, resolution):
+    """Why a file recorded without a checksum is unusable (None when it opens whole)."""
+    if name == "exr":
+        try:
+            image, _ = io.read_exr(path)
+        except (OSError, ValueError) as error:
+            return f"{path.name} does not open ({error})"
+        if resolution is not None and tuple(image.shape[:2]) != (int(resolution[1]), int(resolution[0])):
+            return f"{path.name} is {image.shape[1]}x{image.shape[0]}, not {resolution[0]}x{resolution[1]}"
+        return None
+    with open(path, "rb") as file:
+        head = file.read(len(PNG_SIGNATURE))
+        file.seek(max(os.path.getsize(path) - len(PNG_TRAILER), 0))
+        tail = file.read()
+    return None if head == PNG_SIGNATURE and tail == PNG_TRAILER else f"{path.name} is not a whole PNG"
+
+
+def files_damage(paths, record, resolution=None):
+    """Why the files ``{NAME: path}`` of ``record`` (a row or a provenance) are not
+    the ones it recorded, or None when they are.
+
+    A file must exist; with ``NAME_sha256`` in ``record`` its size and checksum
+    must match; without (written before checksums were recorded) an EXR must open
+    with ``resolution`` (width, height) and a PNG must be whole.
+    """
+    for name, path in paths.items():
+        path = pathlib.Path(path)
+        if not path.is_file():
+            return f"{path.name} is missing"
+        expected = record.get(f"{name}_sha256")
+        if expected is None:
+            problem = _legacy_damage(name, path, resolution)
+            if problem:
+                return problem
+            continue
+        size, digest = file_checksum(path)
+        if size != record.get(f"{name}_bytes"):
+            return f"{path.name} has {size} bytes, {record.get(f'{name}_bytes')} recorded"
+        if digest != expected:
+            return f"{path.name} has another SHA-256 than recorded"
+    return None
+
+
+def row_damage(folder, row):
+    """Why the render files of ``row`` in ``folder`` are damaged (:func:`files_damage`), or None."""
+    missing = [name for name in IMAGE_FILES if not isinstance(row.get(name), str)]
+    if missing:
+        return f"the row names no {', '.join(missing)} file"
+    paths = {name: pathlib.Path(folder) / row[name] for name in IMAGE_FILES}
+    return files_damage(paths, row, row.get("resolution"))
+
+
 def identity_of(experiment, preset):
     """config.json: the experiment (identity) plus its points (for readers)."""
     return {"format": FORMAT_VERSION, "preset": preset, "experiment": experiment.to_dict(),
@@ -172,51 +315,142 @@ def identity_of(experiment, preset):
 # ---------------------------------------------------------- output folder
 
 class OutputFolder:
-    """An experiment's output folder, guarded by the identity in config.json.
+    """An experiment's output folder, guarded by the identity in config.json and by a lock.
 
-    Opening refuses a folder that holds another configuration's results,
-    unless ``overwrite`` (which deletes only the entries in ``owned``); it
-    refuses a folder with this configuration's results unless ``resume`` or
-    ``overwrite``.
+    Opening takes the folder's lock (:data:`LOCK_FILE`, ``fcntl.flock``):
+    :class:`FolderInUseError`, naming the holder's PID, while another run
+    holds it; a lock file left by a run that died is taken over with a note.
+    It refuses a folder that holds another configuration's results, or an
+    unreadable config.json beside results, unless ``overwrite`` (which
+    deletes only the entries in ``owned``) or ``rebuild_config`` (which
+    writes this identity to config.json and keeps the rows of its points,
+    setting the others aside in :data:`SET_ASIDE_FILE`); it refuses a folder
+    with this configuration's results unless ``resume``. Then lines of
+    results.jsonl and runs.jsonl that are not rows are dropped, each named
+    through ``log``. Refused, it writes nothing. :meth:`close` releases the lock.
     """
 
-    OWNED = (CONFIG_FILE, RESULTS_FILE, RUNS_FILE, REFERENCES_FILE, "summary.md", "reference", "renders", "charts")
+    OWNED = (CONFIG_FILE, RESULTS_FILE, RUNS_FILE, REFERENCES_FILE, SET_ASIDE_FILE, "summary.md", "reference",
+             "renders", "charts")
 
-    def __init__(self, path, identity, *, resume=False, overwrite=False, owned=OWNED, reference_dir=None):
+    def __init__(self, path, identity, *, resume=False, overwrite=False, rebuild_config=False, owned=OWNED,
+                 reference_dir=None, log=None):
         self.path = pathlib.Path(path)
         self.reference_dir = pathlib.Path(reference_dir) if reference_dir else self.path / "reference"
         self.identity = json_ready(identity)
-        if resume and overwrite:
-            raise OutputFolderError("--resume and --overwrite exclude each other")
+        self.log = log or (lambda message: None)
+        self.dropped_lines = []   # (file name, line number, why) of the lines dropped on opening
+        if sum((resume and not rebuild_config, overwrite, rebuild_config)) > 1:
+            raise OutputFolderError("--resume, --overwrite and --rebuild-config exclude each other")
+        self.path.mkdir(parents=True, exist_ok=True)
+        self._lock = self._acquire_lock()
+        try:
+            self._open(owned, resume, overwrite, rebuild_config)
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self, owned, resume, overwrite, rebuild_config):
         config_path = self.path / CONFIG_FILE
         if overwrite:
             self._remove(owned)
-        elif config_path.is_file() or (self.path / RESULTS_FILE).is_file():
-            stored = self._stored_identity(config_path)
-            if stored != self.identity["experiment"]:
+        elif not rebuild_config and (config_path.is_file() or self.results.is_file()):
+            stored, problem = self._stored_identity(config_path)
+            rows = self._row_count()
+            if problem and rows:
+                raise OutputFolderError(
+                    f"{config_path} {problem}, beside {rows} row(s) in {self.results}; pass --rebuild-config to "
+                    "rewrite it from this command, keeping the rows of its points, or --overwrite to delete "
+                    "every result")
+            if not problem and stored != self.identity["experiment"]:
                 raise OutputFolderError(
                     f"{self.path} holds results of a different configuration ({self._differences(stored)}); "
                     "choose another --out, or pass --overwrite to delete them")
-            if not resume and read_jsonl(self.path / RESULTS_FILE):
+            if not resume and rows:
                 raise OutputFolderError(
                     f"{self.path} already holds results of this configuration; pass --resume to "
                     "finish the missing points, or --overwrite to start again")
-        self.path.mkdir(parents=True, exist_ok=True)
-        repair_jsonl(self.path / RESULTS_FILE)
-        repair_jsonl(self.path / RUNS_FILE)
+        for name, required in ((RESULTS_FILE, ("key",)), (RUNS_FILE, ())):
+            repair_jsonl(self.path / name)
+            for number, problem, line in drop_damaged_lines(self.path / name, required):
+                self.dropped_lines.append((name, number, problem))
+                excerpt = line if len(line) <= 60 else line[:57] + "..."
+                self.log(f"{self.path / name}: line {number} is damaged ({problem}): dropped"
+                         + (", its point is rendered again" if name == RESULTS_FILE else "")
+                         + f" [{excerpt}]")
+        if rebuild_config:
+            self._keep_rows_of_identity()
         write_json_atomic(config_path, self.identity)
 
-    def _stored_identity(self, config_path):
-        if not config_path.is_file():
-            return None
+    def _acquire_lock(self):
+        """The locked descriptor of the lock file, holding this process's PID."""
+        path = self.path / LOCK_FILE
+        descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            return json.loads(config_path.read_text(encoding="utf-8")).get("experiment")
-        except (json.JSONDecodeError, AttributeError):
-            return None
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(descriptor, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            os.close(descriptor)
+            raise FolderInUseError(f"{self.path} is in use by another run (PID {holder}); wait for it to "
+                                   "end, or choose another --out") from None
+        previous = os.pread(descriptor, 32, 0).decode("ascii", "replace").strip()
+        if previous:
+            # A run that ends releases the lock and empties the file: this one was killed.
+            self.log(f"{self.path}: taking over the lock of run PID {previous}, which is no longer running")
+        os.ftruncate(descriptor, 0)
+        os.pwrite(descriptor, f"{os.getpid()}\n".encode("ascii"), 0)
+        return descriptor
+
+    def close(self):
+        """Release the folder's lock (the lock file stays, empty). Idempotent."""
+        if self._lock is not None:
+            os.ftruncate(self._lock, 0)
+            fcntl.flock(self._lock, fcntl.LOCK_UN)
+            os.close(self._lock)
+            self._lock = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def _row_count(self):
+        """How many lines of results.jsonl are rows (damaged ones not counted)."""
+        if not self.results.is_file():
+            return 0
+        lines = [line for line in self.results.read_text(encoding="utf-8", errors="replace").split("\n")[:-1]
+                 if line.strip()]
+        return len(lines) - len(damaged_lines(self.results, ("key",)))
+
+    def _keep_rows_of_identity(self):
+        """--rebuild-config: keep the rows whose key is a point of this identity, set the others aside."""
+        keys = {point["key"] for point in self.identity["points"]}
+        rows = read_jsonl(self.results)
+        other = [row for row in rows if row["key"] not in keys]
+        for row in other:
+            append_line(self.path / SET_ASIDE_FILE, row)
+        if other:
+            write_text_atomic(self.results, "".join(
+                json.dumps(row, sort_keys=True, allow_nan=False) + "\n" for row in rows if row["key"] in keys))
+        self.log(f"{self.path / CONFIG_FILE}: rebuilt from this command; kept {len(rows) - len(other)} row(s) "
+                 f"of its points" + (f", set {len(other)} row(s) of other points aside in {SET_ASIDE_FILE}"
+                                     if other else ""))
+
+    def _stored_identity(self, config_path):
+        """``(the stored experiment, None)``, or ``(None, what is wrong with config.json)``."""
+        if not config_path.is_file():
+            return None, "is missing"
+        try:
+            stored = json.loads(config_path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
+            return None, f"is not readable JSON ({error})"
+        if not isinstance(stored, dict) or not isinstance(stored.get("experiment"), dict):
+            return None, "holds no experiment"
+        return stored["experiment"], None
 
     def _differences(self, stored):
-        if not isinstance(stored, dict):
-            return "no readable config.json"
         new = self.identity["experiment"]
         fields = sorted(k for k in set(stored) | set(new) if stored.get(k) != new.get(k))
         return "differs in: " + ", ".join(fields)
@@ -249,33 +483,68 @@ class OutputFolder:
         return self.reference_dir / point.stem
 
 
-def write_json_atomic(path, value):
-    """Write JSON to ``path`` through a temporary file and a rename."""
+def write_text_atomic(path, text):
+    """Write ``text`` to ``path`` through a synced temporary file and a rename."""
     path = pathlib.Path(path)
     temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    temporary.write_text(json.dumps(json_ready(value), indent=1, sort_keys=True, allow_nan=False) + "\n",
-                         encoding="utf-8")
+    with open(temporary, "w", encoding="utf-8") as file:
+        file.write(text)
+        file.flush()
+        os.fsync(file.fileno())
     os.replace(temporary, path)
+
+
+def write_json_atomic(path, value):
+    """Write JSON to ``path`` through a temporary file and a rename."""
+    write_text_atomic(path, json.dumps(json_ready(value), indent=1, sort_keys=True, allow_nan=False) + "\n")
 
 
 # ------------------------------------------------------------- references
 
-def cached_provenance(folder, point):
-    """The provenance of ``point``'s reference cached in ``folder`` (an :class:`OutputFolder`), or None."""
+def reference_paths(folder, point):
+    """``{exr, png, json}`` paths of ``point``'s reference in ``folder`` (an :class:`OutputFolder`)."""
     stem = folder.reference_stem(point)
-    provenance_path, exr_path = pathlib.Path(f"{stem}.json"), pathlib.Path(f"{stem}.exr")
-    if provenance_path.is_file() and exr_path.is_file():
-        provenance = json.loads(provenance_path.read_text(encoding="utf-8"))
-        if provenance.get("key") == point.key():
-            return provenance
-    return None
+    return {name: pathlib.Path(f"{stem}.{name}") for name in (*IMAGE_FILES, "json")}
+
+
+def cached_reference(folder, point):
+    """``(provenance, problem)`` of ``point``'s reference cached in ``folder``.
+
+    ``(provenance, None)`` when it is there and whole (:func:`files_damage`
+    against its provenance), ``(None, None)`` when none was made, ``(None,
+    what is wrong)`` when it is damaged: then it must be rendered again.
+    """
+    paths = reference_paths(folder, point)
+    if not any(path.exists() for path in paths.values()):
+        return None, None
+    if not paths["json"].is_file():
+        return None, f"its provenance {paths['json'].name} is missing"
+    try:
+        provenance = json.loads(paths["json"].read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        return None, f"its provenance {paths['json'].name} is not readable JSON ({error})"
+    if not isinstance(provenance, dict) or provenance.get("key") != point.key():
+        return None, f"its provenance {paths['json'].name} is of another point"
+    problem = files_damage({name: paths[name] for name in IMAGE_FILES}, provenance, provenance.get("resolution"))
+    return (provenance, None) if problem is None else (None, problem)
+
+
+def cached_provenance(folder, point):
+    """The provenance of ``point``'s reference cached in ``folder`` when it is whole, else None."""
+    return cached_reference(folder, point)[0]
 
 
 def record_references(folder, provenances):
     """Merge ``{group: provenance}`` into ``references.json``: the
-    references the folder's current rows are scored against."""
+    references the folder's current rows are scored against (an unreadable
+    file is replaced: the provenances beside the reference images are the originals)."""
     path = folder.path / REFERENCES_FILE
-    current = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    try:
+        current = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        current = {}
+    if not isinstance(current, dict):
+        current = {}
     current.update({group: p for group, p in provenances.items() if p is not None})
     write_json_atomic(path, current)
 
