@@ -3,8 +3,11 @@
 Renders one scene with one integrator, writes ``STEM.exr`` (float32, with the
 settings and timings as metadata) and ``STEM.png`` (sRGB preview), and prints
 one JSON record of the run. The console script ``nlvrl`` is :func:`main`.
-Exit status: 0 on success, 2 for bad arguments (unknown scene or integrator,
-unwritable output, malformed option), 1 when loading or rendering fails.
+Exit status: 0 on success, 2 for bad input (unknown scene or integrator,
+unwritable output, malformed option, a parameter a plugin refuses or does not
+take, a scene without a sensor, a request beyond the memory budget of
+:mod:`nlvrl.memory`), 1 when loading or rendering fails otherwise. Every error
+is one line on stderr; ``--debug`` prints the traceback before it.
 """
 import argparse
 import importlib
@@ -20,8 +23,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from nlvrl import io
+from nlvrl import io, memory
 from nlvrl.errors import log_to_stderr, report
+from nlvrl.integrators.common import camera_pass_items
 from nlvrl._plugins import PLUGIN_MODULES
 
 # Shown when an integrator name is unknown; Mitsuba cannot list its plugins.
@@ -31,6 +35,13 @@ PHOTON_PASS_INTEGRATORS = ("nlvrl_vpm", "nlvrl_vrl")  # integrators whose 'seed'
 
 class UsageError(ValueError):
     """A command-line value that names nothing usable (exit status 2)."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser with its errors in one line (no usage block), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def parse_value(text):
@@ -75,6 +86,23 @@ def positive_int(text):
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+SIZE_UNITS = {"": 1, "k": 2**10, "m": 2**20, "g": 2**30, "t": 2**40}
+
+
+def memory_size(text):
+    """A ``--memory-limit`` value: bytes, or a number with K, M, G or T (binary units, an
+    optional trailing B or iB), e.g. 16G, 512MiB."""
+    number = text.strip().lower().removesuffix("ib").removesuffix("b")
+    unit = number[-1:] if number[-1:] in SIZE_UNITS else ""
+    try:
+        value = float(number[:len(number) - len(unit)]) * SIZE_UNITS[unit]
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a size > 0 such as 16G or 512M, got {text!r}")
     return value
 
 
@@ -142,7 +170,7 @@ def load_scene(xml_path, builder, resolution=None):
     if resolution is not None:
         films = [node for node in state.nodes if node.type == mi.ObjectType.Film]
         if not films:
-            raise RuntimeError("the scene has no film whose resolution --resolution could set")
+            raise UsageError("the scene has no film (no sensor) whose resolution --resolution could set")
         for film in films:
             film.props["width"], film.props["height"] = resolution
     mi.parser.transform_all(config, state)
@@ -195,10 +223,15 @@ def render(args, argv):
     if args.integrator in PHOTON_PASS_INTEGRATORS:
         params.setdefault("seed", args.seed)   # --seed seeds the photon pass too
 
+    memory.set_limit(args.memory_limit)
     integrator = create_integrator(args.integrator, params)
     scene = load_scene(xml_path, builder, args.resolution)
+    if not scene.sensors():
+        raise UsageError(f"scene {args.scene!r} has no sensor; add one (e.g. <sensor type=\"perspective\">)")
     sensor = scene.sensors()[0]
     spp = args.spp or sensor.sampler().sample_count()
+    # Mitsuba's own integrators have the same per-sample buffers; nlvrl's check the rest.
+    memory.check(camera_pass_items(sensor, spp))
     load_s = time.perf_counter() - start
 
     render_start = time.perf_counter()
@@ -220,7 +253,7 @@ def render(args, argv):
 
 def build_parser():
     """The argument parser of ``python -m nlvrl``; returns (parser, render parser)."""
-    parser = argparse.ArgumentParser(prog="python -m nlvrl", description="nlvrl command line.")
+    parser = ArgumentParser(prog="python -m nlvrl", description="nlvrl command line.")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
     render_parser = commands.add_parser(
         "render", help="render one scene with one integrator",
@@ -257,6 +290,10 @@ def build_parser():
         "--out", required=True, metavar="STEM",
         help="output path without extension: writes STEM.exr and STEM.png (folders are created)")
     render_parser.add_argument(
+        "--memory-limit", type=memory_size, metavar="SIZE",
+        help="memory the render may take, e.g. 16G (default: what the machine has available); a "
+             "request estimated beyond it is refused before anything is allocated (nlvrl.memory)")
+    render_parser.add_argument(
         "--debug", action="store_true",
         help="on an error, print the whole traceback (by default only its root cause, in one "
              "line; exit status 2 for bad input, 1 for other failures)")
@@ -283,9 +320,7 @@ def main(argv=None):
     log_to_stderr()
     try:
         record = render(args, argv)
-    except UsageError as error:
-        render_parser.error(str(error))
-    except (RuntimeError, ValueError, OSError, MemoryError) as error:
+    except Exception as error:   # one line for every failure (the traceback with --debug)
         return report(render_parser.prog, error, args.debug)
     print(json.dumps(record), flush=True)
     return 0

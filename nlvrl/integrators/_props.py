@@ -1,5 +1,6 @@
 """Property readers of nlvrl's integrators: depths, counts, radii, the components
-and the photon parameters that ``nlvrl_vpm`` and ``nlvrl_vrl`` share.
+and the photon parameters that ``nlvrl_vpm`` and ``nlvrl_vrl`` share (their
+``memory_limit`` included, :mod:`nlvrl.memory`).
 
 Every reader raises a ValueError that names the property and the allowed range.
 """
@@ -7,6 +8,7 @@ import dataclasses
 
 import drjit as dr
 
+from nlvrl import memory
 from nlvrl.integrators.photons import PhotonTargets
 from nlvrl.params import read_choice, read_float, read_integer
 
@@ -84,6 +86,7 @@ class PhotonSettings:
     camera_rays: str
     max_depth: int
     seed: int
+    memory_limit: object        # bytes, or None (nlvrl.memory.limit_bytes)
 
     @classmethod
     def from_props(cls, props):
@@ -96,7 +99,8 @@ class PhotonSettings:
                    components=Components.from_props(props),
                    camera_rays=read_choice(props, "camera_rays", "curved", CAMERA_RAYS),
                    max_depth=read_depth(props, "max_depth", 32),
-                   seed=read_count(props, "seed", 0))
+                   seed=read_count(props, "seed", 0),
+                   memory_limit=memory.read_limit(props))
 
     def targets(self, has_medium, volume=True, vrls=0, indirect_beams=0, vrl_tolerance=None):
         """The :class:`~nlvrl.integrators.photons.PhotonTargets` of these settings; ``volume``
@@ -107,7 +111,8 @@ class PhotonSettings:
                              global_surface=self.global_photons if uses_surface else 0,
                              caustic_surface=self.caustic_photons if uses_surface else 0,
                              vrls=vrls, indirect_beams=indirect_beams, vrl_tolerance=vrl_tolerance,
-                             max_depth=min(self.max_depth, 1 << 16), seed=self.seed)
+                             max_depth=min(self.max_depth, 1 << 16), seed=self.seed,
+                             memory_limit=self.memory_limit)
 
     def radii(self, scene):
         """(volume, surface) radius in scene units."""

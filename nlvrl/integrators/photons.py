@@ -33,15 +33,21 @@ emissions were batched: with one seed, a map holds the same records whichever
 other maps are traced along (``nlvrl_vpm``'s ``volume`` and ``surface``
 components add up to ``all`` exactly), and in the same order (sorted by
 emission, then by value), so renders are deterministic for a seed.
+
+:func:`trace_vertices` runs the same paths for a fixed number of emissions and
+fills no map: at every medium scattering and non-specular surface vertex it
+hands a :class:`PhotonVertex` to a callback, which computes a record of its own
+(``nlvrl_lighttrace``: the vertex's connection to the camera). The paths, and
+their random streams, are those of :func:`trace_photons` for the same seed.
 """
 import dataclasses
-import os
 import time
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl import memory
 from nlvrl._device import medium_pointer
 from nlvrl.media import chords, marcher
 from nlvrl.media.nonlinear import scene_medium
@@ -75,7 +81,7 @@ class PhotonTargets:
     max_depth: int = 32
     seed: int = 0
     max_emissions: int = 1 << 26
-    memory_fraction: float = 0.5
+    memory_limit: object = None   # bytes (None: nlvrl.memory.limit_bytes)
 
     def __post_init__(self):
         for name in ("volume", "global_surface", "caustic_surface", "vrls", "indirect_beams"):
@@ -91,21 +97,24 @@ class PhotonTargets:
         if int(self.seed) != self.seed or not 0 <= self.seed < 2**32:
             raise ValueError(f"seed: must be an integer in [0, 2^32), got {self.seed}")
 
+    def memory_items(self):
+        """The records' bytes, host and device copies (float32), as :func:`nlvrl.memory.check`
+        items named by the integrators' parameters."""
+        maps = (("volume_photons", "volume photons", self.volume, FLOATS_PER_VOLUME_PHOTON),
+                ("global_photons", "global photons", self.global_surface, FLOATS_PER_SURFACE_PHOTON),
+                ("caustic_photons", "caustic photons", self.caustic_surface, FLOATS_PER_SURFACE_PHOTON),
+                ("vrl_count", "VRLs", self.vrls, FLOATS_PER_VRL),
+                ("indirect_beam_count", "indirect beams", self.indirect_beams, FLOATS_PER_VRL))
+        return [(key, f"{what} ({count})", 2 * 4 * floats * count) for key, what, count, floats in maps]
+
     def estimated_bytes(self):
         """Host + device bytes the stored records will take (float32)."""
-        floats = (self.volume * FLOATS_PER_VOLUME_PHOTON + (self.global_surface + self.caustic_surface)
-                  * FLOATS_PER_SURFACE_PHOTON + (self.vrls + self.indirect_beams) * FLOATS_PER_VRL)
-        return 2 * 4 * floats  # one copy on the host, one on the device
+        return sum(item[2] for item in self.memory_items())
 
     def check_memory(self):
-        """Raise MemoryError, with the estimate, when the records would take more
-        than ``memory_fraction`` of this machine's physical memory."""
-        needed = self.estimated_bytes()
-        available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-        if needed > self.memory_fraction * available:
-            raise MemoryError(f"photon targets need about {needed / 2**30:.1f} GiB, more than "
-                              f"{self.memory_fraction:.0%} of this machine's {available / 2**30:.1f} GiB; "
-                              "reduce the counts")
+        """Raise :class:`~nlvrl.memory.MemoryBudgetError`, with the estimate, when the records
+        would not fit in ``memory_limit`` (:func:`nlvrl.memory.check`)."""
+        memory.check(self.memory_items(), self.memory_limit)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,6 +178,38 @@ class PhotonPassResult:
     emissions_per_map: dict  # emissions it took to fill each map
     trace_s: float
     nbytes: int
+
+
+@dataclasses.dataclass
+class PhotonVertex:
+    """A vertex of a photon path, as :func:`trace_vertices` hands it to its callback
+    (one lane per path; the lanes at no vertex have both masks False)."""
+    scatter: mi.Bool            # a medium scattering
+    surface: mi.Bool            # a non-specular surface (a BSDF with a smooth lobe)
+    position: mi.Point3f        # the scattering point, or the surface point
+    direction: mi.Vector3f      # the propagation direction on arrival
+    power: mi.Spectrum          # flux of the path (not divided by the emissions) with the
+                                # weights of a photon stored here: w and 1/ñ² (module docstring)
+    flags: mi.UInt32            # DIRECT | CAUSTIC | AFTER_MEDIUM, as a volume photon here
+    si: mi.SurfaceInteraction3f  # the surface (surface vertices)
+    inside: mi.Bool             # whether the path arrived through the medium
+
+
+@dataclasses.dataclass(frozen=True)
+class _VertexMap:
+    """The records that a :func:`trace_vertices` callback computes: ``stride`` floats each
+    (the emission's lane follows), room for ``capacity`` of them in a batch."""
+    on_vertex: object
+    stride: int
+    capacity: int
+
+
+@dataclasses.dataclass(frozen=True)
+class _PassSettings:
+    """What :func:`_trace_batch` reads of the targets, for a pass that fills no map."""
+    seed: int
+    max_depth: int
+    vrl_tolerance: object = None
 
 
 def _empty(shape_tail):
@@ -387,12 +428,15 @@ def trace_photons(scene, targets, progress=None):
                             emissions_per_map, time.perf_counter() - start, nbytes)
 
 
-def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity, batch_size, first_emission):
+def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity, batch_size, first_emission,
+                 vertices=None):
     """Trace emissions ``first_emission`` … ``+ batch_size``. Returns (numpy
-    records per open map, or None if a buffer overflowed; records stored per open map)."""
+    records per open map, or None if a buffer overflowed; records stored per open map).
+    ``vertices`` (a :class:`_VertexMap`) adds the map ``"vertices"`` of its callback's records."""
     # VRLs: an event may close two chords (one it could not join, one it ends).
     buffers = {name: _Buffer(capacity[name], stride, 2 if name in CHORD_MAPS else 1)
                for name, stride in STRIDES.items()}
+    vertex_buffer = _Buffer(vertices.capacity, vertices.stride + 1) if vertices is not None else None
     sampler = _EmissionSampler.seeded(targets.seed, first_emission, batch_size)
     ray, weight = _sample_emitter_ray(scene, sampler.next_1d(), sampler.next_2d(), sampler.next_2d())
     if medium is not None:
@@ -491,6 +535,15 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
             buffers["caustic"].append(surface_record, store_surface & is_caustic)
         if open_maps["global"]:
             buffers["global"].append(surface_record, store_surface & ~is_caustic)
+        if vertex_buffer is not None:
+            # Before the BSDF sampling and the survival: the power and the flags on arrival.
+            vertex = PhotonVertex(scatter=scatter, surface=store_surface, position=dr.select(scatter, end, si.p),
+                                  direction=mi.Vector3f(event.direction),
+                                  power=dr.select(scatter, at_store(path, end, True),
+                                                  at_store(path, si.p, event.inside)),
+                                  flags=mi.UInt32(flags), si=si, inside=scatter | event.inside)
+            values, keep_record = vertices.on_vertex(vertex)
+            vertex_buffer.append(list(values) + [lane], keep_record & (scatter | store_surface))
         bs, bsdf_weight = bsdf.sample(bsdf_context, si, sampler.next_1d(surface), sampler.next_2d(surface), surface)
         # Photons carry importance-free flux: absorb by the reflectance, keep the power level.
         reflect_prob = dr.minimum(dr.max(bsdf_weight), 1.0)
@@ -520,9 +573,67 @@ def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capac
     for name, buffer in buffers.items():
         if open_maps[name]:
             records[name], stored[name] = buffer.read()
+    if vertex_buffer is not None:
+        records["vertices"], stored["vertices"] = vertex_buffer.read()
     if any(rows is None for rows in records.values()):
         return None, stored
     return records, stored
+
+
+#: Records a batch of :func:`trace_vertices` aims at (its buffer: this × the stride × 4 bytes).
+VERTEX_BATCH_RECORDS = 1 << 21
+
+
+def trace_vertices(scene, on_vertex, stride, emissions, seed=0, max_depth=32, progress=None):
+    """Trace exactly ``emissions`` photon paths, those of :func:`trace_photons` for ``seed``,
+    and yield, batch by batch, the records their callback computed.
+
+    ``on_vertex(vertex) -> (values, keep)`` runs inside the pass at every medium scattering
+    and non-specular surface vertex (a :class:`PhotonVertex`; it must draw no random
+    numbers, so the paths stay those of the seed); ``values`` are ``stride`` Floats, kept
+    where ``keep``. Each batch yields ``(first_emission, count, rows)``: a float32 array of
+    one row per kept record, its ``stride`` values then the emission's lane in the batch,
+    in the order of emission and, within one, of the path (so a sum over the rows is a
+    function of the seed). Batches are sized from the records per emission seen so far, at
+    about :data:`VERTEX_BATCH_RECORDS`, so memory stays bounded; a buffer that overflows
+    traces its batch again (same random streams) with the room it needed.
+    ``progress`` (optional) is called with the emissions done after each batch.
+    """
+    if not scene.emitters():
+        raise ValueError("scene: the photon pass needs at least one emitter")
+    if int(emissions) != emissions or emissions < 1:
+        raise ValueError(f"emissions: must be an integer >= 1, got {emissions}")
+    if int(seed) != seed or not 0 <= seed < 2**32:
+        raise ValueError(f"seed: must be an integer in [0, 2^32), got {seed}")
+    if max_depth < 1:
+        raise ValueError(f"max_depth: must be >= 1, got {max_depth}")
+    medium = scene_medium(scene)
+    albedo = medium.albedo if medium is not None else 0.0
+    g = medium.g if medium is not None else 0.0
+    medium_ptr = medium_pointer(medium) if medium is not None else None
+    settings = _PassSettings(seed=int(seed), max_depth=int(max_depth))
+    no_maps, no_room = {name: False for name in STRIDES}, {name: 0 for name in STRIDES}
+    done, rows_so_far, batch_size = 0, 0, 1 << 12
+    while done < emissions:
+        count = min(batch_size, int(emissions) - done)
+        per_emission = rows_so_far / done if done else 16.0
+        capacity = int(max(1 << 14, 2 * count * per_emission))
+        while True:
+            records, stored = _trace_batch(scene, medium, medium_ptr, albedo, g, settings, no_maps, no_room, count,
+                                           done, vertices=_VertexMap(on_vertex, int(stride), capacity))
+            if records is not None:
+                break
+            capacity = stored["vertices"] + stored["vertices"] // 4 + 1
+        rows = records["vertices"]
+        # The device appends through an atomic counter: across lanes in no fixed order, but
+        # within a lane in the path's order. A stable sort by lane makes the order the seed's.
+        rows = rows[np.argsort(rows[:, -1], kind="stable")]
+        done += count
+        rows_so_far += len(rows)
+        yield done - count, count, rows
+        if progress is not None:
+            progress(done)
+        batch_size = int(np.clip(VERTEX_BATCH_RECORDS * done / max(rows_so_far, 1), 1 << 10, 1 << 18))
 
 
 #: Emissions after which a map that has stored nothing is left empty.

@@ -8,7 +8,11 @@ Name         Type   Default  Meaning
 max_depth    int    64       longest path (scatter + surface vertices + 1), -1: ∞;
                              1 shows only directly visible emitters (Mitsuba's rule)
 rr_depth     int    5        depth from which Russian roulette may end paths
-max_pieces   int    100000   safety bound on straight pieces per path
+max_pieces   int    100000   safety bound on straight pieces per path; the paths
+                             it cuts are counted (``record['paths_cut']``, a
+                             warning)
+memory_      float  (free    bytes the render may take (:mod:`nlvrl.memory`);
+limit               memory)  refused before anything is allocated beyond it
 ===========  =====  =======  =====================================================
 
 Paths follow the refractive-index field of the scene's ``nlvrl_nonlinear``
@@ -25,7 +29,8 @@ Paths conserve plain radiance by construction; under the medium's ``basic``
 radiance model each emitter's light gets the path's index weight w/ñ² at the
 emitter (:mod:`nlvrl.media.radiance`), which makes it basic radiance.
 
-After a render, ``integrator.record`` holds ``render_s``, ``total_s`` and
+After a render, ``integrator.record`` holds ``render_s``, ``total_s``,
+``paths_cut`` (paths ended at ``max_pieces``, their light lost) and
 ``nonfinite_samples`` (camera samples whose radiance was NaN or infinite:
 they are returned as they are, never hidden).
 
@@ -38,6 +43,7 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
+from nlvrl import memory
 from nlvrl._device import medium_pointer
 from nlvrl.integrators._props import read_depth, read_positive_int
 from nlvrl.integrators.common import render_with_prepass
@@ -64,7 +70,8 @@ class NonlinearVolpath(mi.SamplingIntegrator):
         super().__init__(props)
         self.max_depth = read_depth(props, "max_depth", 64)
         self.rr_depth = read_positive_int(props, "rr_depth", 5)
-        self.max_pieces = read_positive_int(props, "max_pieces", 100_000)
+        self.max_pieces = read_positive_int(props, "max_pieces", marcher.MAX_PIECES)
+        self.memory_limit = memory.read_limit(props)
         self.record = {}
         self._nonfinite = None  # device counter of the render under way
 

@@ -26,6 +26,9 @@ chord_tolerance   float   0.25        camera paths inside the medium are gathere
                                       chords that stay within this fraction of a pixel
                                       footprint of the curved path, in (0, 4]
 seed              int     0           seed of the photon pass
+memory_limit      float   (free       bytes the render may take (:mod:`nlvrl.memory`:
+                          memory)     film, camera samples, photon maps); refused at
+                                      load and before the photon pass beyond it
 ================  ======  ==========  ==================================================
 
 Photons come from the shared pass (:mod:`nlvrl.integrators.photons`).
@@ -45,7 +48,8 @@ sum to the whole. Photon powers and camera weights follow the medium's
 After a render, ``integrator.record`` holds ``trace_s``, ``build_s``,
 ``render_s``, ``total_s``, ``map_bytes``, ``emissions``, photon counts, and
 the camera polylines' ``chords_per_path_mean``, ``chords_per_path_max``,
-``pieces_per_path_mean`` and ``polyline_overflows``, and ``nonfinite_samples``
+``pieces_per_path_mean`` and ``polyline_overflows``, ``paths_cut`` (photon and
+camera paths the marcher's piece limit ended), and ``nonfinite_samples``
 (camera samples whose radiance was NaN or infinite; they are not hidden).
 
 Example::
@@ -59,6 +63,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl import memory
 from nlvrl.integrators._props import PhotonSettings
 from nlvrl.integrators.camera_path import PathCounters, gather_camera_path, read_chord_tolerance, sensor_of
 from nlvrl.integrators.common import render_with_prepass
@@ -83,9 +88,15 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
             raise ValueError(f"volume_photons: components={components.name!r} needs volume photons (> 0)")
         if components.name == "surface" and self.photons.global_photons + self.photons.caustic_photons == 0:
             raise ValueError(f"global_photons/caustic_photons: components={components.name!r} needs surface photons")
-        self.photons.targets(has_medium=True).check_memory()  # refuse at load time, before any tracing
+        self.memory_limit = self.photons.memory_limit
+        # Refused at load, before any tracing.
+        memory.check(self.photons.targets(has_medium=True).memory_items(), self.memory_limit, PLUGIN_NAME)
         self.record = {}
         self._estimates = None
+
+    def memory_items(self, scene, sensor):
+        """The photon maps' :mod:`nlvrl.memory` items (``render`` adds the film's)."""
+        return self.photons.targets(scene_medium(scene) is not None).memory_items()
 
     def prepare(self, scene, sensor=0):
         """Trace the photons and build the maps (also called by ``render``)."""

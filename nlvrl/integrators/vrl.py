@@ -67,6 +67,10 @@ surface_radius              0.01
 radius_units        string  relative    as ``nlvrl_vpm``
 max_depth           int     32          photon path length, camera specular bounces
 seed                int     0           seed of the photon pass and the light tree
+memory_limit        float   (free       bytes the render may take (:mod:`nlvrl.memory`:
+                            memory)     film, camera samples, photon and VRL records,
+                                        trees); refused at load and before the photon
+                                        pass beyond it
 ==================  ======  ==========  ================================================
 
 Every VRL estimate goes through the kernels of
@@ -116,6 +120,7 @@ and maps), ``render_s``, ``total_s``, ``map_bytes``, ``tree_bytes``,
 ``emissions``, ``vrls``, ``vrls_per_emission``, ``queries`` (camera chords,
 or paths for atomic queries), ``chords_per_path_mean``/``_max``,
 ``pieces_per_path_mean`` and ``polyline_overflows`` (camera polylines),
+``paths_cut`` (photon and camera paths the marcher's piece limit ended),
 ``nonfinite_samples`` (NaN or infinite camera samples, not hidden), ``pair_evaluations`` (VRL–query pairs estimated) and, for
 lightcuts, ``mean_cut_size`` and ``mean_leaf_evaluations``, and for
 deterministic lightcuts ``cut_limit_fraction``, the fraction of queries whose
@@ -135,6 +140,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl import memory
 from nlvrl.integrators._props import PhotonSettings, read_count, read_radius, scene_radius
 from nlvrl.integrators.beams import BeamCounters, PhotonBeams
 from nlvrl.integrators.camera_path import (PathCounters, gather_camera_path, read_chord_tolerance,
@@ -251,15 +257,23 @@ class VirtualRayLights(mi.SamplingIntegrator):
         if needs_vrls and self.vrl_count == 0:
             raise ValueError(f"vrl_count: components={self.photons.components.name!r} with "
                              f"single_scattering={self.single_scattering!r} needs VRLs (> 0)")
+        if (self.photons.components.name == "single" and self.single_scattering == "photons"
+                and self.photons.volume_photons == 0):
+            raise ValueError("volume_photons: components='single' with single_scattering='photons' needs volume "
+                             "photons (> 0)")
+        self.memory_limit = self.photons.memory_limit
+        # Refused at load, before any tracing: the records and trees a medium scene would take.
+        beams = self.single_scattering == "beams"
+        memory.check(self._memory_items(self.photons.targets(
+            has_medium=True, volume=not beams, vrls=self.vrl_count,
+            indirect_beams=self.indirect_beam_count if beams else 0)), self.memory_limit, PLUGIN_NAME)
         self.record = {}
         self._prepared = None
 
     # ------------------------------------------------------------------ pre-pass
-    def prepare(self, scene, sensor=0):
-        """Trace photons and VRLs, build the photon maps and the light tree."""
-        sensor = sensor_of(scene, sensor)
-        self._tolerance = FootprintTolerance.along_path(sensor, self.chord_tolerance)
-        self._path_counters = PathCounters()
+    def _targets(self, scene, sensor=None):
+        """(photon targets, whether VRLs are used, whether indirect beams have a budget of their own);
+        without ``sensor``, targets without the VRLs' chord tolerance (for their memory only)."""
         # Without a medium, 'all' and 'surface' take no VRLs (volume components are refused).
         components = self.photons.components
         has_medium = scene_medium(scene) is not None
@@ -271,7 +285,31 @@ class VirtualRayLights(mi.SamplingIntegrator):
                         and "indirect_beam_radius" in _flight_class_keys(components.name))
         targets = self.photons.targets(has_medium, volume=not beams, vrls=self.vrl_count if uses_vrls else 0,
                                        indirect_beams=self.indirect_beam_count if own_indirect else 0,
-                                       vrl_tolerance=FootprintTolerance.around(sensor, self.vrl_tolerance))
+                                       vrl_tolerance=(FootprintTolerance.around(sensor, self.vrl_tolerance)
+                                                      if sensor is not None else None))
+        return targets, uses_vrls, own_indirect
+
+    def _memory_items(self, targets):
+        """:mod:`nlvrl.memory` items of ``targets`` and the trees over its VRLs: the lightcuts'
+        and the beams' (their classes partition the VRLs and the indirect beams)."""
+        trees = (targets.vrls if self.lightcut != "none" else 0) + (
+            targets.vrls + targets.indirect_beams if self.single_scattering == "beams" else 0)
+        return targets.memory_items() + [("vrl_count", f"light trees ({trees} leaves)",
+                                          trees * memory.TREE_BYTES_PER_VRL)]
+
+    def memory_items(self, scene, sensor):
+        """The records' and trees' :mod:`nlvrl.memory` items (``render`` adds the film's)."""
+        return self._memory_items(self._targets(scene)[0])
+
+    def prepare(self, scene, sensor=0):
+        """Trace photons and VRLs, build the photon maps and the light tree."""
+        sensor = sensor_of(scene, sensor)
+        self._tolerance = FootprintTolerance.along_path(sensor, self.chord_tolerance)
+        self._path_counters = PathCounters()
+        components = self.photons.components
+        has_medium = scene_medium(scene) is not None
+        beams = self.single_scattering == "beams"
+        targets, uses_vrls, own_indirect = self._targets(scene, sensor)
         photons = trace_photons(scene, targets)
         start = time.perf_counter()
         volume_mask = _from_light_mask(photons.volume.flags, components.name)

@@ -42,6 +42,30 @@ from nlvrl.media import surface_culling
 
 SCATTER, SURFACE, PASS, FACE, ESCAPE = 0, 1, 2, 3, 4
 EVENT_NAMES = ("scatter", "surface", "pass", "face", "escape")
+MAX_PIECES = 100_000   # march()'s default bound on straight pieces per path
+
+
+class PathsCut:
+    """The lanes that :func:`march` ended at ``max_pieces`` (cut, not finished), counted on
+    the device over every march made while it is active::
+
+        with PathsCut() as cut:
+            ...                        # photon pass, camera pass
+        cut.count()                    # the record's paths_cut
+    """
+    _active = None
+
+    def __enter__(self):
+        self.lanes = dr.zeros(mi.UInt32, 1)
+        self._outer, PathsCut._active = PathsCut._active, self
+        return self
+
+    def __exit__(self, *exc_info):
+        PathsCut._active = self._outer
+
+    def count(self):
+        dr.eval(self.lanes)
+        return int(self.lanes[0])
 
 
 @dataclasses.dataclass
@@ -72,6 +96,7 @@ class MarchState:
     depth: mi.UInt32
     pieces: mi.UInt32
     alive: mi.Bool
+    cut: mi.Bool                # ended at max_pieces
     free: mi.Float              # path length from p that surely meets no surface
 
 
@@ -80,7 +105,7 @@ def _sample_optical_depth(sampler, active):
 
 
 def march(scene, medium, origin, direction, inside, sampler, on_event, user_state,
-          sample_scattering=True, follow_field=True, report_faces=False, max_pieces=100_000, active=True,
+          sample_scattering=True, follow_field=True, report_faces=False, max_pieces=MAX_PIECES, active=True,
           mode=None):
     """Trace rays from ``origin`` along ``direction`` until the callback stops them.
 
@@ -110,7 +135,8 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
         piece: chords, polylines). Otherwise the marcher refracts at index
         faces without calling it, and its state is left as it was there.
     max_pieces : int
-        Safety bound on straight pieces per ray (e.g. endless TIR in σt = 0).
+        Safety bound on straight pieces per ray (e.g. endless TIR in σt = 0). A lane
+        that reaches it is cut: ``state.cut``, counted by an active :class:`PathsCut`.
     mode : None, 'symbolic' or 'evaluated'
         Dr.Jit loop mode; 'evaluated' helps debugging.
 
@@ -141,7 +167,8 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
         inside=inside,
         tau=_sample_optical_depth(sampler, alive) if scatter_here else dr.full(mi.Float, dr.inf, width),
         optical_depth=dr.zeros(mi.Float, width), depth=dr.zeros(mi.UInt32, width),
-        pieces=dr.zeros(mi.UInt32, width), alive=alive, free=dr.zeros(mi.Float, width))
+        pieces=dr.zeros(mi.UInt32, width), alive=alive, cut=dr.zeros(mi.Bool, width),
+        free=dr.zeros(mi.Float, width))
 
     def intersect(ray, cast):
         si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=False, active=cast)
@@ -248,11 +275,15 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
             s.tau = dr.select(is_scatter, _sample_optical_depth(sampler, is_scatter), s.tau)
         s.depth = dr.select(is_scatter | is_surface, s.depth + 1, s.depth)
         s.pieces += 1
-        s.alive &= keep & (kind != ESCAPE) & (s.pieces < max_pieces)
+        going = s.alive & keep & (kind != ESCAPE)
+        s.cut = going & (s.pieces >= max_pieces)
+        s.alive = going & ~s.cut
         return s, user_state, sampler
 
     state, user_state, sampler = dr.while_loop(
         (state, user_state, sampler),
         lambda state, user_state, sampler: state.alive,
         step, mode=mode, labels=("march_state", "user_state", "sampler"))
+    if PathsCut._active is not None:
+        dr.scatter_add(PathsCut._active.lanes, mi.UInt32(1), mi.UInt32(0), state.cut)
     return user_state, state
