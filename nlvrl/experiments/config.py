@@ -370,11 +370,11 @@ def load_experiment_file(path, preset):
         raise ExperimentFileError(f"{where} defines no PRESETS (a dict of preset name to "
                                   "nlvrl.experiments.config.Experiment: 'quick', 'default', 'full')")
     if not isinstance(presets, dict):
-        raise ExperimentFileError(f"{where}: PRESETS is a {type(presets).__name__}; it must be a dict of "
+        raise ExperimentFileError(f"{where}: PRESETS is of type {type(presets).__name__}; it must be a dict of "
                                   "preset name to nlvrl.experiments.config.Experiment")
     for name, value in presets.items():
         if not isinstance(value, Experiment):
-            raise ExperimentFileError(f"{where}: PRESETS[{name!r}] is a {type(value).__name__}, not an "
+            raise ExperimentFileError(f"{where}: PRESETS[{name!r}] is of type {type(value).__name__}, not "
                                       "nlvrl.experiments.config.Experiment")
     if preset not in presets:
         raise ExperimentFileError(f"{where}: PRESETS has no preset {preset!r}; it has: "
