@@ -7,10 +7,14 @@
 
 What the loop writes, and the row fields, are described in
 :mod:`nlvrl.experiments.store`. ``--resume`` skips points whose key has a
-row scored against the current reference; an interruption loses at most the
-point being rendered. A method whose plugin Mitsuba does not know (an
-experiment file written for a build with more plugins) is skipped and named
-in runs.jsonl and the summary.
+row scored against the current reference and whose files are whole; it
+renders again a point whose files are missing or damaged, rebuilds a damaged
+reference and scores again, from their own EXRs, the rows scored against
+another reference file (each named in the log and in runs.jsonl). An
+interruption (Ctrl-C or SIGTERM, :class:`Interrupt`) loses at most the point
+being rendered; the run's line in runs.jsonl is written all the same. A
+method whose plugin Mitsuba does not know (an experiment file written for a
+build with more plugins) is skipped and named in runs.jsonl and the summary.
 """
 import collections
 import dataclasses
@@ -494,6 +498,8 @@ def _run_sweep(sweep, folder, preset, argv, progress, log):
                 log(f"{sweep.name}: scoring {len(stale)} finished point(s) again against the reference "
                     f"{reference.label}, which is not the file they were scored against")
                 for key in stale:
+                    if Interrupt.requested:
+                        raise KeyboardInterrupt
                     done[key] = rescore(folder, done[key], image, provenance, run_id)
                     folder.append_row(done[key])
                     report.rescored.append(key)
@@ -530,6 +536,8 @@ def _run_sweep(sweep, folder, preset, argv, progress, log):
             row.update(store.file_fields(dict(zip(store.IMAGE_FILES, paths))))
             folder.append_row(row)
             report.rendered.append(point.key())
+        if Interrupt.requested:   # a signal after the last render (or with nothing to render) still stops
+            raise KeyboardInterrupt
     finally:
         if bar is not None:
             bar.close()

@@ -52,9 +52,13 @@ compilation; ``compile_s`` and ``kernels_compiled`` are what the timed render
 compiled all the same, from the kernel history), counts and memory (``map_bytes``,
 ``tree_bytes``, ``emissions``, ``photons``, ``vrls``, ``queries``,
 ``mean_cut_size``, ``mean_leaf_evaluations``), ``image_mean`` per
-channel, ``reference`` (the reference point's key), ``exr``/``png`` (paths
-relative to the folder), ``record`` (the integrator's whole record) and the
-fields a study adds (the TIR study's ``ior_res``, ``tir_fraction``, ...).
+channel, ``reference`` (the reference point's key) and ``reference_sha256``
+(its EXR's checksum; null for a reference made before checksums),
+``exr``/``png`` (paths relative to the folder) with ``exr_bytes``,
+``exr_sha256``, ``png_bytes``, ``png_sha256``, ``record`` (the integrator's
+whole record), ``rescored_at``/``rescored_by`` (time and run id) on a row
+scored again against a rebuilt reference, and the fields a study adds (the
+TIR study's ``ior_res``, ``tir_fraction``, ...).
 """
 import fcntl
 import hashlib
