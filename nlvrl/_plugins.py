@@ -19,6 +19,7 @@ PLUGIN_MODULES = (
     "nlvrl.integrators.volpath",
     "nlvrl.integrators.vpm",
     "nlvrl.integrators.vrl",
+    "nlvrl.integrators.lighttrace",
 )
 
 

@@ -23,6 +23,11 @@ ends one straight segment, and the side the connection leaves it on
 medium. A connection that would cross more than :data:`MAX_CROSSINGS` null
 surfaces counts as blocked. Tests cover the floor and the two-box cases
 against Mitsuba's ``volpath``.
+
+The same walk serves a connection from any point A, in the medium or not (the
+light tracer's from a photon vertex to the pinhole, ``nlvrl_lighttrace``):
+``inside`` says on which side of the boundary the segment starts, and
+``index_factor=False`` leaves the 1/n²(V) to the caller.
 """
 import drjit as dr
 import mitsuba as mi
@@ -35,16 +40,18 @@ _END_MARGIN = 1e-4   # the segment stops this fraction short of B (B may lie on 
 _STEP_OVER = 1e-5    # past a null surface, relative to the scene's extent
 
 
-def straight_connection(scene, medium, see_scene=True):
-    """``connection(V, B, active) -> Float``: the weight of the straight path from V (in
-    ``medium``) to B; see the module docstring.
+def straight_connection(scene, medium, see_scene=True, index_factor=True):
+    """``connection(V, B, active, inside=True) -> Float``: the weight of the straight path
+    from V to B; see the module docstring. ``inside`` (a Bool per lane) says whether the
+    path starts in ``medium``; V is in it by default.
 
     ``see_scene=False`` assumes that the path lies in the medium with nothing between:
     e^{−σt |B − V|} and 1/n²(V). Where that is plain e^{−σt |B − V|} (the kernels' own
-    default), it returns None.
+    default), it returns None. ``index_factor=False`` leaves out the 1/n²(V): the weight
+    is then visibility × transmittance alone.
     """
     sigma_t = float(medium.sigma_t)
-    rescales = radiance.rescales(medium)
+    rescales = radiance.rescales(medium) and index_factor
     if not see_scene:
         if not rescales:
             return None
@@ -56,7 +63,7 @@ def straight_connection(scene, medium, see_scene=True):
     box = scene.bbox()
     step_over = _STEP_OVER * max(float(dr.max(dr.abs(box.min))), float(dr.max(dr.abs(box.max))), 1.0)
 
-    def connection(V, B, active):
+    def connection(V, B, active, inside=True):
         V, B = mi.Point3f(V), mi.Point3f(B)
         diff = B - V
         distance = dr.norm(diff)
@@ -69,8 +76,10 @@ def straight_connection(scene, medium, see_scene=True):
         ray = mi.Ray3f(V, direction)
         ray.maxt = reach
         walking = connecting & scene.ray_test(ray, connecting)
-        state = (mi.Point3f(V), reach, dr.full(mi.Bool, True, width),
-                 dr.select(walking, 0.0, reach), mi.Bool(connecting), mi.Bool(walking),
+        starts_inside = dr.full(mi.Bool, True, width) & inside
+        # A path that meets no surface lies on its starting side all the way.
+        state = (mi.Point3f(V), reach, starts_inside,
+                 dr.select(walking | ~starts_inside, 0.0, reach), mi.Bool(connecting), mi.Bool(walking),
                  dr.zeros(mi.UInt32, width))
 
         def step(origin, remaining, inside, inside_length, visible, walking, crossings):

@@ -1,0 +1,338 @@
+"""``nlvrl_lighttrace``: a light tracer with linear camera rays.
+
+Parameters
+----------
+===========  ======  ========  =======================================================
+Name         Type    Default   Meaning
+===========  ======  ========  =======================================================
+emissions    int     1000000   photon paths traced from the emitters, >= 1
+components   string  all       as ``nlvrl_vpm``: ``all`` (= ``volume`` + ``surface``),
+                               ``volume`` (= ``single`` + ``multiple``), ``single``
+                               (medium vertices that are their path's first medium
+                               interaction), ``multiple`` (the other medium
+                               vertices), ``surface`` (surface vertices, and
+                               emitters the camera sees)
+camera_rays  string  linear    ``linear`` (straight connections to the pinhole, the
+                               thesis's linear camera rays); ``curved`` is refused:
+                               it needs point-to-point connections through the index
+                               field, which do not exist yet
+max_depth    int     -1        most vertices (scatterings and surfaces) of a photon
+                               path, -1: unbounded (paths end by absorption, escape
+                               or the marcher's piece bound, so no light is cut)
+seed         int     0         seed of the photon paths (those of ``nlvrl_vpm`` and
+                               ``nlvrl_vrl`` for the same seed)
+progress     bool    true      a tqdm bar of the emissions (shown after 2 s)
+===========  ======  ========  =======================================================
+
+Photon paths leave every emitter, the ``nlvrl_laser`` included, through the
+shared photon pass and marcher (:func:`nlvrl.integrators.photons.trace_vertices`):
+curved through the index field, analog (scattering survives with the albedo,
+surfaces with their reflectance). Each medium scattering vertex and each
+non-specular surface vertex connects straight to the pinhole and splats into
+the pixel it projects to, with the weight derived in ``docs/design.md`` §14:
+
+    Φ · (w/ñ²)(x) · w_cam · [α f_p(ω, ω_c) or f_s(ω_i, ω_c) cos] · V · e^{−σt ℓ}
+      · W_e(x) / d² · (pixels in the film) / emissions,
+
+the photon's power with the radiance model's index weights (those of a photon
+stored at x, :mod:`nlvrl.media.radiance`, and the camera's w_cam, ñ²(camera)
+under ``basic``), the phase function or the adjoint BSDF toward the camera,
+visibility and the transmittance of the segment's parts inside the medium
+(:mod:`nlvrl.media.connections`), and the importance of Mitsuba's perspective
+camera (``sensor.sample_direction``), which is normalised over the whole film.
+
+What it renders: the light that reaches the camera on a straight line from
+its last non-specular vertex. Emitters that the camera sees straight (area
+lights, environment maps), which no photon vertex carries, come from a camera
+pass of its own (the render's ``spp``, straight rays, the transmittance inside
+the medium) and belong to the ``surface`` component. Light that reaches the
+camera through a specular surface (a mirror, a glass sphere in view) is not
+rendered: a straight connection cannot end on a delta lobe. In a medium whose
+index varies, the straight camera rays are the method's approximation, as in
+the thesis's linear model; it is exact where basic radiance is uniform
+(``docs/design.md`` §7) and where the camera's lines of sight stay in constant
+index.
+
+The sensor must be Mitsuba's ``perspective`` camera with a box filter (a
+splat lands in one pixel), in an RGB variant. The paths are batched
+(:data:`nlvrl.integrators.photons.VERTEX_BATCH_RECORDS` records a batch),
+and the splats are summed in float64 on the host in the seed's order: the
+image is deterministic for a seed. No emission count reaches a kernel, so
+renders with another ``emissions`` or seed compile nothing.
+
+After a render, ``integrator.record`` holds ``trace_s`` (the photon paths and
+their connections), ``build_s`` (0), ``render_s`` (projection, splatting and
+the camera pass), ``total_s``, ``emissions``, ``connections`` (vertices
+visible from the camera), ``splats`` (those landing in the film),
+``nonfinite_samples`` (NaN or infinite splats and camera samples: counted,
+not hidden), ``kernels_compiled`` and ``compile_s``.
+
+Example::
+
+    image = mi.render(scene, integrator=mi.load_dict({'type': 'nlvrl_lighttrace', 'emissions': 4_000_000,
+                                                      'components': 'multiple'}))
+"""
+import sys
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+from tqdm import tqdm
+
+from nlvrl._device import medium_pointer, owned
+from nlvrl.integrators._props import Components, read_depth
+from nlvrl.integrators.camera_path import sensor_of
+from nlvrl.integrators.common import CompileMeter, camera_pass
+from nlvrl.integrators.photons import DIRECT, trace_vertices
+from nlvrl.media import marcher
+from nlvrl.media.connections import straight_connection
+from nlvrl.media.nonlinear import scene_medium, starts_inside
+from nlvrl.media.phase import hg_eval
+from nlvrl.media.radiance import camera_weight, initial_weight, squared_index
+from nlvrl.params import read_bool, read_choice, read_integer
+
+PLUGIN_NAME = "nlvrl_lighttrace"
+PLUGIN_KIND = "integrator"
+CAMERA_RAYS = ("linear", "curved")
+#: Floats of a connection record: the vertex (3), then its splat weight before the importance (3).
+RECORD_FLOATS = 6
+#: The fraction of a shadow ray (no medium) short of the near-clip plane.
+SHADOW_MARGIN = 1e-4
+#: Slack of the view cone's cosine (the film's corner rays in float32).
+CONE_MARGIN = 1e-4
+#: The most vertices of a photon path (``max_depth=-1``), as the other integrators cap theirs.
+DEPTH_CAP = 1 << 16
+
+
+class LightTracer(mi.SamplingIntegrator):
+    __doc__ = __doc__
+
+    def __init__(self, props):
+        super().__init__(props)
+        if not mi.is_rgb:
+            raise ValueError(f"{PLUGIN_NAME}: splats RGB; variant {mi.variant()} is not an RGB variant")
+        self.emissions = read_integer(props, "emissions", 1_000_000, minimum=1)
+        self.components = Components.from_props(props)
+        camera_rays = read_choice(props, "camera_rays", "linear", CAMERA_RAYS)
+        if camera_rays == "curved":
+            raise ValueError("camera_rays: 'curved' needs point-to-point connections through the index field, "
+                             "which nlvrl does not have yet; use 'linear' (straight connections to the pinhole)")
+        self.max_depth = min(read_depth(props, "max_depth", -1), DEPTH_CAP)
+        self.seed = read_integer(props, "seed", 0, minimum=0)
+        if self.seed >= 2**32:
+            raise ValueError(f"seed: must be an integer in [0, 2^32), got {self.seed}")
+        self.progress = read_bool(props, "progress", True)
+        self.record = {}
+        self._nonfinite = None
+
+    # -- the light pass ------------------------------------------------------------------
+
+    def _connection(self, scene, sensor, medium):
+        """The callback of the photon pass: a vertex's connection record (module docstring),
+        kept where the camera sees the vertex.
+
+        The connection ends at the near-clip plane, as camera rays start there: the medium
+        between it and the pinhole is seen by neither. Vertices outside the cone through the
+        film's corner rays cannot land in the film and are not connected."""
+        transform = sensor.world_transform()
+        camera = mi.Point3f(transform.translation())
+        forward = dr.normalize(transform @ mi.Vector3f(0, 0, 1))
+        corners, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(mi.Float(0, 1, 0, 1), mi.Float(0, 0, 1, 1)),
+                                       mi.Point2f(0.5))
+        cos_cone = dr.opaque(mi.Float, float(np.min(dr.dot(corners.d, forward).numpy())) - CONE_MARGIN)
+        near = dr.opaque(mi.Float, sensor.near_clip())
+        for value in (camera, forward):
+            dr.make_opaque(value)
+        camera_inside = starts_inside(sensor.get_medium(), medium, 1)
+        w_camera = initial_weight(camera_weight(medium), medium, camera, camera_inside)
+        dr.make_opaque(w_camera)
+        albedo = dr.opaque(mi.Float, medium.albedo if medium is not None else 0.0)
+        g = medium.g if medium is not None else 0.0
+        medium_ptr = medium_pointer(medium) if medium is not None else None
+        transmittance = straight_connection(scene, medium, index_factor=False) if medium is not None else None
+        importance_mode = mi.BSDFContext(mi.TransportMode.Importance)
+        components = self.components
+
+        def connect(vertex):
+            scatter = vertex.scatter & components.volume
+            if components.name == "single":
+                scatter &= (vertex.flags & DIRECT) != 0
+            elif components.name == "multiple":
+                scatter &= (vertex.flags & DIRECT) == 0
+            surface = vertex.surface & components.surface
+            to_camera = camera - vertex.position
+            distance = dr.norm(to_camera)
+            depth = -dr.dot(to_camera, forward)
+            wanted = (scatter | surface) & (depth > near) & (depth >= cos_cone * distance)
+            toward = to_camera / dr.select(wanted, distance, 1.0)
+            near_point = dr.fma(to_camera, 1.0 - near / dr.select(wanted, depth, 1.0), vertex.position)
+            # Toward the camera: the phase function (collisions sampled ∝ σt, so α of them
+            # scatter), or the adjoint BSDF with the cosine at the vertex.
+            si = vertex.si
+            phase = albedo * hg_eval(g, dr.dot(vertex.direction, toward))
+            bsdf = si.bsdf().eval(importance_mode, si, si.to_local(toward), wanted & surface)
+            weight = vertex.power * w_camera * dr.select(scatter, mi.Spectrum(phase), bsdf)
+            wanted &= dr.any(weight > 0)
+            origin = dr.select(surface, si.spawn_ray_to(near_point).o, vertex.position)
+            if transmittance is not None:
+                inside = dr.select(surface, si.target_medium(toward) == medium_ptr, vertex.inside)
+                weight *= transmittance(origin, near_point, wanted, inside)
+            else:
+                shadow = mi.Ray3f(origin, toward)
+                shadow.maxt = dr.norm(near_point - origin) * (1.0 - SHADOW_MARGIN)
+                wanted &= ~scene.ray_test(shadow, wanted)
+            wanted &= dr.any(weight > 0)
+            p = vertex.position
+            return [p.x, p.y, p.z, weight[0], weight[1], weight[2]], wanted
+
+        return connect
+
+    def _splat(self, sensor, rows, image):
+        """Add a batch's records to ``image`` (float64, height × width × 3): each lands in the
+        pixel ``sensor.sample_direction`` projects it to, times the importance / d². Returns
+        (splats, non-finite splats)."""
+        if not len(rows):
+            return 0, 0
+        it = dr.zeros(mi.Interaction3f, len(rows))
+        it.p = owned(mi.Point3f, rows[:, 0:3].T)
+        ds, importance = sensor.sample_direction(it, dr.zeros(mi.Point2f, len(rows)), True)
+        # The sensor writes the film's size into this kernel: a small one of its own.
+        dr.eval(ds.uv, ds.pdf, importance)
+        u, v, pdf, importance = ds.uv.x.numpy(), ds.uv.y.numpy(), ds.pdf.numpy(), importance[0].numpy()
+        height, width = image.shape[:2]
+        x, y = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+        lands = (pdf > 0) & (importance > 0) & (x >= 0) & (x < width) & (y >= 0) & (y < height)
+        pixel = (y * width + x)[lands]
+        values = rows[lands, 3:6].astype(np.float64) * importance[lands, None].astype(np.float64)
+        flat = image.reshape(-1, 3)
+        for channel in range(3):
+            flat[:, channel] += np.bincount(pixel, weights=values[:, channel], minlength=width * height)
+        return int(lands.sum()), int((~np.isfinite(values)).any(axis=1).sum())
+
+    def _light_pass(self, scene, sensor, medium, image):
+        """Trace the photon paths batch by batch and splat them; (trace_s, splat_s, connections,
+        splats, non-finite splats, emissions traced)."""
+        connect = self._connection(scene, sensor, medium)
+        bar = tqdm(total=self.emissions, desc=PLUGIN_NAME, unit="emission", unit_scale=True, delay=2.0,
+                   disable=not self.progress, file=sys.stderr, leave=False)
+        trace_s = splat_s = 0.0
+        connections = splats = nonfinite = done = 0
+        batches = trace_vertices(scene, connect, RECORD_FLOATS, self.emissions, seed=self.seed,
+                                 max_depth=self.max_depth, progress=lambda n: bar.update(n - bar.n))
+        try:
+            while True:
+                start = time.perf_counter()
+                batch = next(batches, None)
+                trace_s += time.perf_counter() - start
+                if batch is None:
+                    break
+                first, count, rows = batch
+                start = time.perf_counter()
+                landed, bad = self._splat(sensor, rows, image)
+                splat_s += time.perf_counter() - start
+                connections, splats, nonfinite, done = connections + len(rows), splats + landed, nonfinite + bad, first + count
+                if self.should_stop():   # Mitsuba's Ctrl-C handler cancelled the render
+                    break
+        finally:
+            bar.close()
+        return trace_s, splat_s, connections, splats, nonfinite, done
+
+    # -- the render ----------------------------------------------------------------------
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        """The light pass, then the camera pass of directly seen emitters, summed in the film."""
+        sensor = sensor_of(scene, sensor)
+        self._check_sensor(sensor)
+        meter = CompileMeter().start()
+        medium = scene_medium(scene)
+        film = sensor.film()
+        width, height = (int(v) for v in film.crop_size())
+        image = np.zeros((height, width, 3), np.float64)
+        trace_s, splat_s, connections, splats, nonfinite, emissions = self._light_pass(scene, sensor, medium, image)
+        start = time.perf_counter()
+        self._nonfinite = dr.zeros(mi.UInt32, 1)
+        camera_pass(self, scene, sensor, seed, spp, develop=False)
+        spp = int(spp) if spp else sensor.sampler().sample_count()
+        # The camera pass left spp samples of weight 1 in every pixel (a box filter): the
+        # splats go in with weight 0, times spp, so that the film's division leaves them whole.
+        scale = width * height / emissions if emissions else 0.0
+        self._put(film, image * (scale * spp))
+        result = film.develop() if develop else mi.TensorXf()
+        if evaluate or develop:
+            dr.eval(result)
+        dr.sync_thread()
+        dr.eval(self._nonfinite)
+        render_s = splat_s + time.perf_counter() - start
+        self.record = {"trace_s": trace_s, "build_s": 0.0, "render_s": render_s, "total_s": trace_s + render_s,
+                       "emissions": emissions, "connections": connections, "splats": splats,
+                       "nonfinite_samples": nonfinite + int(self._nonfinite[0]), **meter.stop()}
+        return result
+
+    @staticmethod
+    def _check_sensor(sensor):
+        """Refuse, by name, the sensors a pinhole connection cannot serve."""
+        if not str(sensor).startswith("PerspectiveCamera") or sensor.needs_aperture_sample():
+            raise ValueError(f"sensor: {PLUGIN_NAME} connects to a pinhole and needs Mitsuba's 'perspective' "
+                             f"camera, got {str(sensor).split('[')[0]}")
+        if not sensor.film().rfilter().is_box_filter():
+            raise ValueError(f"rfilter: {PLUGIN_NAME} splats each connection into one pixel and needs the film's "
+                             f"'box' filter, got {str(sensor.film().rfilter()).split('[')[0]}")
+
+    @staticmethod
+    def _put(film, image):
+        """Add ``image`` (height × width × 3, already times spp) to the film with weight 0."""
+        height, width = image.shape[:2]
+        index = dr.arange(mi.UInt32, width * height)
+        row_length = dr.opaque(mi.UInt32, width, 1)
+        row = index // row_length
+        offset = film.crop_offset()
+        position = mi.Vector2f(mi.Float(index - row * row_length) + dr.opaque(mi.Float, float(offset[0]), 1),
+                               mi.Float(row) + dr.opaque(mi.Float, float(offset[1]), 1))
+        rgb = [owned(mi.Float, np.ascontiguousarray(image[..., c].ravel(), np.float32)) for c in range(3)]
+        alpha = [mi.Float(0.0)] if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else []
+        block = film.create_block()
+        block.put(position, [*rgb, *alpha, mi.Float(0.0)])
+        film.put_block(block)
+
+    # -- the camera pass: emitters seen straight ---------------------------------------
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        """Emitted radiance seen along the straight camera ray (``surface`` and ``all``), with
+        the transmittance inside the medium and, under ``basic``, w_cam/ñ² at the emitter."""
+        width = dr.width(ray.o)
+        if not self.components.surface:
+            return dr.zeros(mi.Spectrum, width), mi.Bool(active), []
+        nl_medium = scene_medium(scene)
+        index_weight = camera_weight(nl_medium)
+        inside = starts_inside(medium, nl_medium, width)
+        w_camera = initial_weight(index_weight, nl_medium, ray.o, inside)
+
+        def on_event(event, radiance, sampler):
+            seen = (event.kind == marcher.SURFACE) | (event.kind == marcher.ESCAPE)
+            emitted = event.si.emitter(scene, seen).eval(event.si, seen)
+            if index_weight is not None:
+                at = dr.select(event.kind == marcher.SURFACE, event.si.p, event.origin)
+                emitted *= w_camera / squared_index(nl_medium, at, event.inside)
+            radiance += dr.select(seen, emitted * dr.exp(-event.optical_depth_end), 0.0)
+            return radiance, mi.Vector3f(event.direction), event.kind != marcher.SURFACE
+
+        radiance, _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event,
+                                    dr.zeros(mi.Spectrum, width), sample_scattering=False, follow_field=False,
+                                    active=active)
+        if self._nonfinite is not None:
+            bad = mi.Bool(active) & ~dr.all(dr.isfinite(radiance))
+            dr.scatter_add(self._nonfinite, dr.ones(mi.UInt32, width), dr.zeros(mi.UInt32, width), bad)
+        return radiance, mi.Bool(active), []
+
+    def aov_names(self):
+        return []
+
+    def traverse(self, callback):
+        pass
+
+    def to_string(self):
+        return f"LightTracer[emissions={self.emissions}, components={self.components.name}, seed={self.seed}]"
+
+
+mi.register_integrator(PLUGIN_NAME, lambda props: LightTracer(props))

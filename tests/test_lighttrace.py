@@ -1,0 +1,373 @@
+"""``nlvrl_lighttrace``: exact in the furnaces, per pixel equal to ``nlvrl_volpath``
+(and to Mitsuba's ``volpath``) where its straight camera connections are exact,
+with power checks; components, determinism, compile once, refusals.
+
+Statistics
+----------
+- **Image means** (the furnaces). K renders, render k with photon seed and
+  render seed k, so the K image means are independent draws, whatever the
+  per-pixel noise (heavy-tailed with the camera inside the medium: the
+  connection's 1/d²). The average is held to the exact answer by a one-sample
+  Student t-test (K − 1 degrees of freedom), at a family-wise level of 1% split
+  (Bonferroni) over the file's MEAN_TESTS mean tests; the measured standard
+  error must be below a stated bound, so that the test resolves a bias of a few
+  of them. Power: the closed furnace's wrong exponent (Le·(n/n_e)¹, as
+  ``tests/test_furnace.py``) is rejected.
+- **Per pixel** (the Cornell boxes). The light tracer's per-pixel mean and
+  variance come from K independent renders, the reference's from Mitsuba's
+  ``moment`` integrator (per-sample variance over its spp, in XYZ: a linear map
+  of RGB, so the light tracer's renders are mapped to XYZ too). Each value gets
+  Welch's t statistic with the Welch–Satterthwaite degrees of freedom (the
+  reference's are its spp − 1), and the family of 8×8×3 values is held at 1%
+  by Holm's step-down correction. Power: a wrong weight (the transmittance
+  dropped, or the other radiance model's index weights) must be rejected by
+  the same test, in many pixels.
+
+Scenes
+------
+- **The closed furnace** (``scenes.furnace``, layered field) with its camera
+  turned to the emitting ceiling: a light tracer's straight connections cannot
+  end on the mirror that the shipped view looks at (``docs/design.md`` §14).
+  Everything the camera sees is the medium and the ceiling, and there the
+  straight connection is exact (basic radiance is uniform, §7).
+- **The medium-in-vacuum furnace** (``scenes.furnace_in_vacuum``, layered).
+- **The constant-index Cornell box** with the small diffuse box and a light
+  covering most of the ceiling (as ``tests/test_volpath.py``: a path tracer
+  without next-event estimation must hit it), stratified camera samples.
+- **A curved Cornell box whose camera rays are linear.** Index 1.0 below
+  y = 0.2 and 1.0 → 0.75 above it (the shipped box's gradient, 320 layers), the
+  camera low, looking at the lower half: every line of sight stays in constant
+  index, so the straight connections are exact, while the light reaches the
+  lower half through the gradient (curved photon paths, index weights).
+"""
+import gc
+import math
+import random
+import sys
+
+import numpy as np
+import pytest
+from scipy import stats
+
+import nlvrl  # noqa: F401  (variant and LLVM set-up before mitsuba)
+import drjit as dr
+import mitsuba as mi
+
+from nlvrl import scenes
+from nlvrl.integrators.common import CompileMeter
+from nlvrl.media.nonlinear import scene_medium
+
+LE = 1.5
+SIGNIFICANCE = 0.01
+MEAN_TESTS = 2          # the closed and the vacuum furnace, under basic (plain by identity)
+RENDERS = 6
+PIXEL_RENDERS = 8       # light-tracer renders behind each per-pixel mean and variance
+CORNELL_EMISSIONS = 100_000
+CORNELL_SPP = 16        # the camera pass (directly seen light), stratified
+REFERENCE_SPP = 4096
+MAX_DEPTH = 64
+XYZ = np.array([[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]])
+
+
+def lighttrace(**props):
+    return {"type": "nlvrl_lighttrace", "progress": False, **props}
+
+
+def render(scene, props, spp, seed):
+    """(image as float64 numpy, record); ``seed`` is the photon and the render seed."""
+    integrator = mi.load_dict({**props, "seed": seed})
+    image = np.array(mi.render(scene, integrator=integrator, spp=spp, seed=seed), np.float64)
+    assert np.all(np.isfinite(image)) and integrator.record["nonfinite_samples"] == 0
+    return image, integrator.record
+
+
+# ---------------------------------------------------------------------------
+# furnaces: exact image means
+# ---------------------------------------------------------------------------
+
+CEILING_VIEW = mi.ScalarTransform4f().look_at(origin=list(scenes.FURNACE_CAMERA),
+                                              target=[scenes.FURNACE_CAMERA[0], 1.0, scenes.FURNACE_CAMERA[2]],
+                                              up=[0, 0, -1])
+
+
+def closed_furnace(model):
+    scene = scenes.furnace(field="layered", wall_radiance=LE, resolution=(8, 8), medium={"radiance": model})
+    scene["sensor"]["to_world"] = CEILING_VIEW
+    return mi.load_dict(scene)
+
+
+def vacuum_furnace(model):
+    return mi.load_dict(scenes.furnace_in_vacuum(field="layered", wall_radiance=LE, resolution=(8, 8),
+                                                 medium={"radiance": model}))
+
+
+def closed_exact(scene, model, exponent=2.0):
+    if model == "plain":
+        return LE
+    n_camera = float(scene_medium(scene).field.index_at(mi.Point3f(*scenes.FURNACE_CAMERA))[0])
+    return LE * (n_camera / scenes.FURNACE_WALL_INDEX) ** exponent
+
+
+def check_mean(means, expected, max_relative_error, label):
+    """The t-test of the module docstring, and the bound on the standard error."""
+    means = np.asarray(means)
+    error = means.std(ddof=1) / math.sqrt(len(means))
+    result = stats.ttest_1samp(means, expected)
+    summary = (f"{label}: {means.mean():.5f} ± {error:.5f} (relative {means.mean() / expected - 1:+.4f} ± "
+               f"{error / expected:.4f}) vs exact {expected:.5f}, t = {result.statistic:.2f}, p = {result.pvalue:.3g}")
+    print(summary)
+    assert result.pvalue > SIGNIFICANCE / MEAN_TESTS, summary
+    assert error < max_relative_error * expected, summary
+    return result
+
+
+def test_the_ceiling_view_of_the_closed_furnace_sees_no_mirror():
+    """The precondition of the closed-furnace test: every corner ray meets the ceiling."""
+    sensor = closed_furnace("basic").sensors()[0]
+    corners = mi.Point2f(mi.Float([0.0, 1.0, 0.0, 1.0]), mi.Float([0.0, 0.0, 1.0, 1.0]))
+    rays, _ = sensor.sample_ray(0.0, 0.5, corners, mi.Point2f(0.5, 0.5))
+    si = closed_furnace("basic").ray_intersect(rays)
+    assert dr.all(si.is_valid() & (dr.abs(si.p.y - 1.0) < 1e-3))
+
+
+@pytest.mark.slow
+def test_closed_furnace_is_exact_under_both_models():
+    """K = 6 renders of 200k emissions under ``basic``: the standard error is ~0.8% of the
+    answer (the camera in the medium: 1/d² near it), so the test resolves a bias of ~3%; the
+    wrong exponent (20% off) is rejected. ``plain`` is the same paths scaled: the photons carry
+    w = n_e² there and the camera w = n(camera)² under ``basic``, so plain = basic·n_e²/n(camera)²
+    seed for seed (within 1e-3: the index at the float32 wall points)."""
+    scene = closed_furnace("basic")
+    images = [render(scene, lighttrace(emissions=200_000), 4, k)[0] for k in range(RENDERS)]
+    means = [image.mean() for image in images]
+    expected = closed_exact(scene, "basic")
+    check_mean(means, expected, 0.015, "closed furnace, basic")
+    wrong = stats.ttest_1samp(means, closed_exact(scene, "basic", exponent=1.0))
+    assert wrong.pvalue < SIGNIFICANCE, f"the wrong exponent is not rejected (p = {wrong.pvalue:.3g})"
+    plain, _ = render(closed_furnace("plain"), lighttrace(emissions=200_000), 4, 0)
+    np.testing.assert_allclose(plain * expected / LE, images[0], rtol=1e-3)
+
+
+@pytest.mark.slow
+def test_vacuum_furnace_is_exact_under_both_models():
+    """K = 6 renders of 400k emissions under ``basic``: standard error ~0.3% of Le, resolves
+    ~1.5% (6 renders of 2M emissions read −0.09% ± 0.17%). The camera sees the medium (splats)
+    and, through it, the emitting back wall (the camera pass). Here the two models' weights
+    coincide (emitters and camera at index 1, no BSDF surface in the medium: both light weights
+    start at 1 and take the null boundaries' factors, and w_cam is 1), so ``plain`` gives the
+    same image, seed for seed."""
+    scene = vacuum_furnace("basic")
+    images = [render(scene, lighttrace(emissions=400_000), 4, k)[0] for k in range(RENDERS)]
+    check_mean([image.mean() for image in images], LE, 0.008, "vacuum furnace, basic")
+    plain, _ = render(vacuum_furnace("plain"), lighttrace(emissions=400_000), 4, 0)
+    np.testing.assert_allclose(plain, images[0], rtol=1e-6)
+
+
+# ---------------------------------------------------------------------------
+# Cornell boxes: per pixel against nlvrl_volpath (and Mitsuba's volpath)
+# ---------------------------------------------------------------------------
+
+BIG_LIGHT = {"to_world": mi.ScalarTransform4f().translate([0, 0.99, 0]).rotate([1, 0, 0], 90).scale(0.9),
+             "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [1.5, 1.2, 0.6]}}}
+LOW_CAMERA = mi.ScalarTransform4f().look_at(origin=[0, -0.5, 3.9], target=[0, -0.7, -1.0], up=[0, 1, 0])
+LOW_CAMERA_FOV = 16.0
+GRADIENT_FROM = 0.2     # the curved box's index is 1 below this height
+
+
+def cornell(curved=False, model="basic"):
+    """The Cornell box of the module docstring, 8×8, constant index or the curved one."""
+    scene = scenes.cornell(resolution=(8, 8), nonlinear=curved, sphere=False)
+    scene["light"] = {**scene["light"], **BIG_LIGHT}
+    scene["sensor"]["sampler"] = {"type": "stratified", "sample_count": CORNELL_SPP}
+    if curved:
+        medium = {k: v for k, v in scene["medium"].items() if not k.startswith("ior_")}
+        height = np.linspace(-1.001, 1.001, 321)
+        centres = (height[1:] + height[:-1]) / 2
+        index = np.where(centres < GRADIENT_FROM, 1.0, 1.0 - 0.25 * (centres - GRADIENT_FROM) / (1.0 - GRADIENT_FROM))
+        scene["medium"] = {**medium, "ior_values": mi.TensorXf(index.astype(np.float32)), "ior_axis": "y",
+                           "radiance": model}
+        scene["sensor"] = {**scene["sensor"], "to_world": LOW_CAMERA, "fov": LOW_CAMERA_FOV, "fov_axis": "x"}
+    return mi.load_dict(scene)
+
+
+def to_xyz(images):
+    return np.asarray(images) @ XYZ.T
+
+
+def moments(scene, integrator, spp, seed):
+    """Per-pixel mean and per-sample variance (XYZ) of ``spp`` samples."""
+    moment = mi.load_dict({"type": "moment", "nested": {"type": integrator, "max_depth": MAX_DEPTH}})
+    image = np.array(mi.render(scene, integrator=moment, spp=spp, seed=seed), np.float64)
+    m1, m2 = image[..., 3:6], image[..., 6:9]
+    return m1, np.maximum(m2 - m1 * m1, 0.0), spp
+
+
+def light_tracer_moments(scene, renders=PIXEL_RENDERS, emissions=CORNELL_EMISSIONS):
+    """Per-pixel mean and variance of one render (XYZ) over ``renders`` seeds, and their count."""
+    images = to_xyz([render(scene, lighttrace(emissions=emissions, max_depth=MAX_DEPTH), CORNELL_SPP, 10 + k)[0]
+                     for k in range(renders)])
+    return images.mean(axis=0), images.var(axis=0, ddof=1), renders
+
+
+def per_pixel_test(ours, reference):
+    """Welch's t per value, Holm's correction at SIGNIFICANCE: (passed, |t| max, rejected count, t)."""
+    (m_a, v_a, n_a), (m_b, v_b, n_b) = ours, reference
+    a, b = v_a / n_a, v_b / n_b
+    t = (m_a - m_b) / np.sqrt(a + b)
+    df = (a + b) ** 2 / (a ** 2 / (n_a - 1) + b ** 2 / (n_b - 1))
+    p = np.sort(2 * stats.t.sf(np.abs(t), df).ravel())
+    m = p.size
+    over = p > SIGNIFICANCE / (m - np.arange(m))
+    rejected = int(np.argmax(over)) if over.any() else m   # Holm: stop at the first p above its level
+    return rejected == 0, float(np.max(np.abs(t))), rejected, t
+
+
+@pytest.fixture(scope="module")
+def constant_box():
+    return cornell()
+
+
+@pytest.fixture(scope="module")
+def constant_ours(constant_box):
+    return light_tracer_moments(constant_box)
+
+
+@pytest.fixture(scope="module")
+def constant_reference(constant_box):
+    return moments(constant_box, "nlvrl_volpath", REFERENCE_SPP, seed=1)
+
+
+@pytest.mark.slow
+def test_constant_index_cornell_box_matches_nlvrl_volpath_per_pixel(constant_ours, constant_reference):
+    passed, t_max, rejected, _ = per_pixel_test(constant_ours, constant_reference)
+    print(f"constant-index box vs nlvrl_volpath: max |t| {t_max:.2f} over {constant_ours[0].size} values")
+    assert passed, f"{rejected} values rejected, max |t| {t_max:.2f}"
+    assert np.all(constant_reference[0] > 0)
+
+
+@pytest.mark.slow
+def test_constant_index_cornell_box_matches_mitsuba_volpath_per_pixel(constant_box, constant_ours):
+    """Mitsuba sees the constant-index medium as homogeneous; its volpath (next-event
+    estimation) is a reference that shares none of nlvrl's code."""
+    reference = moments(constant_box, "volpath", 1024, seed=2)
+    passed, t_max, rejected, _ = per_pixel_test(constant_ours, reference)
+    print(f"constant-index box vs Mitsuba volpath: max |t| {t_max:.2f}")
+    assert passed, f"{rejected} values rejected, max |t| {t_max:.2f}"
+
+
+@pytest.mark.slow
+def test_the_per_pixel_test_rejects_a_connection_without_transmittance(constant_box, constant_reference,
+                                                                       monkeypatch):
+    """The power check: connections with visibility but no e^{−σt ℓ} (optical depths up to 3
+    across the box) are rejected in most of the pixels."""
+    module = sys.modules["nlvrl.integrators.lighttrace"]
+    exact = module.straight_connection
+
+    def visibility_only(scene, medium, **options):
+        connection = exact(scene, medium, **options)
+        return lambda V, B, active, inside=True: dr.select(connection(V, B, active, inside) > 0, 1.0, 0.0)
+
+    monkeypatch.setattr(module, "straight_connection", visibility_only)
+    wrong = light_tracer_moments(constant_box, renders=4, emissions=50_000)
+    passed, t_max, rejected, _ = per_pixel_test(wrong, constant_reference)
+    assert not passed and rejected > 20, f"{rejected} values rejected, max |t| {t_max:.2f}"
+
+
+def test_the_low_camera_sees_only_constant_index():
+    """The precondition of the curved-box test: the camera and the top edge of its view (the
+    highest points it sees, on the back wall) lie below the gradient."""
+    sensor = cornell(curved=True).sensors()[0]
+    top = mi.Point2f(mi.Float([0.0, 0.5, 1.0]), mi.Float([0.0, 0.0, 0.0]))
+    rays, _ = sensor.sample_ray(0.0, 0.5, top, mi.Point2f(0.5, 0.5))
+    at_back_wall = rays.o.y + rays.d.y * (-1.0 - rays.o.z) / rays.d.z
+    assert dr.all(at_back_wall < GRADIENT_FROM) and dr.all(rays.o.y < GRADIENT_FROM)
+
+
+@pytest.fixture(scope="module")
+def curved_reference():
+    return moments(cornell(curved=True), "nlvrl_volpath", REFERENCE_SPP, seed=3)
+
+
+@pytest.mark.slow
+def test_curved_box_with_linear_camera_rays_matches_nlvrl_volpath_per_pixel(curved_reference):
+    ours = light_tracer_moments(cornell(curved=True))
+    passed, t_max, rejected, _ = per_pixel_test(ours, curved_reference)
+    print(f"curved box vs nlvrl_volpath: max |t| {t_max:.2f}")
+    assert passed, f"{rejected} values rejected, max |t| {t_max:.2f}"
+
+
+@pytest.mark.slow
+def test_the_per_pixel_test_rejects_the_other_radiance_model(curved_reference):
+    """The power check of the index weights: the light tracer under ``plain`` (photons carry
+    w = ñ² of the light's index 0.75, the camera none) against the ``basic`` reference."""
+    wrong = light_tracer_moments(cornell(curved=True, model="plain"), renders=4, emissions=50_000)
+    passed, t_max, rejected, _ = per_pixel_test(wrong, curved_reference)
+    assert not passed and rejected > 20, f"{rejected} values rejected, max |t| {t_max:.2f}"
+
+
+# ---------------------------------------------------------------------------
+# components, determinism, compile once
+# ---------------------------------------------------------------------------
+
+def test_components_partition_the_image_and_renders_are_deterministic(constant_box):
+    """single + multiple + surface = all, seed for seed (float32 rounding of float64 sums);
+    the same seed gives the same image bit for bit, another seed another image."""
+    parts = {name: render(constant_box, lighttrace(emissions=20_000, components=name), 4, 5)[0]
+             for name in ("all", "single", "multiple", "surface")}
+    np.testing.assert_allclose(parts["single"] + parts["multiple"] + parts["surface"], parts["all"],
+                               rtol=1e-5, atol=1e-7)
+    assert all(parts[name].mean() > 0.02 * parts["all"].mean() for name in parts)
+    again, record = render(constant_box, lighttrace(emissions=20_000), 4, 5)
+    np.testing.assert_array_equal(again, parts["all"])
+    assert record["emissions"] == 20_000 and 0 < record["splats"] <= record["connections"]
+    assert {"trace_s", "render_s", "total_s", "compile_s", "kernels_compiled"} <= set(record)
+    other, _ = render(constant_box, lighttrace(emissions=20_000), 4, 6)
+    assert not np.array_equal(other, again)
+
+
+def compiled_kernels(emissions, seed, resolution):
+    """The kernels one render compiled, as operation counts (a freshly loaded box)."""
+    gc.collect()   # the previous render's scene
+    scene = scenes.cornell(resolution=(resolution, resolution), nonlinear=False, sphere=False)
+    integrator = mi.load_dict(lighttrace(emissions=emissions, seed=seed))
+    mi.render(mi.load_dict(scene), integrator=integrator, spp=1, seed=seed)
+    compiled = [k["operation_count"] for k in CompileMeter.history
+                if k["type"] == dr.KernelType.JIT and not k["cache_hit"]]
+    assert integrator.record["kernels_compiled"] == len(compiled)
+    return compiled
+
+
+def test_another_emission_count_or_seed_compiles_no_kernel():
+    """As ``tests/test_compile_once.py``: after a warm render, another count and seed compile
+    nothing; another resolution only the sensor's and the image block's small kernels."""
+    draw = random.Random()
+    compiled_kernels(20_000, 0, 8)
+    assert compiled_kernels(20_000, 0, 8) == [], "a warm render compiled again"
+    assert compiled_kernels(20_000 + draw.randrange(1, 5000), draw.randrange(1, 2 ** 31), 8) == []
+    assert all(ops < 500 for ops in compiled_kernels(20_000, 0, 8 + draw.randrange(1, 8)))
+
+
+# ---------------------------------------------------------------------------
+# refusals
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("key, value", [("emissions", 0), ("emissions", -5), ("emissions", 2.5),
+                                        ("components", "direct"), ("camera_rays", "curved"),
+                                        ("max_depth", 0), ("seed", -1)])
+def test_bad_properties_are_refused_naming_them(key, value):
+    with pytest.raises((RuntimeError, ValueError), match=key):
+        mi.load_dict(lighttrace(**{key: value}))
+
+
+@pytest.mark.parametrize("change, key", [({"rfilter": {"type": "gaussian"}}, "rfilter"),
+                                         ({"type": "thinlens", "aperture_radius": 0.1, "focus_distance": 3.0},
+                                          "sensor")])
+def test_sensors_a_pinhole_connection_cannot_serve_are_refused(change, key):
+    scene = scenes.cornell(resolution=(4, 4), nonlinear=False, sphere=False)
+    if "rfilter" in change:
+        scene["sensor"]["film"] = {**scene["sensor"]["film"], **change}
+    else:
+        scene["sensor"] = {**scene["sensor"], **change}
+    integrator = mi.load_dict(lighttrace(emissions=1000))
+    with pytest.raises(ValueError, match=key):
+        integrator.render(mi.load_dict(scene), spp=1)
