@@ -171,9 +171,10 @@ def test_a_truncated_render_and_a_missing_png_are_rendered_again(experiment_file
     assert resume(experiment_file, copy) == 0
     err = capsys.readouterr().err
     assert [p.key() for p in spy.points] == [truncated["key"], missing["key"]]  # no reference, not the intact one
-    assert (f"small: Fake (curved) n=1000 spp=1 ({truncated['key']}): {exr.name} has {size // 2} bytes, {size} recorded; "
-            "rendering it again") in err
-    assert f"small: Fake (curved) n=2000 spp=1 ({missing['key']}): {pathlib.Path(missing['png']).name} is missing" in err
+    assert (f"small: Fake (curved) n=1000 spp=1 ({truncated['key']}): {exr.name} has {size // 2} bytes, "
+            f"{size} recorded; rendering it again") in err
+    png = pathlib.Path(missing["png"]).name
+    assert f"small: Fake (curved) n=2000 spp=1 ({missing['key']}): {png} is missing; rendering it again" in err
     after = lines_of(copy / store.RESULTS_FILE)
     assert after[:3] == before  # nothing finished is lost: the new rows supersede, appended
     new = [json.loads(line) for line in after[3:]]
@@ -196,6 +197,7 @@ def test_a_truncated_reference_is_rebuilt_and_the_rows_scored_again(experiment_f
     (copy / store.RESULTS_FILE).write_text("".join(line + "\n" for line in kept))
     stem = reference_stem(copy)
     size = truncate(stem.with_suffix(".exr"))
+    renders = snapshot(copy / "renders")
 
     spy = RenderSpy(monkeypatch)
     assert resume(experiment_file, copy) == 0
@@ -215,15 +217,16 @@ def test_a_truncated_reference_is_rebuilt_and_the_rows_scored_again(experiment_f
     assert sorted(run["rescored"]) == sorted(json.loads(line)["key"] for line in kept)
     for row in latest.values():
         assert row["reference_sha256"] == provenance["exr_sha256"] and store.row_damage(copy, row) is None
-        image, metadata = io.read_exr(copy / row["exr"])
-        scores = runner.score(image, reference)
+        scores = runner.score(io.read_exr(copy / row["exr"])[0], reference)
         assert {name: row[name] for name in scores} == scores
-        assert metadata["rmse"] == row["rmse"]   # the EXR's record was rewritten too
-    for line in kept:   # re-scored, not re-rendered: the same render and its timings
+    for line in kept:   # re-scored, not re-rendered: the same render, its files untouched
         old = json.loads(line)
         row = latest[old["key"]]
         assert row["rescored_by"] == run["run_id"] and row["run_id"] == old["run_id"]
-        assert row["wall_s"] == old["wall_s"] and row["image_mean"] == old["image_mean"]
+        changed = (*scores, "reference_sha256", "rescored_by", "rescored_at")
+        assert {k: v for k, v in row.items() if k not in changed} == {k: v for k, v in old.items() if k not in changed}
+        for name in ("exr", "png"):
+            assert (copy / row[name]).read_bytes() == renders[pathlib.Path(row[name]).relative_to("renders")]
 
 
 # ------------------------------------------------------------- results.jsonl

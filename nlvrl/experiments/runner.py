@@ -449,15 +449,13 @@ def finished_rows(sweep, folder, reference_key, report, log):
 
 
 def rescore(folder, row, reference_image, provenance, run_id):
-    """``row`` scored again against ``reference_image`` from its own (whole) EXR: the
-    same render, new metrics; the EXR's metadata is rewritten to match."""
-    path = folder.path / row["exr"]
-    image, _ = io.read_exr(path)
-    file_fields = {f"{name}_{kind}" for name in store.IMAGE_FILES for kind in ("bytes", "sha256")}
-    fresh = {name: value for name, value in row.items() if name not in file_fields}
-    fresh.update(score(image, reference_image), reference_sha256=provenance.get("exr_sha256"),
-                 rescored_at=now(), rescored_by=run_id)
-    io.write_exr(path, image, store.json_ready(fresh))
+    """``row`` scored again against ``reference_image`` from its own (whole) EXR: the same
+    render and timings, new metrics. The render's files are left as they are (its EXR
+    header keeps the record it was rendered with), so a crash here costs nothing."""
+    image, _ = io.read_exr(folder.path / row["exr"])
+    fresh = {**row, **score(image, reference_image), "reference_sha256": provenance.get("exr_sha256"),
+             "rescored_at": now(), "rescored_by": run_id}
+    # Rows from before checksums get them now: their files were just verified by opening.
     fresh.update(store.file_fields({name: folder.path / row[name] for name in store.IMAGE_FILES}))
     return fresh
 

@@ -176,7 +176,7 @@ def _line_problem(line, required):
     try:
         value = json.loads(line)
     except json.JSONDecodeError as error:
-        return f"not JSON: {error.msg} at column {error.colno}"
+        return f"not JSON: {error.msg}, column {error.colno}"
     if not isinstance(value, dict):
         return f"a JSON {type(value).__name__}, not an object"
     missing = [name for name in required if not isinstance(value.get(name), str)]
