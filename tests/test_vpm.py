@@ -217,7 +217,7 @@ def test_components_add_up_exactly():
     (dict(radius_units="feet"), "radius_units"),
     (dict(max_depth=0), "max_depth"),
     (dict(seed=-1), "seed"),
-    (dict(volume_photons=10**12), r"photon targets need about [0-9.]+ GiB"),
+    (dict(volume_photons=10**12), r"nlvrl_vpm: volume_photons: the request would need about [0-9.]+ GiB"),
 ])
 def test_bad_properties_are_refused_at_load_time(props, message):
     with pytest.raises((ValueError, RuntimeError, MemoryError), match=message):
