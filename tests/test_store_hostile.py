@@ -349,9 +349,12 @@ def test_a_stale_lock_is_taken_over_with_a_note(experiment_file, copy, capsys):
 
 # ------------------------------------------------------------- SIGTERM
 
-def test_sigterm_stops_the_sweep_like_ctrl_c(experiment_file, tmp_path):
-    """SIGTERM to a running sweep once a row exists: exit 130, the run's line in runs.jsonl
-    (naming SIGTERM) and the summary written, the finished rows whole."""
+def test_a_run_beside_a_live_one_is_refused_and_sigterm_stops_that_one_like_ctrl_c(experiment_file, tmp_path,
+                                                                                     capsys):
+    """A sweep in a process of its own, slowed down: once a row exists, a second run on its
+    folder is refused (exit 2, the first one's PID) and adds nothing; then SIGTERM to the
+    first: exit 130, the run's line in runs.jsonl (naming SIGTERM) and the summary written,
+    the finished rows whole."""
     out = tmp_path / "small"
     process = subprocess.Popen([sys.executable, "-m", "nlvrl.experiments", str(experiment_file), "--out", str(out),
                                 "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -360,17 +363,28 @@ def test_sigterm_stops_the_sweep_like_ctrl_c(experiment_file, tmp_path):
     deadline = time.time() + 120
     while time.time() < deadline and process.poll() is None and not (results.is_file() and results.read_text()):
         time.sleep(0.05)
+    second = main([str(experiment_file), "--out", str(out), "--no-progress", "--resume"])
+    refusal = capsys.readouterr().err
     process.send_signal(signal.SIGTERM)
     _, err = process.communicate(timeout=120)
+    assert second == 2 and refusal == (f"{PROG}: error: {out} is in use by another run (PID {process.pid}); "
+                                       "wait for it to end, or choose another --out\n")
     assert process.returncode == 130, err[-3000:]
     assert "interrupted (SIGTERM): stopping after the current render" in err
     assert f"{PROG}: interrupted (SIGTERM); finished points, charts and summary are saved" in err
     rows = rows_of(out)
     assert 1 <= len(rows) < 3, "the sweep finished before the signal: the test saw nothing"
     assert all(store.row_damage(out, row) is None for row in rows)
-    run = last_run(out)
+    (run,) = store.read_jsonl(out / store.RUNS_FILE)   # the first run's line only
     assert run["interrupted"] == "SIGTERM" and run["rendered"] == len(rows)
+    assert {row["run_id"] for row in rows} == {run["run_id"]}
     assert (out / "summary.md").is_file() and (out / store.LOCK_FILE).read_text() == ""
+
+
+def test_help_names_rebuild_config(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "--rebuild-config" in capsys.readouterr().out
 
 
 # ------------------------------------------------------------- bad experiment files
