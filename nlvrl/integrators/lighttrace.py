@@ -22,6 +22,9 @@ max_depth    int     -1        most vertices (scatterings and surfaces) of a pho
 seed         int     0         seed of the photon paths (those of ``nlvrl_vpm`` and
                                ``nlvrl_vrl`` for the same seed)
 progress     bool    true      a tqdm bar of the emissions (shown after 2 s)
+memory_      float   (avail-   bytes the render may take (:mod:`nlvrl.memory`):
+limit                able)     the film, the camera pass's samples and a batch's
+                               connection records
 ===========  ======  ========  =======================================================
 
 Photon paths leave every emitter, the ``nlvrl_laser`` included, through the
@@ -65,7 +68,9 @@ their connections), ``build_s`` (0), ``render_s`` (projection, splatting and
 the camera pass), ``total_s``, ``emissions``, ``connections`` (vertices
 visible from the camera), ``splats`` (those landing in the film),
 ``nonfinite_samples`` (NaN or infinite splats and camera samples: counted,
-not hidden), ``kernels_compiled`` and ``compile_s``.
+not hidden), ``paths_cut`` (paths the marcher ended at its piece limit),
+``kernels_compiled`` and ``compile_s``. The scene's emitters and the memory
+budget are checked first, as for the other integrators.
 
 Example::
 
@@ -80,13 +85,15 @@ import mitsuba as mi
 import numpy as np
 from tqdm import tqdm
 
+from nlvrl import memory
 from nlvrl._device import medium_pointer, owned
 from nlvrl.integrators._props import Components, read_depth
 from nlvrl.integrators.camera_path import sensor_of
-from nlvrl.integrators.common import CompileMeter, camera_pass
-from nlvrl.integrators.photons import DIRECT, trace_vertices
+from nlvrl.integrators.common import CompileMeter, camera_pass, camera_pass_items, check_scene
+from nlvrl.integrators.photons import DIRECT, VERTEX_BATCH_RECORDS, trace_vertices
 from nlvrl.media import marcher
 from nlvrl.media.connections import straight_connection
+from nlvrl.media.marcher import PathsCut
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_eval
 from nlvrl.media.radiance import camera_weight, initial_weight, squared_index
@@ -123,6 +130,7 @@ class LightTracer(mi.SamplingIntegrator):
         if self.seed >= 2**32:
             raise ValueError(f"seed: must be an integer in [0, 2^32), got {self.seed}")
         self.progress = read_bool(props, "progress", True)
+        self.memory_limit = memory.read_limit(props)
         self.record = {}
         self._nonfinite = None
 
@@ -244,15 +252,23 @@ class LightTracer(mi.SamplingIntegrator):
         """The light pass, then the camera pass of directly seen emitters, summed in the film."""
         sensor = sensor_of(scene, sensor)
         self._check_sensor(sensor)
-        meter = CompileMeter().start()
-        medium = scene_medium(scene)
+        check_scene(self, scene, sensor, PLUGIN_NAME)
         film = sensor.film()
         width, height = (int(v) for v in film.crop_size())
+        records = 2 * 4 * (RECORD_FLOATS + 1) * VERTEX_BATCH_RECORDS   # a batch's, on the device and the host
+        memory.check(camera_pass_items(sensor, spp)
+                     + [("emissions", "a batch's connection records", records),
+                        ("resolution", f"splat image ({width}×{height}, float64)", width * height * 3 * 8)],
+                     self.memory_limit, PLUGIN_NAME)
+        meter = CompileMeter().start()
+        medium = scene_medium(scene)
         image = np.zeros((height, width, 3), np.float64)
-        trace_s, splat_s, connections, splats, nonfinite, emissions = self._light_pass(scene, sensor, medium, image)
-        start = time.perf_counter()
-        self._nonfinite = dr.zeros(mi.UInt32, 1)
-        camera_pass(self, scene, sensor, seed, spp, develop=False)
+        with PathsCut() as cut:
+            trace_s, splat_s, connections, splats, nonfinite, emissions = self._light_pass(scene, sensor, medium,
+                                                                                           image)
+            start = time.perf_counter()
+            self._nonfinite = dr.zeros(mi.UInt32, 1)
+            camera_pass(self, scene, sensor, seed, spp, develop=False)
         spp = int(spp) if spp else sensor.sampler().sample_count()
         # The camera pass left spp samples of weight 1 in every pixel (a box filter): the
         # splats go in with weight 0, times spp, so that the film's division leaves them whole.
@@ -266,7 +282,8 @@ class LightTracer(mi.SamplingIntegrator):
         render_s = splat_s + time.perf_counter() - start
         self.record = {"trace_s": trace_s, "build_s": 0.0, "render_s": render_s, "total_s": trace_s + render_s,
                        "emissions": emissions, "connections": connections, "splats": splats,
-                       "nonfinite_samples": nonfinite + int(self._nonfinite[0]), **meter.stop()}
+                       "nonfinite_samples": nonfinite + int(self._nonfinite[0]), "paths_cut": cut.count(),
+                       **meter.stop()}
         return result
 
     @staticmethod
