@@ -6,11 +6,14 @@ Scene: the laser tank at 16×16, 4 spp, straight camera rays, 4000 VRLs
 every render: the VRLs are identical, and in the same (sorted) order, so with
 the same render seed a lightcut render and the brute-force render trace the
 same camera rays and give every (query, VRL) pair the same random numbers. A
-lightcut leaf then contributes exactly the term the brute-force sum has for
-that VRL, and the paired difference D = lightcut − brute force of two such
-renders holds only what the lightcut changes. Its expectation over render
-seeds is the lightcut's bias; its spread over seeds, the noise the lightcut
-adds.
+stochastic lightcut's leaf then contributes exactly the term the brute-force
+sum has for that VRL, and the paired difference D = lightcut − brute force of
+two such renders holds only what the lightcut changes. Its expectation over
+render seeds is the lightcut's bias; its spread over seeds, the noise the
+lightcut adds. Deterministic lightcuts' leaves are pieces of the VRLs
+(``tree_piece_fraction``), each with numbers of its own: their D also holds
+the pieces' sampling noise, which has expectation 0 (the pieces add up to
+their VRL) and widens the standard error the test allows for.
 
 Deterministic lightcuts promise, per query, that every cluster they
 approximate has an error bound below ε = ``error_threshold`` times the
@@ -116,11 +119,11 @@ def test_deterministic_lightcut_matches_brute_force_per_pixel(scene, brute_force
 def test_the_per_pixel_test_sees_lightcuts_that_break_their_promise(scene, brute_force):
     """Lightcuts stopped at 128 nodes (every cut ends before its bounds are below ε; pixel
     errors up to ~36% of the mean) fail the ε = 0.02 test above by standard errors to spare
-    (measured excess 8.9 against the critical 5.4): that test could fail. (A looser ε alone
+    (measured excess 10.7 against the critical 5.4, the leaves VRL pieces): that test could fail. (A looser ε alone
     barely changes these cuts: with VRLs as whole flights most of a cut is leaves; ε = 1
     measured an excess of only 4.9.)"""
     images, record = deterministic(scene, ERROR_THRESHOLD, max_cut=128)
-    assert record["cut_limit_fraction"] == 1
+    assert record["cut_limit_fraction"] > 0.95
     excess, critical, _ = promise_excess(images, brute_force[0][:DETERMINISTIC_RENDERS])
     assert excess.max() > critical
 

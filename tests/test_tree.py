@@ -14,7 +14,7 @@ import mitsuba as mi
 
 from nlvrl.media.phase import hg_eval, hg_max
 from nlvrl.luminance import LUMINANCE
-from nlvrl.tree import (DeviceLightTree, PolylineQuery, Query, TreeLightSampler, build_tree,
+from nlvrl.tree import (DeviceLightTree, PolylineQuery, Query, TreeLightSampler, build_tree, split_segments,
                         lightcut_deterministic, lightcut_stochastic)
 from nlvrl.tree.build import METHODS
 
@@ -322,9 +322,39 @@ def test_the_device_tree_owns_its_memory_and_keeps_every_field():
     np.testing.assert_array_equal(np.where(tree.is_leaf, -1, right.numpy().astype(np.int64)), tree.right)
     np.testing.assert_array_equal(device.parent(nodes).numpy(), np.maximum(tree.parent, 0))
     np.testing.assert_array_equal(device.rep(nodes).numpy(), tree.rep)
+    view = device.node(nodes)   # the traversals' packet loads read the same fields
+    for got, want in zip(view.cluster + (view.rep_intensity, view.rep) + view.children,
+                         device.cluster(nodes) + (device.rep_intensity(nodes), device.rep(nodes))
+                         + device.children(nodes)):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
     tree.intensity[...] = -1.0   # the frozen dataclass still holds mutable arrays
     np.testing.assert_array_equal(device.cluster(nodes)[3].numpy(), before[3])
     assert device.n_nodes == tree.n_nodes and device.max_depth == tree.max_depth
+
+
+def test_split_segments_cuts_each_vrl_into_pieces_that_add_up_to_it():
+    """Pieces chain from the VRL's origin to its end, none longer than the limit, fewest
+    possible; by quadrature their contributions to a camera piece add up to the VRL's."""
+    rng = np.random.default_rng(5)
+    o, d, t, phi = random_vrls(rng, 40, max_length=2.0)
+    t[:3] = (0.0, 0.3, 0.6)   # empty, exactly the limit, twice the limit
+    po, pd, pt, pphi, source = split_segments(o, d, t, phi, 0.3)
+    assert np.all(pt <= 0.3 * (1 + 1e-12))
+    np.testing.assert_array_equal(np.bincount(source, minlength=40), np.maximum(np.ceil(t / 0.3), 1))
+    np.testing.assert_allclose(np.bincount(source, pt, 40), t, rtol=1e-12)
+    first = np.r_[True, source[1:] != source[:-1]]
+    np.testing.assert_allclose(po[first], o, atol=1e-12)
+    last = np.r_[first[1:], True]
+    np.testing.assert_allclose((po + pd * pt[:, None])[last], o + d * t[:, None], atol=1e-12)
+    np.testing.assert_array_equal(pd, d[source])
+    np.testing.assert_array_equal(pphi, phi[source])
+    x, wc, s_ = np.array([0.1, -0.2, 0.3]), np.array([0.0, 0.0, 1.0]), 1.5
+    whole = vrl_contribution(np.tile(x, (40, 1)), np.tile(wc, (40, 1)), np.full(40, s_), o, d, t, 0.5, 0.8, 0.3)
+    pieces = vrl_contribution(np.tile(x, (len(pt), 1)), np.tile(wc, (len(pt), 1)), np.full(len(pt), s_),
+                              po, pd, pt, 0.5, 0.8, 0.3)
+    np.testing.assert_allclose(np.bincount(source, pieces, 40), whole, rtol=1e-6)
+    kept = split_segments(o, d, t, phi, 0.0)
+    np.testing.assert_array_equal(kept[2], t)
 
 
 # ---------------------------------------------------------------- lightcuts

@@ -26,6 +26,11 @@ max_cut             int     1024        ``deterministic``: most nodes in a cut; 
                                         stopped here is not held to ``error_threshold``
                                         (``record['cut_limit_fraction']`` says how often)
 max_leaves          int     1           ``stochastic``: leaf evaluations per query
+tree_piece_         float   1/32        ``deterministic``: the light tree's leaves are
+fraction                                pieces of the VRLs no longer than this fraction of
+                                        the VRLs' bounding-box diagonal (0: whole VRLs);
+                                        pieces add up to their VRL exactly and their
+                                        smaller boxes give smaller cuts
 tree_method         string  ploc        light-tree build (:func:`nlvrl.tree.build_tree`)
 visibility          bool    true        connections see the scene
                                         (:mod:`nlvrl.media.connections`): surfaces block,
@@ -157,7 +162,7 @@ from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.radiance import rescales, squared_index
 from nlvrl.params import read_bool, read_choice, read_float
 from nlvrl.tree import (DeviceLightTree, PolylineQuery, Query, build_tree, lightcut_deterministic,
-                        lightcut_stochastic)
+                        lightcut_stochastic, split_segments)
 from nlvrl.tree.build import METHODS as TREE_METHODS
 from nlvrl.tree.ranges import RangeResult
 
@@ -212,6 +217,10 @@ def _from_light_mask(flags, components):
     return mask
 
 
+#: Default ``tree_piece_fraction``: at 1/32 of the diagonal the laser tank's deterministic cuts
+#: (16k VRLs, 128², linear rays) shrink from 458 to 268 nodes, and their camera pass's CPU time
+#: by 1.4×, at a lower error against brute force (docs/design.md §12).
+TREE_PIECE_FRACTION = 1 / 32
 MAX_LOCAL_ARRAY = 65535     # Dr.Jit's limit on a local array's entries ("limited to 65536" refuses 65536)
 SURFACE_QUERY = 0xFFFFFFFF  # query_seed key of a path's surface query (chords count from 0)
 
@@ -243,6 +252,8 @@ class VirtualRayLights(mi.SamplingIntegrator):
                 raise ValueError(f"{key}: must be in [1, {MAX_LOCAL_ARRAY}] (it sizes a per-lane array, which "
                                  f"Dr.Jit limits to {MAX_LOCAL_ARRAY} entries), got {getattr(self, key)}")
         self.tree_method = read_choice(props, "tree_method", "ploc", TREE_METHODS)
+        self.tree_piece_fraction = read_float(props, "tree_piece_fraction", TREE_PIECE_FRACTION, minimum=0.0,
+                                              maximum=1.0)
         self.visibility = read_bool(props, "visibility", True)
         self.min_distance_clamp = read_float(props, "min_distance_clamp", 0.0, minimum=0.0)
         self.photons = PhotonSettings.from_props(props)
@@ -330,14 +341,17 @@ class VirtualRayLights(mi.SamplingIntegrator):
         tree_bytes = 0
         if uses_vrls and photons.vrls.count:
             v = photons.vrls
-            vrls = VRLSet.from_numpy(v.origin, v.direction, v.length, v.power)
+            vrls = tree_vrls = VRLSet.from_numpy(v.origin, v.direction, v.length, v.power)
             if self.lightcut != "none":
-                host_tree = build_tree(v.origin, v.direction, v.length, v.power, method=self.tree_method,
-                                       seed=self.photons.seed)
+                leaves = (v.origin, v.direction, v.length, v.power)
+                if self.lightcut == "deterministic" and self.tree_piece_fraction > 0:
+                    leaves = self._tree_pieces(*leaves)
+                    tree_vrls = VRLSet.from_numpy(*leaves)
+                host_tree = build_tree(*leaves, method=self.tree_method, seed=self.photons.seed)
                 tree = DeviceLightTree.from_tree(host_tree)
-                tree_bytes = tree.nbytes
+                tree_bytes = tree.nbytes + (4 * 10 * tree_vrls.count if tree_vrls is not vrls else 0)
         build_s = time.perf_counter() - start
-        self._prepared = (estimates, vrls, tree)
+        self._prepared = (estimates, vrls, tree, tree_vrls if tree is not None else None)
         # Queries, cut nodes, leaf evaluations, cuts that reached max_cut.
         self._counters = [dr.zeros(mi.UInt32, 1) for _ in range(4)]
         vrl_bytes = 4 * 10 * (vrls.count if vrls is not None else 0)
@@ -347,11 +361,22 @@ class VirtualRayLights(mi.SamplingIntegrator):
                        "emissions": photons.emissions, "vrls": vrls.count if vrls is not None else 0,
                        "vrls_per_emission": (photons.vrls.count / photons.emissions_per_map["vrls"]
                                              if photons.emissions_per_map["vrls"] else 0.0),
-                       "photons": photons.volume.count}
+                       "photons": photons.volume.count, "tree_leaves": tree.n_vrls if tree is not None else 0}
         for key, beam_set in zip(_flight_class_keys(components.name), self._beams):
             name = key.replace("_radius", "s")
             self.record.update({name: beam_set.count, key: beam_set.radius})
         return photons
+
+    def _tree_pieces(self, origin, direction, length, power):
+        """The VRLs cut for the light tree (:func:`~nlvrl.tree.split_segments`) at
+        ``tree_piece_fraction`` of their bounding box's diagonal, within the memory budget."""
+        ends = np.concatenate([origin, origin + direction * length[:, None]])
+        diagonal = float(np.linalg.norm(ends.max(axis=0) - ends.min(axis=0)))
+        *pieces, _ = split_segments(origin, direction, length, power, self.tree_piece_fraction * diagonal)
+        count = len(pieces[2])
+        memory.check([("tree_piece_fraction", f"light tree over {count} VRL pieces",
+                       count * memory.TREE_BYTES_PER_VRL)], self.memory_limit, PLUGIN_NAME)
+        return pieces
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         return render_with_prepass(self, scene, sensor, seed, spp, develop, evaluate)
@@ -425,7 +450,9 @@ class VirtualRayLights(mi.SamplingIntegrator):
     def sample(self, scene, sampler, ray, medium=None, active=True):
         if self._prepared is None:
             raise RuntimeError("nlvrl_vrl: call render() (or prepare) before sampling")
-        estimates, vrls, tree = self._prepared
+        estimates, vrls, tree, tree_vrls = self._prepared
+        # A cut's leaves index the tree's own VRL list (pieces of the VRLs, or the VRLs).
+        query_vrls = tree_vrls if tree is not None else vrls
         nl_medium = scene_medium(scene)
         width = dr.width(ray.o)
         inside = starts_inside(medium, nl_medium, width)
@@ -451,14 +478,14 @@ class VirtualRayLights(mi.SamplingIntegrator):
             else:
                 total = estimates.beam(slot.origin, slot.direction, slot.length, mask)
             if queries_vrls and self.query == "segment":
-                total += self._chord_query(nl_medium, connection, vrls, tree, query_seed(lane_seed, index), sampler,
+                total += self._chord_query(nl_medium, connection, query_vrls, tree, query_seed(lane_seed, index), sampler,
                                            slot.origin, slot.direction, slot.length, mask)
             return total
 
         path_estimate = None
         if queries_vrls and self.query == "atomic":
             def path_estimate(polyline, sampler, mask):
-                return self._path_query(nl_medium, connection, vrls, tree, lane_seed, sampler, polyline, mask)
+                return self._path_query(nl_medium, connection, query_vrls, tree, lane_seed, sampler, polyline, mask)
 
         surface = None
         if components.surface:

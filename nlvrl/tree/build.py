@@ -139,6 +139,29 @@ def build_tree(origin, direction, length, power, method="ploc", seed=0):
     return _aggregate(left, right, parent, vrl_of_leaf, lo, hi, power, length, method, seed)
 
 
+def split_segments(origin, direction, length, power, max_length):
+    """VRLs cut into pieces no longer than ``max_length``, each VRL into equal pieces.
+
+    A VRL's contribution is Φ times an integral along its length, so the
+    pieces' contributions add up to the VRL's exactly; a tree over the pieces
+    has smaller boxes than one over long VRLs, hence tighter bounds and
+    smaller cuts. ``max_length`` ≤ 0 or ∞ leaves the VRLs whole.
+
+    Returns ``(origin, direction, length, power, source)``, the pieces' arrays
+    as :func:`build_tree` takes them and ``source`` (int64 (m,)), the VRL each
+    piece comes from; pieces of one VRL are consecutive, in order along it.
+    """
+    origin, direction, length, power = _validated(origin, direction, length, power)
+    if not max_length > 0 or not np.isfinite(max_length):
+        return origin, direction, length, power, np.arange(len(length))
+    pieces = np.maximum(np.ceil(length / max_length), 1).astype(np.int64)
+    source = np.repeat(np.arange(len(length)), pieces)
+    number = np.arange(len(source)) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+    piece_length = (length / pieces)[source]
+    piece_origin = origin[source] + direction[source] * (number * piece_length)[:, None]
+    return piece_origin, direction[source], piece_length, power[source], source
+
+
 def _validated(origin, direction, length, power):
     arrays = {}
     for name, value, trailing in (("origin", origin, (3,)), ("direction", direction, (3,)),

@@ -50,6 +50,14 @@ class DeviceLightTree:
     def _link(self, node, k, active):
         return dr.gather(mi.Int32, self.links, node * _LINKS + k, active)
 
+    def node(self, node, active=True):
+        """Everything a traversal step reads about ``node``: a :class:`NodeView` from two
+        packet loads (one 64-byte record, one 16-byte link row) instead of twenty gathers."""
+        width = dr.width(node)
+        record = dr.gather(mi.ArrayXf, self.records, node, active, shape=(_RECORD, width))
+        links = dr.gather(mi.ArrayXi, self.links, node, active, shape=(_LINKS, width))
+        return NodeView(record, links)
+
     def children(self, node, active=True):
         """(left, right, is_leaf) of ``node``; children are meaningless for leaves."""
         left, right = self._link(node, 0, active), self._link(node, 1, active)
@@ -84,3 +92,36 @@ class DeviceLightTree:
     def bound(self, query, node, sigma_s, sigma_t, g, active=True, tight=True):
         """:func:`~nlvrl.tree.bound.cluster_bound` of ``node`` for ``query`` (RGB)."""
         return query.cluster_bound(*self.cluster(node, active), sigma_s, sigma_t, g, active, tight)
+
+
+class NodeView:
+    """One node's record and links as read by :meth:`DeviceLightTree.node` (fields in
+    :class:`DeviceLightTree`'s layout)."""
+
+    def __init__(self, record, links):
+        self._record, self._links = record, links
+
+    def _triple(self, dtype, offset):
+        return dtype(self._record[offset], self._record[offset + 1], self._record[offset + 2])
+
+    @property
+    def children(self):
+        """(left, right, is_leaf), as :meth:`DeviceLightTree.children`."""
+        left, right = self._links[0], self._links[1]
+        return mi.UInt32(dr.maximum(left, 0)), mi.UInt32(dr.maximum(right, 0)), left < 0
+
+    @property
+    def rep(self):
+        """Representative VRL."""
+        return mi.UInt32(self._links[3])
+
+    @property
+    def cluster(self):
+        """(bbox_min, bbox_max, Σ Φ, Σ Φt, longest length), as :meth:`DeviceLightTree.cluster`."""
+        return (self._triple(mi.Point3f, 0), self._triple(mi.Point3f, 3), self._triple(mi.Color3f, 6),
+                self._triple(mi.Color3f, 9), mi.Float(self._record[12]))
+
+    @property
+    def rep_intensity(self):
+        """Φ t of the representative (RGB)."""
+        return self._triple(mi.Color3f, 13)

@@ -118,13 +118,13 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
     HeapEntry, CutSlot = local_heap.entry_type(mi.variant()), _cut_slot_type(mi.variant())
 
-    def describe(node, rep_value, mask):
-        """(heap key, estimate) of a node whose representative contributes ``rep_value``."""
-        _, _, leaf = tree.children(node, mask)
-        cluster = tree.cluster(node, mask)
+    def describe(view, rep_value, mask):
+        """(heap key, estimate) of a node (its :class:`NodeView`) whose representative contributes ``rep_value``."""
+        _, _, leaf = view.children
+        cluster = view.cluster
         intensity = cluster[3]
         bound = query.cluster_bound(*cluster, sigma_s, sigma_t, g, mask)
-        rep_intensity = tree.rep_intensity(node, mask)
+        rep_intensity = view.rep_intensity
         ratio = dr.select(rep_intensity > 0, intensity / dr.select(rep_intensity > 0, rep_intensity, 1), 0)
         estimate = dr.select(leaf, rep_value, dr.minimum(rep_value * ratio, bound))
         return dr.select(leaf, -1.0, luminance(bound)), estimate
@@ -134,8 +134,9 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     root = dr.zeros(mi.UInt32, width)
     heap = dr.alloc_local(HeapEntry, int(max_cut))
     slots = dr.alloc_local(CutSlot, int(max_cut))
-    value = leaf_estimate(tree.rep(root, active), active)
-    key, estimate = describe(root, value, active)
+    root_view = tree.node(root, active)
+    value = leaf_estimate(root_view.rep, active)
+    key, estimate = describe(root_view, value, active)
     heap[root] = HeapEntry(key, root)
     slots[root] = CutSlot(root, estimate, value)
     size = dr.full(mi.UInt32, 1, width)
@@ -148,13 +149,14 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     def body(heap, slots, size, total, evaluations, split):
         top = heap.read(root, split)
         parent = slots.read(top.item, split)
-        a, b, _ = tree.children(parent.node, split)
-        rep_a, rep_b = tree.rep(a, split), tree.rep(b, split)
-        a_shares = rep_a == tree.rep(parent.node, split)
-        fresh = leaf_estimate(dr.select(a_shares, rep_b, rep_a), split)
+        parent_view = tree.node(parent.node, split)
+        a, b, _ = parent_view.children
+        view_a, view_b = tree.node(a, split), tree.node(b, split)
+        a_shares = view_a.rep == parent_view.rep
+        fresh = leaf_estimate(dr.select(a_shares, view_b.rep, view_a.rep), split)
         value_a, value_b = dr.select(a_shares, parent.rep_value, fresh), dr.select(a_shares, fresh, parent.rep_value)
-        key_a, estimate_a = describe(a, value_a, split)
-        key_b, estimate_b = describe(b, value_b, split)
+        key_a, estimate_a = describe(view_a, value_a, split)
+        key_b, estimate_b = describe(view_b, value_b, split)
         total = dr.select(split, total + estimate_a + estimate_b - parent.estimate, total)
         slots.write(CutSlot(a, estimate_a, value_a), top.item, split)   # a takes its parent's slot
         slots.write(CutSlot(b, estimate_b, value_b), size, split)       # b a new one
