@@ -61,3 +61,16 @@ def _range(minimum, maximum, exclusive_minimum):
     if minimum is None:
         return f" <= {maximum:g}"
     return f" in {'(' if exclusive_minimum else '['}{minimum:g}, {maximum:g}]"
+
+
+def named_factory(plugin, cls):
+    """The ``mi.register_*`` factory of ``cls`` whose bad-input errors (ValueError) name
+    ``plugin`` first, so a message reads "plugin: parameter: ...", whichever reader raised it."""
+    def construct(props):
+        try:
+            return cls(props)
+        except ValueError as error:
+            if str(error).startswith(f"{plugin}:"):
+                raise
+            raise ValueError(f"{plugin}: {error}") from error
+    return construct

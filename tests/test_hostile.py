@@ -383,7 +383,7 @@ def test_an_ior_step_too_small_for_the_boundary_shape_is_refused_at_the_first_re
 def test_vrl_single_scattering_by_photons_without_photons_is_refused_at_load():
     error, seconds = refused(mi.load_dict, {"type": "nlvrl_vrl", "components": "single",
                                             "single_scattering": "photons", "volume_photons": 0})
-    assert one_line(error).startswith("ValueError: volume_photons: components='single' with "
+    assert one_line(error).startswith("ValueError: nlvrl_vrl: volume_photons: components='single' with "
                                       "single_scattering='photons' needs volume photons") and seconds < FAST_S
 
 
@@ -473,6 +473,7 @@ BAD_INTEGRATOR_PROPS = [
 def test_bad_integrator_parameters_are_refused_at_load_naming_them(name, props, named):
     error, seconds = refused(mi.load_dict, {"type": name, **props})
     assert is_bad_input(error) and f"{named}:" in one_line(error) and seconds < FAST_S, one_line(error)
+    assert f"{name}: " in one_line(error), one_line(error)   # the plugin is named too
 
 
 BOX = {"bbox_min": [-1, -1, -1], "bbox_max": [1, 1, 1]}
@@ -499,6 +500,7 @@ BAD_MEDIUM_PROPS = [
 def test_bad_medium_parameters_are_refused_at_load_naming_them(props, named):
     error, seconds = refused(mi.load_dict, medium(**props))
     assert is_bad_input(error) and named in one_line(error) and seconds < FAST_S, one_line(error)
+    assert "nlvrl_nonlinear: " in one_line(error), one_line(error)
 
 
 @pytest.mark.parametrize("kwargs, named", [({"resolution": (0, 4)}, "resolution"), ({"resolution": "big"}, "resolution"),

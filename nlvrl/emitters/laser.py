@@ -31,7 +31,7 @@ import mitsuba as mi
 import numpy as np
 
 from nlvrl.luminance import LUMINANCE
-from nlvrl.params import read_float
+from nlvrl.params import named_factory, read_float
 
 PLUGIN_NAME = "nlvrl_laser"
 PLUGIN_KIND = "emitter"
@@ -126,4 +126,4 @@ class Laser(mi.Emitter):
         return f"Laser[origin={self.origin.tolist()}, direction={self.direction.tolist()}, flux_rgb={self.flux_rgb.tolist()}]"
 
 
-mi.register_emitter(PLUGIN_NAME, lambda props: Laser(props))
+mi.register_emitter(PLUGIN_NAME, named_factory(PLUGIN_NAME, Laser))

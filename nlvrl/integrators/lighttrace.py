@@ -97,7 +97,7 @@ from nlvrl.media.marcher import PathsCut
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_eval
 from nlvrl.media.radiance import camera_weight, initial_weight, squared_index
-from nlvrl.params import read_bool, read_choice, read_integer
+from nlvrl.params import named_factory, read_bool, read_choice, read_integer
 
 PLUGIN_NAME = "nlvrl_lighttrace"
 PLUGIN_KIND = "integrator"
@@ -117,8 +117,6 @@ class LightTracer(mi.SamplingIntegrator):
 
     def __init__(self, props):
         super().__init__(props)
-        if not mi.is_rgb:
-            raise ValueError(f"{PLUGIN_NAME}: splats RGB; variant {mi.variant()} is not an RGB variant")
         self.emissions = read_integer(props, "emissions", 1_000_000, minimum=1)
         self.components = Components.from_props(props)
         camera_rays = read_choice(props, "camera_rays", "linear", CAMERA_RAYS)
@@ -288,7 +286,9 @@ class LightTracer(mi.SamplingIntegrator):
 
     @staticmethod
     def _check_sensor(sensor):
-        """Refuse, by name, the sensors a pinhole connection cannot serve."""
+        """Refuse, by name, the sensors a pinhole connection cannot serve (and variants it cannot splat in)."""
+        if not mi.is_rgb:
+            raise ValueError(f"{PLUGIN_NAME}: splats RGB; variant {mi.variant()} is not an RGB variant")
         if not str(sensor).startswith("PerspectiveCamera") or sensor.needs_aperture_sample():
             raise ValueError(f"sensor: {PLUGIN_NAME} connects to a pinhole and needs Mitsuba's 'perspective' "
                              f"camera, got {str(sensor).split('[')[0]}")
@@ -352,4 +352,4 @@ class LightTracer(mi.SamplingIntegrator):
         return f"LightTracer[emissions={self.emissions}, components={self.components.name}, seed={self.seed}]"
 
 
-mi.register_integrator(PLUGIN_NAME, lambda props: LightTracer(props))
+mi.register_integrator(PLUGIN_NAME, named_factory(PLUGIN_NAME, LightTracer))

@@ -51,6 +51,7 @@ from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_sample
 from nlvrl.media.radiance import camera_weight, crossing_factor, initial_weight, squared_index
+from nlvrl.params import named_factory
 
 PLUGIN_NAME = "nlvrl_volpath"
 PLUGIN_KIND = "integrator"
@@ -164,4 +165,4 @@ class NonlinearVolpath(mi.SamplingIntegrator):
         return f"NonlinearVolpath[max_depth={self.max_depth}, rr_depth={self.rr_depth}]"
 
 
-mi.register_integrator(PLUGIN_NAME, lambda props: NonlinearVolpath(props))
+mi.register_integrator(PLUGIN_NAME, named_factory(PLUGIN_NAME, NonlinearVolpath))

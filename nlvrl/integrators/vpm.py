@@ -71,6 +71,7 @@ from nlvrl.integrators.photon_estimates import PhotonEstimates
 from nlvrl.integrators.photons import DIRECT, trace_photons
 from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.nonlinear import scene_medium, starts_inside
+from nlvrl.params import named_factory
 
 PLUGIN_NAME = "nlvrl_vpm"
 PLUGIN_KIND = "integrator"
@@ -151,4 +152,4 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
                 f"components={self.photons.components.name}, camera_rays={self.photons.camera_rays}]")
 
 
-mi.register_integrator(PLUGIN_NAME, lambda props: VolumetricPhotonMapping(props))
+mi.register_integrator(PLUGIN_NAME, named_factory(PLUGIN_NAME, VolumetricPhotonMapping))

@@ -160,7 +160,7 @@ from nlvrl.media.chords import FootprintTolerance
 from nlvrl.media.connections import straight_connection
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.radiance import rescales, squared_index
-from nlvrl.params import read_bool, read_choice, read_float
+from nlvrl.params import named_factory, read_bool, read_choice, read_float
 from nlvrl.tree import (DeviceLightTree, PolylineQuery, Query, build_tree, lightcut_deterministic,
                         lightcut_stochastic, split_segments)
 from nlvrl.tree.build import METHODS as TREE_METHODS
@@ -533,4 +533,4 @@ class VirtualRayLights(mi.SamplingIntegrator):
                 f"camera_rays={self.photons.camera_rays}]")
 
 
-mi.register_integrator(PLUGIN_NAME, lambda props: VirtualRayLights(props))
+mi.register_integrator(PLUGIN_NAME, named_factory(PLUGIN_NAME, VirtualRayLights))

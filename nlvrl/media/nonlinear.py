@@ -71,7 +71,7 @@ from nlvrl.media.fields import ConstantField, GridField, LayeredField, SmoothFie
 from nlvrl.media.marcher import MAX_PIECES
 from nlvrl.media.phase import phase_g
 from nlvrl.media.radiance import RADIANCE_MODELS
-from nlvrl.params import read_choice, read_float, read_integer
+from nlvrl.params import named_factory, read_choice, read_float, read_integer
 
 PLUGIN_NAME = "nlvrl_nonlinear"
 PLUGIN_KIND = "medium"
@@ -403,4 +403,4 @@ def starts_inside(ray_medium, medium, width):
     return mi.Bool(ray_medium == medium_pointer(medium)) | dr.zeros(mi.Bool, width)
 
 
-mi.register_medium(PLUGIN_NAME, lambda props: NonlinearMedium(props))
+mi.register_medium(PLUGIN_NAME, named_factory(PLUGIN_NAME, NonlinearMedium))
