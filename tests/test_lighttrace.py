@@ -353,7 +353,9 @@ def test_another_emission_count_or_seed_compiles_no_kernel():
 
 @pytest.mark.parametrize("key, value", [("emissions", 0), ("emissions", -5), ("emissions", 2.5),
                                         ("components", "direct"), ("camera_rays", "curved"),
-                                        ("max_depth", 0), ("seed", -1)])
+                                        ("max_depth", 0), ("seed", -1), ("mirror_bounces", -1),
+                                        ("mirror_bounces", 1.5), ("mirror_bounces", "two"),
+                                        ("mirror_bounces", 9)])
 def test_bad_properties_are_refused_naming_them(key, value):
     with pytest.raises((RuntimeError, ValueError), match=key):
         mi.load_dict(lighttrace(**{key: value}))
@@ -371,3 +373,205 @@ def test_sensors_a_pinhole_connection_cannot_serve_are_refused(change, key):
     integrator = mi.load_dict(lighttrace(emissions=1000))
     with pytest.raises(ValueError, match=key):
         integrator.render(mi.load_dict(scene), spp=1)
+
+
+# ---------------------------------------------------------------------------
+# planar mirrors: connections to the camera's images
+# ---------------------------------------------------------------------------
+
+T = mi.ScalarTransform4f
+MIRROR_EMISSIONS = 200_000
+MIRROR_REFERENCE_SPP = 8192
+MIRROR_VIEW = dict(origin=[0, 0.9, 3.0], target=[0, -0.4, -1], fov=13)
+CORNER_VIEW = dict(origin=[0.3, 0.9, 2.0], target=[-1, -0.5, -1], fov=24)
+LIGHT_IN_MIRROR_VIEW = dict(origin=[0, 0.9, 3.0], target=[0, 1.2, -1], fov=8)
+
+
+def mirror_scene(view=MIRROR_VIEW, corner=False, material="Au"):
+    """A diffuse floor (y = −1) lit by a large area light above it (y = 1.5, facing down), a
+    gold mirror (Mitsuba's ``conductor``) standing on the floor's far edge (z = −1, facing
+    the camera), a cube of constant-index fog between them, and, with ``corner``, a second
+    gold mirror at x = −1 at right angles to the first. The views: ``MIRROR_VIEW`` sees the
+    mirror only, and in it the floor and the fog; ``CORNER_VIEW`` looks into the corner, most
+    pixels through both mirrors (either order); ``LIGHT_IN_MIRROR_VIEW`` sees the light in the
+    mirror (and, at the bottom, the sky beyond it), never straight. The camera is in vacuum, 8×8."""
+    conductor = {"type": "conductor", "material": material}
+    scene = {
+        "type": "scene",
+        "fog": {"type": "nlvrl_nonlinear", "sigma_t": 1.0, "albedo": 0.8, "ior_type": "constant",
+                "bbox_min": [-0.6, -0.9, 0.0], "bbox_max": [0.6, 0.1, 1.2]},
+        "fog-box": {"type": "cube", "to_world": T().translate([0, -0.4, 0.6]).scale([0.6, 0.5, 0.6]),
+                    "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}},
+        "floor": {"type": "rectangle", "to_world": T().translate([0, -1, 2]).rotate([1, 0, 0], -90).scale([2, 3, 1]),
+                  "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.6, 0.5]}}},
+        "light": {"type": "rectangle", "to_world": T().translate([0, 1.5, 2]).rotate([1, 0, 0], 90).scale([2, 3, 1]),
+                  "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}},
+        "mirror": {"type": "rectangle", "to_world": T().translate([0, 0.25, -1]).scale([2, 1.25, 1]),
+                   "bsdf": conductor},
+        "sensor": {"type": "perspective", "fov": view["fov"],
+                   "to_world": T().look_at(origin=view["origin"], target=view["target"], up=[0, 1, 0]),
+                   "sampler": {"type": "stratified", "sample_count": CORNELL_SPP},
+                   "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"},
+                            "pixel_format": "rgb"}}}
+    if corner:
+        scene["side"] = {"type": "rectangle", "bsdf": conductor,
+                         "to_world": T().translate([-1, 0.25, 2]).rotate([0, 1, 0], 90).scale([3, 1.25, 1])}
+    return mi.load_dict(scene)
+
+
+SURFACE_PLANES = {"floor": (1, -1.0), "light": (1, 1.5), "mirror": (2, -1.0), "side": (0, -1.0)}
+
+
+def first_surfaces(scene, bounces=4, grid=24):
+    """What the camera's rays through a grid over the film meet, mirror after mirror: one tuple
+    of surface names per ray, by the plane hit (Mitsuba merges the two mirrors into one mesh;
+    the fog's null box is passed; 'escape' where nothing is met)."""
+    sensor = scene.sensors()[0]
+    u, v = np.meshgrid((np.arange(grid) + 0.5) / grid, (np.arange(grid) + 0.5) / grid)
+    ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(u.ravel(), v.ravel()), mi.Point2f(0.5))
+    paths = [[] for _ in range(grid * grid)]
+    open_lanes = np.ones(grid * grid, bool)
+    for _ in range(bounces):
+        si = scene.ray_intersect(ray)
+        while True:   # through null surfaces
+            null = si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+            if not dr.any(null):
+                break
+            si = dr.select(null, scene.ray_intersect(si.spawn_ray(ray.d)), si)
+        points, valid = si.p.numpy().T, si.is_valid().numpy()
+        names = [next((name for name, (axis, at) in SURFACE_PLANES.items() if abs(p[axis] - at) < 1e-4), "other")
+                 if ok else "escape" for p, ok in zip(points, valid)]
+        for k in np.flatnonzero(open_lanes):
+            paths[k].append(names[k])
+        open_lanes &= np.array([name in ("mirror", "side") for name in names])
+        ray = si.spawn_ray(si.to_world(mi.reflect(si.wi)))
+    return [tuple(path) for path in paths]
+
+
+def test_the_mirror_views_see_what_their_tests_need():
+    """Preconditions: the mirror view sees the floor only in the mirror (never straight), the
+    corner view sees the floor through both mirrors in both orders, the light view sees the
+    light in the mirror only (or nothing)."""
+    seen = set(first_surfaces(mirror_scene()))
+    assert seen == {("mirror", "floor")}, seen
+    corner = set(first_surfaces(mirror_scene(CORNER_VIEW, corner=True)))
+    assert {("mirror", "side", "floor"), ("side", "mirror", "floor")} <= corner, corner
+    light = set(first_surfaces(mirror_scene(LIGHT_IN_MIRROR_VIEW)))
+    assert ("mirror", "light") in light and light <= {("mirror", "light"), ("mirror", "escape")}, light
+
+
+def test_planar_mirrors_are_found_by_plane():
+    """The laser tank's mirrors (Mitsuba merges them into one mesh of two planes) are two
+    mirrors: the floor y = −149.1 and the wall x = 399.9; the fog box's null cube and the
+    diffuse floor are none; a sphere of conductor is curved (skipped)."""
+    from nlvrl.media import mirrors
+    found = mirrors.planar_mirrors(mi.load_dict(scenes.laser(resolution=(4, 4))))
+    planes = sorted((tuple(np.round(np.abs(m.normal), 6)), round(abs(m.offset), 3)) for m in found)
+    assert planes == [((0.0, 1.0, 0.0), 149.1), ((1.0, 0.0, 0.0), 399.9)], planes
+    scene = mirror_scene(corner=True)
+    normals = sorted(tuple(np.round(np.abs(m.normal), 6)) for m in mirrors.planar_mirrors(scene))
+    assert normals == [(0.0, 0.0, 1.0), (1.0, 0.0, 0.0)], normals
+    curved = mi.load_dict({"type": "scene", "ball": {"type": "sphere", "bsdf": {"type": "conductor"}}})
+    assert mirrors.planar_mirrors(curved) == []
+    assert mirrors.mirror_sequences(2, 2) == [(0,), (1,), (0, 1), (1, 0)]
+    assert len(mirrors.mirror_sequences(3, 3)) == 3 + 6 + 12
+
+
+def conductor_fresnel(cos_theta, eta, k):
+    """The unpolarised Fresnel reflectance of a conductor (the textbook closed form, numpy)."""
+    sin2 = 1.0 - cos_theta ** 2
+    t0 = eta ** 2 - k ** 2 - sin2
+    a2b2 = np.sqrt(t0 ** 2 + 4 * eta ** 2 * k ** 2)
+    a = np.sqrt(0.5 * (a2b2 + t0))
+    rs = (a2b2 - 2 * a * cos_theta + cos_theta ** 2) / (a2b2 + 2 * a * cos_theta + cos_theta ** 2)
+    rp = rs * (cos_theta ** 2 * a2b2 - 2 * a * cos_theta * sin2 + sin2 ** 2) / (
+        cos_theta ** 2 * a2b2 + 2 * a * cos_theta * sin2 + sin2 ** 2)
+    return 0.5 * (rs + rp)
+
+
+def test_the_mirror_reflectance_is_the_conductors_fresnel_term():
+    """``mirrors.reflectance`` (the delta lobe's weight) on the gold mirror, at incidences from
+    0° to 80°, equals the closed-form conductor Fresnel term of the BSDF's η and k per
+    channel; the back of a one-sided conductor reflects nothing."""
+    from nlvrl.media import mirrors
+    scene = mirror_scene()
+    params = mi.traverse(scene.shapes()[[s.id() for s in scene.shapes()].index("mirror")])
+    eta, k = (np.array(params[f"bsdf.{key}.value"], np.float64).ravel() for key in ("eta", "k"))
+    angles = np.radians(np.arange(0, 81, 10))
+    direction = mi.Vector3f(np.sin(angles), np.zeros_like(angles), -np.cos(angles))   # toward the mirror
+    origin = mi.Point3f(0.0, 0.25, -1.0) - 0.5 * direction
+    si = scene.ray_intersect(mi.Ray3f(origin, direction))
+    got = np.array(mirrors.reflectance(si, direction, si.is_valid())).T
+    expected = conductor_fresnel(np.cos(angles)[:, None], eta[None, :], k[None, :])
+    np.testing.assert_allclose(got, expected, rtol=2e-4)
+    behind = scene.ray_intersect(mi.Ray3f(mi.Point3f(0.0, 0.25, -2.0), mi.Vector3f(0, 0, 1)))
+    assert np.all(np.array(mirrors.reflectance(behind, mi.Vector3f(0, 0, 1), behind.is_valid())) == 0)
+
+
+@pytest.fixture(scope="module")
+def mirror_reference():
+    return moments(mirror_scene(), "nlvrl_volpath", MIRROR_REFERENCE_SPP, seed=4)
+
+
+@pytest.mark.slow
+def test_the_floor_seen_only_in_a_mirror_matches_nlvrl_volpath_per_pixel(mirror_reference, monkeypatch):
+    """Everything the camera sees is in the gold mirror: the floor, the fog, the fog's shadow.
+    Per pixel (Welch, Holm) against ``nlvrl_volpath``; renders after the first compile nothing.
+    Power: with the reflectance left out (the mirror taken as perfect: gold reflects 32% of
+    blue, 80% of green) the same test rejects the blue (Z) values and more, and without mirror connections (``mirror_bounces=0``) the image loses about
+    half of its light."""
+    scene = mirror_scene()
+    images = [render(scene, lighttrace(emissions=MIRROR_EMISSIONS), CORNELL_SPP, 20 + k) for k in range(PIXEL_RENDERS)]
+    assert all(record["kernels_compiled"] == 0 for _, record in images[1:])
+    assert images[0][1]["mirror_images"] == 1
+    xyz = to_xyz([image for image, _ in images])
+    passed, t_max, rejected, _ = per_pixel_test((xyz.mean(0), xyz.var(0, ddof=1), PIXEL_RENDERS), mirror_reference)
+    print(f"floor in a mirror vs nlvrl_volpath: max |t| {t_max:.2f}; means {xyz.mean():.4f} vs "
+          f"{mirror_reference[0].mean():.4f}")
+    assert passed, f"{rejected} values rejected, max |t| {t_max:.2f}"
+    without, _ = render(scene, lighttrace(emissions=MIRROR_EMISSIONS, mirror_bounces=0), CORNELL_SPP, 20)
+    assert to_xyz(without).mean() < 0.6 * mirror_reference[0].mean()
+
+    from nlvrl.media import mirrors
+    monkeypatch.setattr(mirrors, "reflectance", lambda si, direction, active: dr.select(active, 1.0, 0.0))
+    wrong = to_xyz([render(scene, lighttrace(emissions=MIRROR_EMISSIONS // 2), CORNELL_SPP, 30 + k)[0]
+                    for k in range(PIXEL_RENDERS)])
+    passed, t_max, rejected, _ = per_pixel_test((wrong.mean(0), wrong.var(0, ddof=1), PIXEL_RENDERS),
+                                                mirror_reference)
+    print(f"reflectance left out: {rejected} values rejected, max |t| {t_max:.2f}")
+    assert not passed and rejected > 40, f"{rejected} values rejected, max |t| {t_max:.2f}"
+
+
+@pytest.mark.slow
+def test_two_mirrors_at_right_angles_match_nlvrl_volpath_per_pixel():
+    """The corner view: most pixels see the floor after two reflections (either order), some
+    after one, some straight. Per pixel against ``nlvrl_volpath``; power: with one bounce
+    (``mirror_bounces=1``) the two-reflection light is missing and the test rejects."""
+    scene = mirror_scene(CORNER_VIEW, corner=True)
+    reference = moments(scene, "nlvrl_volpath", MIRROR_REFERENCE_SPP, seed=5)
+    xyz = to_xyz([render(scene, lighttrace(emissions=MIRROR_EMISSIONS // 2), CORNELL_SPP, 40 + k)[0]
+                  for k in range(PIXEL_RENDERS)])
+    passed, t_max, rejected, _ = per_pixel_test((xyz.mean(0), xyz.var(0, ddof=1), PIXEL_RENDERS), reference)
+    print(f"corner of two mirrors vs nlvrl_volpath: max |t| {t_max:.2f}; means {xyz.mean():.4f} vs "
+          f"{reference[0].mean():.4f}")
+    assert passed, f"{rejected} values rejected, max |t| {t_max:.2f}"
+    one = to_xyz([render(scene, lighttrace(emissions=MIRROR_EMISSIONS // 4, mirror_bounces=1), CORNELL_SPP,
+                         50 + k)[0] for k in range(4)])
+    passed, t_max, rejected, _ = per_pixel_test((one.mean(0), one.var(0, ddof=1), 4), reference)
+    print(f"one bounce: {rejected} values rejected, max |t| {t_max:.2f}")
+    assert not passed and rejected > 30, f"{rejected} values rejected, max |t| {t_max:.2f}"
+
+
+def test_an_emitter_seen_in_a_mirror_comes_from_the_camera_pass():
+    """The light seen in the gold mirror (``surface``: no photon vertex is in view): the
+    camera pass reflects its rays at the planar mirror, as Mitsuba's ``path`` does (its
+    emitter hit through a delta lobe is exact: the two agree to float precision per pixel,
+    for the same samples' spread); with ``mirror_bounces=0`` the view is black."""
+    scene = mirror_scene(LIGHT_IN_MIRROR_VIEW)
+    ours, _ = render(scene, lighttrace(emissions=1000, components="surface"), 64, 1)
+    reference = np.array(mi.render(scene, integrator=mi.load_dict({"type": "path", "max_depth": 3}), spp=64,
+                                   seed=1), np.float64)
+    np.testing.assert_allclose(ours, reference, rtol=1e-3)
+    assert 0.3 < ours.mean() < 1.0
+    black, _ = render(scene, lighttrace(emissions=1000, components="surface", mirror_bounces=0), 64, 1)
+    assert np.all(black == 0)

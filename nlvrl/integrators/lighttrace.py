@@ -1,4 +1,4 @@
-"""``nlvrl_lighttrace``: a light tracer with linear camera rays.
+"""``nlvrl_lighttrace``: a light tracer with linear camera rays, through planar mirrors.
 
 Parameters
 ----------
@@ -19,6 +19,12 @@ camera_rays  string  linear    ``linear`` (straight connections to the pinhole, 
 max_depth    int     -1        most vertices (scatterings and surfaces) of a photon
                                path, -1: unbounded (paths end by absorption, escape
                                or the marcher's piece bound, so no light is cut)
+mirror_      int     2         most reflections in the scene's planar mirrors on a
+bounces                        connection to the camera, in [0, 8]: every vertex also
+                               connects to the pinhole's images in each ordered
+                               sequence of 1 … this many mirrors (successive ones
+                               distinct), and the camera pass reflects at them as
+                               often; 0: straight connections only
 seed         int     0         seed of the photon paths (those of ``nlvrl_vpm`` and
                                ``nlvrl_vrl`` for the same seed)
 progress     bool    true      a tqdm bar of the emissions (shown after 2 s)
@@ -44,13 +50,29 @@ visibility and the transmittance of the segment's parts inside the medium
 (:mod:`nlvrl.media.connections`), and the importance of Mitsuba's perspective
 camera (``sensor.sample_direction``), which is normalised over the whole film.
 
+**Through planar mirrors** (the method of images, :mod:`nlvrl.media.mirrors`):
+the scene's planar mirrors are found at render (a delta-reflection BSDF on a
+``rectangle`` or on the planes of a mesh). For each sequence m_1 … m_k of them
+(m_1 nearest the vertex), a vertex x also connects straight to the pinhole's
+image c_1 = R_{m_1} ⋯ R_{m_k} c. Leg i heads for the image c_i of the mirrors
+left; its first non-null surface must be m_i (within its extent), and each leg
+gets visibility and the transmittance inside the medium as a straight
+connection does. The weight takes each mirror's reflectance at its incidence
+(its BSDF's delta lobe, the Fresnel term with it) and the phase function or BSDF
+toward the first leg; the pixel and W_e/d² come from the real camera at the
+apparent position R_{m_k} ⋯ R_{m_1} x, whose distance d is the unfolded path's.
+The index weights are the straight connection's: a mirror reflection keeps the
+side of the boundary and the index, so it adds no factor in either model.
+
 What it renders: the light that reaches the camera on a straight line from
-its last non-specular vertex. Emitters that the camera sees straight (area
-lights, environment maps), which no photon vertex carries, come from a camera
-pass of its own (the render's ``spp``, straight rays, the transmittance inside
-the medium) and belong to the ``surface`` component. Light that reaches the
-camera through a specular surface (a mirror, a glass sphere in view) is not
-rendered: a straight connection cannot end on a delta lobe. In a medium whose
+its last non-specular vertex, directly or through up to ``mirror_bounces``
+planar mirrors. Emitters that the camera sees (area lights, environment maps),
+which no photon vertex carries, come from a camera pass of its own (the
+render's ``spp``, straight rays that reflect at the same planar mirrors, as
+often, the transmittance inside the medium) and belong to the ``surface``
+component. Light that reaches the camera through another specular surface (a
+curved mirror, a glass sphere in view), or through more mirror reflections, is
+not rendered: a straight connection cannot end on a delta lobe. In a medium whose
 index varies, the straight camera rays are the method's approximation, as in
 the thesis's linear model; it is exact where basic radiance is uniform
 (``docs/design.md`` §7) and where the camera's lines of sight stay in constant
@@ -65,8 +87,9 @@ renders with another ``emissions`` or seed compile nothing.
 
 After a render, ``integrator.record`` holds ``trace_s`` (the photon paths and
 their connections), ``build_s`` (0), ``render_s`` (projection, splatting and
-the camera pass), ``total_s``, ``emissions``, ``connections`` (vertices
-visible from the camera), ``splats`` (those landing in the film),
+the camera pass), ``total_s``, ``emissions``, ``connections`` (connections
+made, straight or through mirrors), ``splats`` (those landing in the film),
+``mirror_images`` (the mirror sequences, 0 without planar mirrors),
 ``nonfinite_samples`` (NaN or infinite splats and camera samples: counted,
 not hidden), ``paths_cut`` (paths the marcher ended at its piece limit),
 ``kernels_compiled`` and ``compile_s``. The scene's emitters and the memory
@@ -91,8 +114,8 @@ from nlvrl.integrators._props import Components, read_depth
 from nlvrl.integrators.camera_path import sensor_of
 from nlvrl.integrators.common import CompileMeter, camera_pass, camera_pass_items, check_scene
 from nlvrl.integrators.photons import DIRECT, VERTEX_BATCH_RECORDS, trace_vertices
-from nlvrl.media import marcher
-from nlvrl.media.connections import straight_connection
+from nlvrl.media import marcher, mirrors
+from nlvrl.media.connections import first_surface, straight_connection
 from nlvrl.media.marcher import PathsCut
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_eval
@@ -102,14 +125,22 @@ from nlvrl.params import named_factory, read_bool, read_choice, read_integer
 PLUGIN_NAME = "nlvrl_lighttrace"
 PLUGIN_KIND = "integrator"
 CAMERA_RAYS = ("linear", "curved")
-#: Floats of a connection record: the vertex (3), then its splat weight before the importance (3).
-RECORD_FLOATS = 6
+#: Floats of a connection record per connection: its splat weight before the importance.
+CONNECTION_FLOATS = 3
 #: The fraction of a shadow ray (no medium) short of the near-clip plane.
 SHADOW_MARGIN = 1e-4
 #: Slack of the view cone's cosine (the film's corner rays in float32).
 CONE_MARGIN = 1e-4
 #: The most vertices of a photon path (``max_depth=-1``), as the other integrators cap theirs.
 DEPTH_CAP = 1 << 16
+#: The most mirror reflections of a camera connection (sequences grow as M (M − 1)^(k − 1)).
+MAX_MIRROR_BOUNCES = 8
+
+
+def record_floats(images):
+    """Floats of a connection record: the vertex (3), then the straight connection's and each
+    mirror image's weights."""
+    return 3 + CONNECTION_FLOATS * (1 + len(images))
 
 
 class LightTracer(mi.SamplingIntegrator):
@@ -124,6 +155,10 @@ class LightTracer(mi.SamplingIntegrator):
             raise ValueError("camera_rays: 'curved' needs point-to-point connections through the index field, "
                              "which nlvrl does not have yet; use 'linear' (straight connections to the pinhole)")
         self.max_depth = min(read_depth(props, "max_depth", -1), DEPTH_CAP)
+        self.mirror_bounces = read_integer(props, "mirror_bounces", 2, minimum=0)
+        if self.mirror_bounces > MAX_MIRROR_BOUNCES:
+            raise ValueError(f"mirror_bounces: must be an integer in [0, {MAX_MIRROR_BOUNCES}], "
+                             f"got {self.mirror_bounces}")
         self.seed = read_integer(props, "seed", 0, minimum=0)
         if self.seed >= 2**32:
             raise ValueError(f"seed: must be an integer in [0, 2^32), got {self.seed}")
@@ -131,16 +166,32 @@ class LightTracer(mi.SamplingIntegrator):
         self.memory_limit = memory.read_limit(props)
         self.record = {}
         self._nonfinite = None
+        self._camera_mirrors = []
 
     # -- the light pass ------------------------------------------------------------------
 
-    def _connection(self, scene, sensor, medium):
-        """The callback of the photon pass: a vertex's connection record (module docstring),
-        kept where the camera sees the vertex.
+    def _images(self, scene, sensor):
+        """(the scene's planar mirrors, the camera's images in every sequence of up to
+        ``mirror_bounces`` of them: :class:`nlvrl.media.mirrors.MirrorImage`); none where
+        ``mirror_bounces`` is 0."""
+        if not self.mirror_bounces:
+            return [], []
+        found = mirrors.planar_mirrors(scene)
+        camera = np.array(sensor.world_transform().translation(), np.float64).ravel()
+        return found, [mirrors.MirrorImage.of([found[k] for k in sequence], camera)
+                       for sequence in mirrors.mirror_sequences(len(found), self.mirror_bounces)]
 
-        The connection ends at the near-clip plane, as camera rays start there: the medium
-        between it and the pinhole is seen by neither. Vertices outside the cone through the
-        film's corner rays cannot land in the film and are not connected."""
+    def _connection(self, scene, sensor, medium, images):
+        """The callback of the photon pass: a vertex's connection record (module docstring),
+        kept where the camera sees the vertex, straight or through one of ``images``
+        (:class:`nlvrl.media.mirrors.MirrorImage`).
+
+        A record is the vertex (3 floats), then the splat weight before the importance (3)
+        of the straight connection and of each image's, 0 where it is not made. Every
+        connection ends at the near-clip plane, as camera rays start there: the medium
+        between it and the pinhole is seen by neither. Vertices whose apparent position is
+        outside the cone through the film's corner rays cannot land in the film and are not
+        connected."""
         transform = sensor.world_transform()
         camera = mi.Point3f(transform.translation())
         forward = dr.normalize(transform @ mi.Vector3f(0, 0, 1))
@@ -159,6 +210,30 @@ class LightTracer(mi.SamplingIntegrator):
         transmittance = straight_connection(scene, medium, index_factor=False) if medium is not None else None
         importance_mode = mi.BSDFContext(mi.TransportMode.Importance)
         components = self.components
+        labels = mirrors.face_labels([m for image in images for m in image.mirrors])
+        first = first_surface(scene) if images else None
+        image_legs = [(image.device_apparent(), image.device_targets(),
+                       [mirrors.reflection_leg(scene, first, m, labels) for m in image.mirrors]) for image in images]
+
+        def straight_leg(origin, end, active, inside):
+            """Visibility × transmittance inside the medium of the segment from origin to end."""
+            if transmittance is not None:
+                return transmittance(origin, end, active, inside)
+            shadow = mi.Ray3f(origin, dr.normalize(end - origin))
+            shadow.maxt = dr.norm(end - origin) * (1.0 - SHADOW_MARGIN)
+            return dr.select(active & ~scene.ray_test(shadow, active), 1.0, 0.0)
+
+        def in_view(apparent, wanted):
+            """Where the camera sees the point ``apparent`` (beyond the near-clip plane, in the cone)."""
+            to_camera = camera - apparent
+            depth = -dr.dot(to_camera, forward)
+            return wanted & (depth > near) & (depth >= cos_cone * dr.norm(to_camera))
+
+        def near_point(point, wanted):
+            """Where the camera's line of sight to ``point`` crosses the near-clip plane."""
+            to_point = point - camera
+            depth = dr.dot(to_point, forward)
+            return dr.fma(to_point, near / dr.select(wanted, depth, 1.0), camera)
 
         def connect(vertex):
             scatter = vertex.scatter & components.volume
@@ -167,42 +242,74 @@ class LightTracer(mi.SamplingIntegrator):
             elif components.name == "multiple":
                 scatter &= (vertex.flags & DIRECT) == 0
             surface = vertex.surface & components.surface
-            to_camera = camera - vertex.position
-            distance = dr.norm(to_camera)
-            depth = -dr.dot(to_camera, forward)
-            wanted = (scatter | surface) & (depth > near) & (depth >= cos_cone * distance)
-            toward = to_camera / dr.select(wanted, distance, 1.0)
-            near_point = dr.fma(to_camera, 1.0 - near / dr.select(wanted, depth, 1.0), vertex.position)
-            # Toward the camera: the phase function (collisions sampled ∝ σt, so α of them
-            # scatter), or the adjoint BSDF with the cosine at the vertex.
             si = vertex.si
-            phase = albedo * hg_eval(g, dr.dot(vertex.direction, toward))
-            bsdf = si.bsdf().eval(importance_mode, si, si.to_local(toward), wanted & surface)
-            weight = vertex.power * w_camera * dr.select(scatter, mi.Spectrum(phase), bsdf)
+
+            def leave(toward_point, wanted):
+                """The vertex's weight toward ``toward_point`` (phase function, or adjoint BSDF with
+                the cosine), where the first leg starts and on which side of the boundary."""
+                toward = dr.normalize(toward_point - vertex.position)
+                # Collisions are sampled ∝ σt, so α of them scatter.
+                phase = albedo * hg_eval(g, dr.dot(vertex.direction, toward))
+                bsdf = si.bsdf().eval(importance_mode, si, si.to_local(toward), wanted & surface)
+                weight = vertex.power * w_camera * dr.select(scatter, mi.Spectrum(phase), bsdf)
+                origin = dr.select(surface, si.spawn_ray_to(toward_point).o, vertex.position)
+                inside = (dr.select(surface, si.target_medium(toward) == medium_ptr, vertex.inside)
+                          if medium is not None else mi.Bool(False))
+                return weight, origin, inside
+
+            wanted = in_view(vertex.position, scatter | surface)
+            end = near_point(vertex.position, wanted)
+            weight, origin, inside = leave(end, wanted)
             wanted &= dr.any(weight > 0)
-            origin = dr.select(surface, si.spawn_ray_to(near_point).o, vertex.position)
-            if transmittance is not None:
-                inside = dr.select(surface, si.target_medium(toward) == medium_ptr, vertex.inside)
-                weight *= transmittance(origin, near_point, wanted, inside)
-            else:
-                shadow = mi.Ray3f(origin, toward)
-                shadow.maxt = dr.norm(near_point - origin) * (1.0 - SHADOW_MARGIN)
-                wanted &= ~scene.ray_test(shadow, wanted)
-            wanted &= dr.any(weight > 0)
+            weight *= straight_leg(origin, end, wanted, inside)
+            weights = [dr.select(wanted & dr.any(weight > 0), weight, 0.0)]
+            for apparent, targets, legs in image_legs:
+                wanted = in_view(apparent(vertex.position), scatter | surface)
+                weight, origin, inside = leave(targets[0], wanted)
+                wanted &= dr.any(weight > 0)
+                for k, leg in enumerate(legs):
+                    mirror_si, reflectance, hit = leg(origin, targets[k], wanted)
+                    wanted &= hit
+                    weight *= straight_leg(origin, mirror_si.p, wanted, inside) * reflectance
+                    wanted &= dr.any(weight > 0)
+                    after = targets[k + 1] if k + 1 < len(legs) else camera
+                    origin = mirror_si.spawn_ray_to(after).o
+                    if medium is not None:
+                        inside = mirror_si.target_medium(after - mirror_si.p) == medium_ptr
+                # The last leg, from the mirror nearest the camera; that mirror must lie beyond
+                # the near-clip plane, where the camera's rays start.
+                wanted &= dr.dot(origin - camera, forward) > near
+                weight *= straight_leg(origin, near_point(origin, wanted), wanted, inside)
+                weights.append(dr.select(wanted & dr.any(weight > 0), weight, 0.0))
             p = vertex.position
-            return [p.x, p.y, p.z, weight[0], weight[1], weight[2]], wanted
+            keep = dr.zeros(mi.Bool, dr.width(p))
+            for weight in weights:
+                keep |= dr.any(weight != 0)
+            return [p.x, p.y, p.z] + [w[c] for w in weights for c in range(3)], keep
 
         return connect
 
-    def _splat(self, sensor, rows, image):
-        """Add a batch's records to ``image`` (float64, height × width × 3): each lands in the
-        pixel ``sensor.sample_direction`` projects it to, times the importance / d². Returns
-        (splats, non-finite splats)."""
+    def _splat(self, sensor, rows, image, images):
+        """Add a batch's records to ``image`` (float64, height × width × 3): each connection lands
+        in the pixel ``sensor.sample_direction`` projects its apparent position to (the vertex,
+        or its position T x seen through an image's mirrors), times the importance / d².
+        Returns (connections, splats, non-finite splats)."""
         if not len(rows):
-            return 0, 0
-        it = dr.zeros(mi.Interaction3f, len(rows))
-        it.p = owned(mi.Point3f, rows[:, 0:3].T)
-        ds, importance = sensor.sample_direction(it, dr.zeros(mi.Point2f, len(rows)), True)
+            return 0, 0, 0
+        vertex = rows[:, 0:3].astype(np.float64)
+        positions, values = [], []
+        for k, mirror_image in enumerate([None] + list(images)):
+            weight = rows[:, 3 + CONNECTION_FLOATS * k:3 + CONNECTION_FLOATS * (k + 1)]
+            made = np.any(weight != 0, axis=1)
+            points = vertex[made] if mirror_image is None else mirror_image.apparent_positions(vertex[made])
+            positions.append(points.astype(np.float32))
+            values.append(weight[made].astype(np.float64))
+        positions, values = np.concatenate(positions), np.concatenate(values)
+        if not len(positions):
+            return 0, 0, 0
+        it = dr.zeros(mi.Interaction3f, len(positions))
+        it.p = owned(mi.Point3f, positions.T)
+        ds, importance = sensor.sample_direction(it, dr.zeros(mi.Point2f, len(positions)), True)
         # The sensor writes the film's size into this kernel: a small one of its own.
         dr.eval(ds.uv, ds.pdf, importance)
         u, v, pdf, importance = ds.uv.x.numpy(), ds.uv.y.numpy(), ds.pdf.numpy(), importance[0].numpy()
@@ -210,21 +317,21 @@ class LightTracer(mi.SamplingIntegrator):
         x, y = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
         lands = (pdf > 0) & (importance > 0) & (x >= 0) & (x < width) & (y >= 0) & (y < height)
         pixel = (y * width + x)[lands]
-        values = rows[lands, 3:6].astype(np.float64) * importance[lands, None].astype(np.float64)
+        values = values[lands] * importance[lands, None].astype(np.float64)
         flat = image.reshape(-1, 3)
         for channel in range(3):
             flat[:, channel] += np.bincount(pixel, weights=values[:, channel], minlength=width * height)
-        return int(lands.sum()), int((~np.isfinite(values)).any(axis=1).sum())
+        return len(positions), int(lands.sum()), int((~np.isfinite(values)).any(axis=1).sum())
 
-    def _light_pass(self, scene, sensor, medium, image):
+    def _light_pass(self, scene, sensor, medium, images, image):
         """Trace the photon paths batch by batch and splat them; (trace_s, splat_s, connections,
         splats, non-finite splats, emissions traced)."""
-        connect = self._connection(scene, sensor, medium)
+        connect = self._connection(scene, sensor, medium, images)
         bar = tqdm(total=self.emissions, desc=PLUGIN_NAME, unit="emission", unit_scale=True, delay=2.0,
                    disable=not self.progress, file=sys.stderr, leave=False)
         trace_s = splat_s = 0.0
         connections = splats = nonfinite = done = 0
-        batches = trace_vertices(scene, connect, RECORD_FLOATS, self.emissions, seed=self.seed,
+        batches = trace_vertices(scene, connect, record_floats(images), self.emissions, seed=self.seed,
                                  max_depth=self.max_depth, progress=lambda n: bar.update(n - bar.n))
         try:
             while True:
@@ -235,9 +342,9 @@ class LightTracer(mi.SamplingIntegrator):
                     break
                 first, count, rows = batch
                 start = time.perf_counter()
-                landed, bad = self._splat(sensor, rows, image)
+                made, landed, bad = self._splat(sensor, rows, image, images)
                 splat_s += time.perf_counter() - start
-                connections, splats, nonfinite, done = connections + len(rows), splats + landed, nonfinite + bad, first + count
+                connections, splats, nonfinite, done = connections + made, splats + landed, nonfinite + bad, first + count
                 if self.should_stop():   # Mitsuba's Ctrl-C handler cancelled the render
                     break
         finally:
@@ -253,7 +360,8 @@ class LightTracer(mi.SamplingIntegrator):
         check_scene(self, scene, sensor, PLUGIN_NAME)
         film = sensor.film()
         width, height = (int(v) for v in film.crop_size())
-        records = 2 * 4 * (RECORD_FLOATS + 1) * VERTEX_BATCH_RECORDS   # a batch's, on the device and the host
+        self._camera_mirrors, images = self._images(scene, sensor)
+        records = 2 * 4 * (record_floats(images) + 1) * VERTEX_BATCH_RECORDS   # a batch's, on the device and the host
         memory.check(camera_pass_items(sensor, spp)
                      + [("emissions", "a batch's connection records", records),
                         ("resolution", f"splat image ({width}×{height}, float64)", width * height * 3 * 8)],
@@ -263,7 +371,7 @@ class LightTracer(mi.SamplingIntegrator):
         image = np.zeros((height, width, 3), np.float64)
         with PathsCut() as cut:
             trace_s, splat_s, connections, splats, nonfinite, emissions = self._light_pass(scene, sensor, medium,
-                                                                                           image)
+                                                                                           images, image)
             start = time.perf_counter()
             self._nonfinite = dr.zeros(mi.UInt32, 1)
             camera_pass(self, scene, sensor, seed, spp, develop=False)
@@ -281,6 +389,7 @@ class LightTracer(mi.SamplingIntegrator):
         self.record = {"trace_s": trace_s, "build_s": 0.0, "render_s": render_s, "total_s": trace_s + render_s,
                        "emissions": emissions, "connections": connections, "splats": splats,
                        "nonfinite_samples": nonfinite + int(self._nonfinite[0]), "paths_cut": cut.count(),
+                       "mirror_images": len(images),
                        **meter.stop()}
         return result
 
@@ -325,18 +434,31 @@ class LightTracer(mi.SamplingIntegrator):
         inside = starts_inside(medium, nl_medium, width)
         w_camera = initial_weight(index_weight, nl_medium, ray.o, inside)
 
-        def on_event(event, radiance, sampler):
+        mirror_count = dr.opaque(mi.UInt32, self.mirror_bounces)
+        found = self._camera_mirrors
+        is_mirror = mirrors.on_mirror(found, mirrors.face_labels(found)) if found else None
+
+        def on_event(event, state, sampler):
+            radiance, throughput = state
             seen = (event.kind == marcher.SURFACE) | (event.kind == marcher.ESCAPE)
             emitted = event.si.emitter(scene, seen).eval(event.si, seen)
             if index_weight is not None:
                 at = dr.select(event.kind == marcher.SURFACE, event.si.p, event.origin)
                 emitted *= w_camera / squared_index(nl_medium, at, event.inside)
-            radiance += dr.select(seen, emitted * dr.exp(-event.optical_depth_end), 0.0)
-            return radiance, mi.Vector3f(event.direction), event.kind != marcher.SURFACE
+            radiance += dr.select(seen, throughput * emitted * dr.exp(-event.optical_depth_end), 0.0)
+            surface = event.kind == marcher.SURFACE
+            if is_mirror is None:
+                return (radiance, throughput), mi.Vector3f(event.direction), ~surface
+            # Planar mirrors reflect the ray, up to mirror_bounces times (the light pass's images).
+            si = mi.SurfaceInteraction3f(event.si)
+            reflects = is_mirror(si, surface & (event.depth < mirror_count))
+            throughput *= dr.select(reflects, mirrors.reflectance(si, event.direction, reflects), 1.0)
+            reflected = dr.select(reflects, si.to_world(mi.reflect(si.wi)), event.direction)
+            return (radiance, throughput), reflected, ~surface | reflects
 
-        radiance, _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event,
-                                    dr.zeros(mi.Spectrum, width), sample_scattering=False, follow_field=False,
-                                    active=active)
+        (radiance, _), _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event,
+                                         (dr.zeros(mi.Spectrum, width), dr.ones(mi.Spectrum, width)),
+                                         sample_scattering=False, follow_field=False, active=active)
         if self._nonfinite is not None:
             bad = mi.Bool(active) & ~dr.all(dr.isfinite(radiance))
             dr.scatter_add(self._nonfinite, dr.ones(mi.UInt32, width), dr.zeros(mi.UInt32, width), bad)

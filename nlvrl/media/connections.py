@@ -111,3 +111,41 @@ def straight_connection(scene, medium, see_scene=True, index_factor=True):
         return dr.select(visible, weight, 0.0)
 
     return connection
+
+
+def first_surface(scene):
+    """``first(A, B, active) -> SurfaceInteraction3f``: the first surface with a non-null BSDF
+    on the straight segment from A to B, walking through null surfaces as
+    :func:`straight_connection` does (invalid where there is none, or past
+    :data:`MAX_CROSSINGS` null ones). The light tracer's legs toward a mirror
+    (:mod:`nlvrl.media.mirrors`) ask which surface they meet first."""
+    box = scene.bbox()
+    step_over = _STEP_OVER * max(float(dr.max(dr.abs(box.min))), float(dr.max(dr.abs(box.max))), 1.0)
+
+    def first(A, B, active):
+        A, B = mi.Point3f(A), mi.Point3f(B)
+        diff = B - A
+        distance = dr.norm(diff)
+        direction = diff / dr.maximum(distance, 1e-30)
+        walking = mi.Bool(active) & (distance > 0)
+        state = (mi.Point3f(A), distance, walking, dr.zeros(mi.UInt32, dr.width(distance)))
+
+        def step(origin, remaining, walking, crossings):
+            ray = mi.Ray3f(origin, direction)
+            ray.maxt = dr.maximum(remaining, 0.0)
+            si = scene.ray_intersect(ray, mi.RayFlags.Minimal, False, walking)
+            null = walking & si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+            crossings = dr.select(null, crossings + 1, crossings)
+            origin = dr.select(null, dr.fma(direction, step_over, si.p), origin)
+            remaining = dr.select(null, remaining - si.t - step_over, remaining)
+            walking = null & (crossings <= MAX_CROSSINGS) & (remaining > 0)
+            return origin, remaining, walking, crossings
+
+        origin, remaining, _, crossings = dr.while_loop(
+            state, lambda origin, remaining, walking, crossings: walking, step,
+            labels=("origin", "remaining", "walking", "crossings"))
+        ray = mi.Ray3f(origin, direction)
+        ray.maxt = dr.maximum(remaining, 0.0)
+        return scene.ray_intersect(ray, mi.Bool(active) & (crossings <= MAX_CROSSINGS) & (remaining > 0))
+
+    return first
