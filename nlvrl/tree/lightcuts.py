@@ -33,7 +33,8 @@ the query passes through keeps a finite weight. ``nlvrl.bench.tree`` and
 
 The tree is a :class:`~nlvrl.tree.device.DeviceLightTree`. The cut lives in a
 per-lane max-heap in local memory (:mod:`nlvrl.tree.heap`) keyed by the
-bound's luminance; leaves sit in it with key −1, so they are never split. All
+bound's luminance; it holds the cut's internal nodes only (leaves are never
+split, and sifting them would be wasted work). All
 loop state is created at full width (see docs/design.md §3, the local-array
 pitfall). ``mode`` is passed to every loop: ``'symbolic'`` (default) or
 ``'evaluated'`` to debug, as in ``drjit/dda.py``.
@@ -116,10 +117,11 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     error_threshold = dr.opaque(mi.Float, float(error_threshold), 1)   # sweeps over ε compile once
     width = query.width
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
-    HeapEntry, CutSlot = local_heap.entry_type(mi.variant()), _cut_slot_type(mi.variant())
+    CutSlot = _cut_slot_type(mi.variant())
 
     def describe(view, rep_value, mask):
-        """(heap key, estimate) of a node (its :class:`NodeView`) whose representative contributes ``rep_value``."""
+        """(bound's luminance, estimate, is leaf) of a node (its :class:`NodeView`) whose
+        representative contributes ``rep_value``."""
         _, _, leaf = view.children
         cluster = view.cluster
         intensity = cluster[3]
@@ -127,49 +129,64 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         rep_intensity = view.rep_intensity
         ratio = dr.select(rep_intensity > 0, intensity / dr.select(rep_intensity > 0, rep_intensity, 1), 0)
         estimate = dr.select(leaf, rep_value, dr.minimum(rep_value * ratio, bound))
-        return dr.select(leaf, -1.0, luminance(bound)), estimate
+        return luminance(bound), estimate, leaf
 
-    # Phase 1: the cut is the root, estimated by its representative. The heap orders
-    # (key, slot) pairs; a slot describes its node and never moves, so sifting moves two words.
+    # Phase 1: the cut is the root, estimated by its representative. The cut's nodes live in
+    # slots that never move; the heap orders (key, slot) pairs of the cut's internal nodes
+    # only (leaves are never split), so sifting moves two words and skips the leaves.
     root = dr.zeros(mi.UInt32, width)
-    heap = dr.alloc_local(HeapEntry, int(max_cut))
+    heap = local_heap.allocate(max_cut)
     slots = dr.alloc_local(CutSlot, int(max_cut))
     root_view = tree.node(root, active)
     value = leaf_estimate(root_view.rep, active)
-    key, estimate = describe(root_view, value, active)
-    heap[root] = HeapEntry(key, root)
+    key, estimate, leaf = describe(root_view, value, active)
+    heap[root] = local_heap.entry(key, root)
     slots[root] = CutSlot(root, estimate, value)
-    size = dr.full(mi.UInt32, 1, width)
+    heap_size = dr.select(leaf, 0, dr.full(mi.UInt32, 1, width))
+    cut_size = dr.full(mi.UInt32, 1, width)
     evaluations = dr.full(mi.UInt32, 1, width)
 
-    def wants_split(top_key, total, size):
-        return active & (top_key > error_threshold * luminance(total)) & (size < max_cut)
+    def wants_split(top_key, total, heap_size, cut_size):
+        return active & (heap_size > 0) & (top_key > error_threshold * luminance(total)) & (cut_size < max_cut)
 
     # Phase 2: split the node of largest bound until all bounds are small.
-    def body(heap, slots, size, total, evaluations, split):
+    def body(heap, slots, heap_size, cut_size, total, evaluations, split):
         top = heap.read(root, split)
-        parent = slots.read(top.item, split)
+        top_slot = local_heap.item_of(top)
+        parent = slots.read(top_slot, split)
         parent_view = tree.node(parent.node, split)
         a, b, _ = parent_view.children
         view_a, view_b = tree.node(a, split), tree.node(b, split)
         a_shares = view_a.rep == parent_view.rep
         fresh = leaf_estimate(dr.select(a_shares, view_b.rep, view_a.rep), split)
         value_a, value_b = dr.select(a_shares, parent.rep_value, fresh), dr.select(a_shares, fresh, parent.rep_value)
-        key_a, estimate_a = describe(view_a, value_a, split)
-        key_b, estimate_b = describe(view_b, value_b, split)
+        key_a, estimate_a, leaf_a = describe(view_a, value_a, split)
+        key_b, estimate_b, leaf_b = describe(view_b, value_b, split)
         total = dr.select(split, total + estimate_a + estimate_b - parent.estimate, total)
-        slots.write(CutSlot(a, estimate_a, value_a), top.item, split)   # a takes its parent's slot
-        slots.write(CutSlot(b, estimate_b, value_b), size, split)       # b a new one
-        heap = local_heap.replace_top(heap, size, HeapEntry(key_a, top.item), split, mode)
-        heap, size = local_heap.push(heap, size, HeapEntry(key_b, mi.UInt32(size)), split, mode)
+        slots.write(CutSlot(a, estimate_a, value_a), top_slot, split)   # a takes its parent's slot
+        slots.write(CutSlot(b, estimate_b, value_b), cut_size, split)   # b a new one
+        # The larger internal child replaces the top (it sinks less far), the other is
+        # pushed (it rises less far); with no internal child the top is popped.
+        a_first = ~leaf_a & (leaf_b | (key_a >= key_b))
+        entry_a, entry_b = local_heap.entry(key_a, top_slot), local_heap.entry(key_b, cut_size)
+        internal = ~leaf_a | ~leaf_b
+        last = heap.read(dr.maximum(heap_size, 1) - 1, split)
+        heap_size = dr.select(split & ~internal, heap_size - 1, heap_size)
+        heap = local_heap.replace_top(heap, heap_size,
+                                      dr.select(internal, dr.select(a_first, entry_a, entry_b), last),
+                                      split & (heap_size > 0), mode)
+        heap, heap_size = local_heap.push(heap, heap_size, dr.select(a_first, entry_b, entry_a),
+                                          split & ~leaf_a & ~leaf_b, mode)
+        cut_size = dr.select(split, cut_size + 1, cut_size)
         evaluations = dr.select(split, evaluations + 1, evaluations)
-        split = wants_split(heap.read(root, split).key, total, size) & split
-        return heap, slots, size, total, evaluations, split
+        split = wants_split(local_heap.key_of(heap.read(root, split)), total, heap_size, cut_size) & split
+        return heap, slots, heap_size, cut_size, total, evaluations, split
 
-    heap, slots, size, _, evaluations, _ = dr.while_loop(
-        (heap, slots, size, estimate, evaluations, wants_split(key, estimate, size)),
-        lambda heap, slots, size, total, evaluations, split: split, body,
-        labels=("heap", "slots", "size", "total", "evaluations", "split"), mode=mode)
+    heap, slots, heap_size, cut_size, _, evaluations, _ = dr.while_loop(
+        (heap, slots, heap_size, cut_size, estimate, evaluations, wants_split(key, estimate, heap_size, cut_size)),
+        lambda heap, slots, heap_size, cut_size, total, evaluations, split: split, body,
+        labels=("heap", "slots", "heap_size", "cut_size", "total", "evaluations", "split"), mode=mode)
+    size = cut_size
 
     # Phase 3: sum the cut afresh (the running total only steered the loop).
     def add(slots, slot, estimate):
@@ -305,35 +322,34 @@ def lightcut_stochastic(tree, query, sigma_s, sigma_t, g, leaf_estimate, sampler
     descent = TreeLightSampler(tree, sigma_t, importance, mode)
     width = query.width
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
-    HeapEntry = local_heap.entry_type(mi.variant())
 
     def cut_node(node, mask):
         _, _, leaf = tree.children(node, mask)
         key = luminance(tree.bound(query, node, sigma_s, sigma_t, g, mask))
-        return HeapEntry(dr.select(leaf, -1.0, key), mi.UInt32(node))
+        return local_heap.entry(dr.select(leaf, 0.0, key), node)   # leaves (key 0) are never split
 
     # Phase 1: the cut, by largest bound first (independent of the random numbers).
     root = dr.zeros(mi.UInt32, width)
-    heap = dr.alloc_local(HeapEntry, int(max_leaves))
+    heap = local_heap.allocate(max_leaves)
     first = cut_node(root, active)
     heap[root] = first
     size = dr.full(mi.UInt32, 1, width)
 
     def body(heap, size, split):
         top = heap.read(root, split)
-        a, b, _ = tree.children(top.item, split)
+        a, b, _ = tree.children(local_heap.item_of(top), split)
         heap = local_heap.replace_top(heap, size, cut_node(a, split), split, mode)
         heap, size = local_heap.push(heap, size, cut_node(b, split), split, mode)
-        return heap, size, split & (size < max_leaves) & (heap.read(root, split).key > 0)
+        return heap, size, split & (size < max_leaves) & (local_heap.key_of(heap.read(root, split)) > 0)
 
-    heap, size, _ = dr.while_loop((heap, size, active & (size < max_leaves) & (first.key > 0)),
+    heap, size, _ = dr.while_loop((heap, size, active & (size < max_leaves) & (local_heap.key_of(first) > 0)),
                                   lambda heap, size, split: split, body,
                                   labels=("heap", "size", "split"), mode=mode)
 
     # Phase 2: one random leaf per cut node, weighted by 1 / its probability.
     def sample_one(heap, slot, estimate, sampler):
         more = active & (slot < size)
-        start = heap.read(dr.minimum(slot, max_leaves - 1), more).item
+        start = local_heap.item_of(heap.read(dr.minimum(slot, max_leaves - 1), more))
         leaf, pmf = descent.descend(query, start, sampler.next_1d(more), sampler, more)
         value = leaf_estimate(dr.gather(mi.UInt32, tree.vrl, leaf, more), more)
         estimate = dr.select(more, estimate + value / pmf, estimate)
