@@ -172,14 +172,21 @@ class LightTracer(mi.SamplingIntegrator):
 
     def _images(self, scene, sensor):
         """(the scene's planar mirrors, the camera's images in every sequence of up to
-        ``mirror_bounces`` of them: :class:`nlvrl.media.mirrors.MirrorImage`); none where
-        ``mirror_bounces`` is 0."""
+        ``mirror_bounces`` of them whose last mirror is in view: :class:`nlvrl.media.mirrors.MirrorImage`);
+        none where ``mirror_bounces`` is 0."""
         if not self.mirror_bounces:
             return [], []
         found = mirrors.planar_mirrors(scene)
-        camera = np.array(sensor.world_transform().translation(), np.float64).ravel()
+        transform = sensor.world_transform()
+        camera = np.array(transform.translation(), np.float64).ravel()
+        forward = np.array(dr.normalize(transform @ mi.Vector3f(0, 0, 1)), np.float64).ravel()
+        corners, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(mi.Float(0, 1, 1, 0), mi.Float(0, 0, 1, 1)),
+                                       mi.Point2f(0.5))
+        corners = np.array(corners.d, np.float64).T
+        seen = [mirrors.in_view(m, camera, corners, forward, sensor.near_clip()) for m in found]
         return found, [mirrors.MirrorImage.of([found[k] for k in sequence], camera)
-                       for sequence in mirrors.mirror_sequences(len(found), self.mirror_bounces)]
+                       for sequence in mirrors.mirror_sequences(len(found), self.mirror_bounces)
+                       if seen[sequence[-1]]]
 
     def _connection(self, scene, sensor, medium, images):
         """The callback of the photon pass: a vertex's connection record (module docstring),

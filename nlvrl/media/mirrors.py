@@ -138,6 +138,41 @@ def planar_mirrors(scene):
     return mirrors
 
 
+def _clip(polygon, normal, offset):
+    """The part of ``polygon`` ((n, 3) vertices) where normal · p ≥ offset (Sutherland–Hodgman)."""
+    kept = []
+    for k in range(len(polygon)):
+        p, q = polygon[k], polygon[(k + 1) % len(polygon)]
+        dp, dq = normal @ p - offset, normal @ q - offset
+        if dp >= 0:
+            kept.append(p)
+        if (dp >= 0) != (dq >= 0):
+            kept.append(p + (q - p) * (dp / (dp - dq)))
+    return np.array(kept).reshape(-1, 3)
+
+
+def in_view(mirror, camera, corners, forward, near):
+    """Whether some face of ``mirror`` lies in the camera's frustum: the pyramid from
+    ``camera`` through the film's corner directions ``corners`` ((4, 3), in order around the
+    film), beyond the near-clip plane (float64, with a margin of 1e-6 of the face's size).
+    Light reaching the camera through mirrors always leaves the last one in view, so the
+    sequences that end on a mirror out of view are skipped."""
+    corners = np.asarray(corners, np.float64)
+    sides = [np.cross(corners[k], corners[(k + 1) % 4]) for k in range(4)]
+    sides = [n if n @ forward > 0 else -n for n in sides]
+    positions, faces, _ = _world_mesh(mirror.shape)
+    for face in mirror.faces:
+        polygon = positions[faces[face]]
+        margin = 1e-6 * float(np.ptp(polygon, axis=0).max() + np.linalg.norm(polygon[0] - camera))
+        polygon = _clip(polygon, forward, forward @ camera + near - margin)
+        for n in sides:
+            if len(polygon):
+                polygon = _clip(polygon, n / np.linalg.norm(n), n @ camera / np.linalg.norm(n) - margin)
+        if len(polygon):
+            return True
+    return False
+
+
 def mirror_sequences(count, bounces):
     """Every ordered sequence of 1 … ``bounces`` mirror indices (of ``count``) whose successive
     mirrors differ, shortest first (tuples, the vertex's side first)."""
