@@ -575,3 +575,17 @@ def test_an_emitter_seen_in_a_mirror_comes_from_the_camera_pass():
     assert 0.3 < ours.mean() < 1.0
     black, _ = render(scene, lighttrace(emissions=1000, components="surface", mirror_bounces=0), 64, 1)
     assert np.all(black == 0)
+
+
+def test_sequences_ending_on_a_mirror_out_of_view_are_skipped():
+    """The laser tank's camera never sees its wall (not even in the floor): of the 4 sequences,
+    (floor) and (wall, floor) remain; the closed furnace's ceiling view sees none of its four
+    mirror walls, so none of its 16 sequences remains."""
+    integrator = mi.load_dict(lighttrace())
+    laser = mi.load_dict(scenes.laser(resolution=(4, 4)))
+    found, images = integrator._images(laser, laser.sensors()[0])
+    ends = {tuple(np.round(np.abs(image.mirrors[-1].normal), 6)) for image in images}
+    assert len(found) == 2 and len(images) == 2 and ends == {(0.0, 1.0, 0.0)}
+    furnace = closed_furnace("basic")
+    found, images = integrator._images(furnace, furnace.sensors()[0])
+    assert len(found) == 4 and images == []
