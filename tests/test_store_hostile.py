@@ -337,6 +337,20 @@ def test_a_second_run_on_a_held_folder_is_refused_at_once_and_writes_nothing(exp
     assert (copy / store.LOCK_FILE).read_text() == ""
 
 
+def test_stability_on_a_held_folder_is_refused_before_overwrite_removes_anything(tmp_path, capsys):
+    """The stability studies share their folder's reference/ and findings: a second run,
+    --overwrite included, is refused at once and leaves them as they are."""
+    out = tmp_path / "stability"
+    (out / "reference").mkdir(parents=True)
+    (out / "reference" / "kept.exr").write_bytes(b"reference")
+    with store.FolderLock(out):
+        assert main(["stability", "--quick", "--out", str(out), "--overwrite", "--no-progress"]) == 2
+    assert capsys.readouterr().err == (f"{PROG}: error: {out} is in use by another run (PID {os.getpid()}); "
+                                       "wait for it to end, or choose another --out\n")
+    assert (out / "reference" / "kept.exr").read_bytes() == b"reference"
+    assert (out / store.LOCK_FILE).read_text() == ""
+
+
 def test_a_stale_lock_is_taken_over_with_a_note(experiment_file, copy, capsys):
     dead = subprocess.Popen(["true"])
     dead.wait()

@@ -324,6 +324,14 @@ def main(args, out, argv=()):
             if study.name in names:
                 print(f"  {study.name}: methods {', '.join(m.name for m in study.experiment.methods)}")
         return 0
+    # The studies share this folder's reference/ and findings: one run at a time owns it,
+    # before --overwrite removes anything.
+    with store.FolderLock(out, lambda message: print(message, file=sys.stderr)):
+        return _run_studies(args, out, argv, preset, names)
+
+
+def _run_studies(args, out, argv, preset, names):
+    """The studies of :func:`main`, with ``out``'s lock held."""
     if args.overwrite:
         for name in (FINDINGS_FILE, "charts", "reference"):
             entry = out / name

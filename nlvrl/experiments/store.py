@@ -318,6 +318,46 @@ def identity_of(experiment, preset):
 
 # ---------------------------------------------------------- output folder
 
+class FolderLock:
+    """An exclusive ``fcntl.flock`` on ``folder/.lock`` (:data:`LOCK_FILE`), holding this
+    process's PID, taken at once or refused with :class:`FolderInUseError` naming the holder.
+    The kernel drops the lock of a process that dies, so a killed run cannot leave a live
+    lock; its PID, left in the file, is taken over with a note to ``log``."""
+
+    def __init__(self, folder, log=None):
+        folder = pathlib.Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        descriptor = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(descriptor, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            os.close(descriptor)
+            raise FolderInUseError(f"{folder} is in use by another run (PID {holder}); wait for it to "
+                                   "end, or choose another --out") from None
+        previous = os.pread(descriptor, 32, 0).decode("ascii", "replace").strip()
+        if previous and log is not None:
+            # A run that ends releases the lock and empties the file: this one was killed.
+            log(f"{folder}: taking over the lock of run PID {previous}, which is no longer running")
+        os.ftruncate(descriptor, 0)
+        os.pwrite(descriptor, f"{os.getpid()}\n".encode("ascii"), 0)
+        self._descriptor = descriptor
+
+    def release(self):
+        """Empty the lock file and release the lock. Idempotent."""
+        if self._descriptor is not None:
+            os.ftruncate(self._descriptor, 0)
+            fcntl.flock(self._descriptor, fcntl.LOCK_UN)
+            os.close(self._descriptor)
+            self._descriptor = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+
 class OutputFolder:
     """An experiment's output folder, guarded by the identity in config.json and by a lock.
 
@@ -347,7 +387,7 @@ class OutputFolder:
         if sum((resume and not rebuild_config, overwrite, rebuild_config)) > 1:
             raise OutputFolderError("--resume, --overwrite and --rebuild-config exclude each other")
         self.path.mkdir(parents=True, exist_ok=True)
-        self._lock = self._acquire_lock()
+        self._lock = FolderLock(self.path, self.log)
         try:
             self._open(owned, resume, overwrite, rebuild_config)
         except BaseException:
@@ -386,32 +426,9 @@ class OutputFolder:
             self._keep_rows_of_identity()
         write_json_atomic(config_path, self.identity)
 
-    def _acquire_lock(self):
-        """The locked descriptor of the lock file, holding this process's PID."""
-        path = self.path / LOCK_FILE
-        descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(descriptor, 32, 0).decode("ascii", "replace").strip() or "unknown"
-            os.close(descriptor)
-            raise FolderInUseError(f"{self.path} is in use by another run (PID {holder}); wait for it to "
-                                   "end, or choose another --out") from None
-        previous = os.pread(descriptor, 32, 0).decode("ascii", "replace").strip()
-        if previous:
-            # A run that ends releases the lock and empties the file: this one was killed.
-            self.log(f"{self.path}: taking over the lock of run PID {previous}, which is no longer running")
-        os.ftruncate(descriptor, 0)
-        os.pwrite(descriptor, f"{os.getpid()}\n".encode("ascii"), 0)
-        return descriptor
-
     def close(self):
         """Release the folder's lock (the lock file stays, empty). Idempotent."""
-        if self._lock is not None:
-            os.ftruncate(self._lock, 0)
-            fcntl.flock(self._lock, fcntl.LOCK_UN)
-            os.close(self._lock)
-            self._lock = None
+        self._lock.release()
 
     def __enter__(self):
         return self

@@ -61,6 +61,14 @@ class CompileMeter:
                 "compile_s": sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in compiled) / 1000}
 
 
+def count_nonfinite(counter, radiance, active):
+    """Add to ``counter`` (a UInt32 of width 1) the lanes whose ``radiance`` is NaN or
+    infinite: counted for the record, never hidden by zeroing."""
+    width = dr.width(radiance)
+    dr.scatter_add(counter, dr.ones(mi.UInt32, width), dr.zeros(mi.UInt32, width),
+                   mi.Bool(active) & ~dr.all(dr.isfinite(radiance)))
+
+
 def render_with_prepass(integrator, scene, sensor, seed, spp, develop, evaluate):
     """The checks, ``prepare`` + the camera pass; calls ``integrator.before_camera_pass()``
     and ``after_camera_pass()`` around it when the integrator has them."""

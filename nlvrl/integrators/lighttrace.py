@@ -112,7 +112,7 @@ from nlvrl import memory
 from nlvrl._device import medium_pointer, owned
 from nlvrl.integrators._props import Components, read_depth
 from nlvrl.integrators.camera_path import sensor_of
-from nlvrl.integrators.common import CompileMeter, camera_pass, camera_pass_items, check_scene
+from nlvrl.integrators.common import CompileMeter, camera_pass, camera_pass_items, check_scene, count_nonfinite
 from nlvrl.integrators.photons import DIRECT, VERTEX_BATCH_RECORDS, trace_vertices
 from nlvrl.media import marcher, mirrors
 from nlvrl.media.connections import first_surface, straight_connection
@@ -467,8 +467,7 @@ class LightTracer(mi.SamplingIntegrator):
                                          (dr.zeros(mi.Spectrum, width), dr.ones(mi.Spectrum, width)),
                                          sample_scattering=False, follow_field=False, active=active)
         if self._nonfinite is not None:
-            bad = mi.Bool(active) & ~dr.all(dr.isfinite(radiance))
-            dr.scatter_add(self._nonfinite, dr.ones(mi.UInt32, width), dr.zeros(mi.UInt32, width), bad)
+            count_nonfinite(self._nonfinite, radiance, active)
         return radiance, mi.Bool(active), []
 
     def aov_names(self):

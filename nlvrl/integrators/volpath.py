@@ -46,7 +46,7 @@ import mitsuba as mi
 from nlvrl import memory
 from nlvrl._device import medium_pointer
 from nlvrl.integrators._props import read_depth, read_positive_int
-from nlvrl.integrators.common import render_with_prepass
+from nlvrl.integrators.common import count_nonfinite, render_with_prepass
 from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_sample
@@ -151,8 +151,7 @@ class NonlinearVolpath(mi.SamplingIntegrator):
                                  max_pieces=self.max_pieces, active=active)
         radiance = state.radiance
         if self._nonfinite is not None:
-            nonfinite = mi.Bool(active) & ~dr.all(dr.isfinite(radiance))
-            dr.scatter_add(self._nonfinite, dr.ones(mi.UInt32, width), dr.zeros(mi.UInt32, width), nonfinite)
+            count_nonfinite(self._nonfinite, radiance, active)
         return radiance, mi.Bool(active), []
 
     def aov_names(self):
