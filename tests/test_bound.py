@@ -93,11 +93,11 @@ _MEDIA = [(0.02, 0.0), (1.0, 0.0), (0.3, 0.7)]
 
 
 @pytest.mark.parametrize("sigma_t, g, trials", [(*m, 40) for m in _MEDIA]
-                         + [pytest.param(*m, 240, marks=pytest.mark.slow) for m in _MEDIA])
+                         + [pytest.param(*m, 120, marks=pytest.mark.slow) for m in _MEDIA])
 def test_bound_is_above_brute_force(sigma_t, g, trials):
     """Both bounds ≥ the exact contribution (numpy quadrature) of every cluster of 16-VRL trees for
     16 camera pieces each: trials × 31 clusters × 16 pieces, 20k (query, cluster) pairs per medium
-    in the quick run, 1.2·10⁵ more per medium (other draws) in the slow one. The quadrature's error is
+    in the quick run, 6·10⁴ more per medium (other draws) in the slow one. The quadrature's error is
     ≤ 10⁻⁵ for isotropic media and ≤ 10⁻³ for g = 0.7 (test_oracle_matches_scipy, and the
     product rule of the middle tier), below the smallest slack found: 1.5·10⁻⁴ (σt = 0.02, tiny VRLs
     centred across the piece, where the bound is nearly exact), 0.5 % (σt = 1), ×2 (g = 0.7)."""

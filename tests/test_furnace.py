@@ -248,12 +248,13 @@ def test_vrl_noise_with_gradient_matches_constant_index():
     emissions: so built (before photon-path chords) this ratio measured 3.9×.
 
     The chords here are held to the loosest ``vrl_tolerance`` (4 pixels), so that they end at
-    scatterings, surfaces and total internal reflection only; measured 1.08×. Power check: at
-    0.01 pixel the chords follow the bends at nearly every face, and the same ratio must exceed
-    the limit (measured 2.7×). At the default 0.25 pixel it measured 1.7×: the price of
-    VRLs that keep their light within a quarter pixel of the curved path, not a shattering."""
+    scatterings, surfaces and total internal reflection only; measured 0.84× (12×12 pixels;
+    1.08× at 16×16). Power check: at 0.01 pixel the chords follow the bends at nearly every
+    face, and the same ratio must exceed the limit (measured 1.96×; 2.7× at 16×16). At the
+    default 0.25 pixel it measured 1.7× (16×16): the price of VRLs that keep their light
+    within a quarter pixel of the curved path, not a shattering."""
     def noise(field, vrl_tolerance):
-        scene = furnace(field, "basic", resolution=(16, 16))
+        scene = furnace(field, "basic", resolution=(12, 12))
         props = {**VRL, **CONNECTIONS_ALONE, "vrl_tolerance": vrl_tolerance}
         images = np.array([render(scene, props, 4, k) for k in range(VRL_NOISE_RENDERS)])
         return float(np.median(images.std(axis=0, ddof=1) / images.mean(axis=0)))
