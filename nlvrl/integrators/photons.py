@@ -394,11 +394,15 @@ def trace_photons(scene, targets, progress=None):
                 wanted[name] = counts[name]
         if progress is not None:
             progress(emissions)
-        # Aim the next batch at the largest remaining need, from the rates seen so far.
+        # Aim the next batch at the open map that fills first, from the rates seen so far. A
+        # batch aimed at a slow map (the indirect beams) would trace every faster map's records
+        # for all its emissions, to throw most away (the VRLs' chords for 18x the emissions
+        # they need: 2.2 s of the laser's 2.3 s pass), and emissions cost half as much once
+        # those maps are closed. Batching does not change a map (one stream per emission).
         emissions_needed = [(wanted[n] - counts[n]) * emissions / counts[n] for n in wanted
                             if open_maps[n] and 0 < counts[n] < wanted[n]]
         if emissions_needed:
-            batch_size = int(np.clip(max(emissions_needed) * 1.1, 1 << 10, 1 << 18))
+            batch_size = int(np.clip(min(emissions_needed) * 1.1, 1 << 10, 1 << 18))
         else:
             batch_size = min(batch_size * 4, 1 << 18)
 
