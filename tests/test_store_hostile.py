@@ -422,6 +422,19 @@ def test_a_bad_experiment_file_is_one_line_naming_it_and_exit_2(tmp_path, capsys
     assert not out.exists()
 
 
+def test_the_library_loader_names_a_bad_experiment_file_as_the_command_line_does(tmp_path):
+    from nlvrl.experiments import load_experiment
+    from nlvrl.experiments.config import ExperimentFileError
+    path = tmp_path / "bad.py"
+    path.write_text("PRESETS = []\n")
+    with pytest.raises(ExperimentFileError, match=r"bad\.py'?: PRESETS is of type list"):
+        load_experiment(str(path), "quick")
+    with pytest.raises(ExperimentFileError, match="not found"):
+        load_experiment(str(tmp_path / "missing.py"), "quick")
+    with pytest.raises(ValueError, match="unknown experiment 'lazer'"):
+        load_experiment("lazer")
+
+
 def test_a_bad_experiment_file_shows_its_traceback_with_debug(tmp_path, capsys):
     path = tmp_path / "bad.py"
     path.write_text("PRESETS = {'quick': 1 / 0}\n")

@@ -19,7 +19,6 @@ scored against a cached reference per scene, charted and summarised.
 Nothing in nlvrl imports this package; it imports the rest of nlvrl.
 """
 import importlib
-import importlib.util
 import pathlib
 
 SCENE_EXPERIMENTS = {"laser": "nlvrl.experiments.scenes_laser",
@@ -28,29 +27,18 @@ SCENE_EXPERIMENTS = {"laser": "nlvrl.experiments.scenes_laser",
 PRESET_NAMES = ("quick", "default", "full")
 
 
-def experiment_module(name):
-    """The module defining experiment ``name`` (a key of SCENE_EXPERIMENTS or
-    the path of a Python file with a ``PRESETS`` dict); ValueError lists the
-    known names."""
-    if name in SCENE_EXPERIMENTS:
-        return importlib.import_module(SCENE_EXPERIMENTS[name])
-    path = pathlib.Path(name)
-    if path.suffix == ".py":
-        if not path.is_file():
-            raise ValueError(f"experiment file {name!r} not found")
-        spec = importlib.util.spec_from_file_location(f"nlvrl_experiment_{path.stem}", path)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        if not isinstance(getattr(module, "PRESETS", None), dict):
-            raise ValueError(f"experiment file {name!r} defines no PRESETS dict")
-        return module
-    raise ValueError(f"unknown experiment {name!r}; known: {', '.join(SCENE_EXPERIMENTS)}, all, stability, "
-                     "or the path of a .py file defining PRESETS")
-
-
 def load_experiment(name, preset="default"):
-    """The :class:`~nlvrl.experiments.config.Experiment` of ``name`` at ``preset``."""
-    presets = experiment_module(name).PRESETS
+    """The :class:`~nlvrl.experiments.config.Experiment` of ``name`` at ``preset``: a key of
+    SCENE_EXPERIMENTS, or the path of a Python file with a ``PRESETS`` dict (read by
+    :func:`~nlvrl.experiments.config.load_experiment_file`, whose ExperimentFileError, a
+    ValueError, names the file and what is wrong). ValueError lists the known names."""
+    if pathlib.Path(name).suffix == ".py":
+        from nlvrl.experiments.config import load_experiment_file
+        return load_experiment_file(name, preset)
+    if name not in SCENE_EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; known: {', '.join(SCENE_EXPERIMENTS)}, all, stability, "
+                         "or the path of a .py file defining PRESETS")
+    presets = importlib.import_module(SCENE_EXPERIMENTS[name]).PRESETS
     if preset not in presets:
         raise ValueError(f"experiment {name!r} has no preset {preset!r}; known: {', '.join(presets)}")
     return presets[preset]

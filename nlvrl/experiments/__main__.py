@@ -139,9 +139,7 @@ def scene_methods(experiment, names, strict):
 
 
 def run_scene(name, args, out, argv, strict=True):
-    loaded = (config.load_experiment_file(name, args.preset) if name.endswith(".py")
-              else load_experiment(name, args.preset))
-    experiment = dataclasses.replace(loaded, radiance=args.radiance)
+    experiment = dataclasses.replace(load_experiment(name, args.preset), radiance=args.radiance)
     if args.seed is not None:
         experiment = dataclasses.replace(experiment, seed=args.seed)
     if args.list:
