@@ -15,14 +15,14 @@ QUICK = Experiment(name="small", scene="laser", resolution=(32, 32), methods=(VP
                    references=(Reference(VPM, spp=2, count_factor=2, note="VPM at twice the largest count"),),
                    plugin_params={"nlvrl_vpm": {"components": "multiple", "global_photons": 0,
                                                 "caustic_photons": 0}},
-                   counts={"volume_photons": geometric(2000, 256_000, 2)}, warm_up=False)
+                   counts={"volume_photons": geometric(2000, 32_000, 2)}, warm_up=False)
 PRESETS = {"full": QUICK, "default": QUICK, "quick": QUICK}
 """
 
 
 @pytest.mark.slow
 def test_ctrl_c_stops_the_sweep_keeps_the_rows_and_resume_finishes_it(tmp_path):
-    """SIGINT to a running sweep (a small VPM experiment file of eight points, in a process of
+    """SIGINT to a running sweep (a small VPM experiment file of five points, in a process of
     its own) once two rows exist: exit 130, the rows kept and complete, the summary written;
     ``--resume`` then renders only the rest, no row twice."""
     experiment = tmp_path / "small_vpm.py"
