@@ -6,7 +6,7 @@ file per worker at a time).
   would only make them take turns.
 - **The longest test files first.** Started last, one long file would leave
   the other workers idle at the end, so files are ordered by their seconds in
-  one cold-cache run (``file_seconds.json``; a file not listed counts as 10 s).
+  one run of the suite (``file_seconds.json``; a file not listed counts as 10 s).
   Only the order changes: within a file, tests keep theirs.
 """
 import json
