@@ -322,11 +322,12 @@ def test_the_device_tree_owns_its_memory_and_keeps_every_field():
     np.testing.assert_array_equal(np.where(tree.is_leaf, -1, right.numpy().astype(np.int64)), tree.right)
     np.testing.assert_array_equal(device.parent(nodes).numpy(), np.maximum(tree.parent, 0))
     np.testing.assert_array_equal(device.rep(nodes).numpy(), tree.rep)
-    view = device.node(nodes)   # the traversals' packet loads read the same fields
-    for got, want in zip(view.cluster + (view.rep_intensity, view.rep) + view.children,
-                         device.cluster(nodes) + (device.rep_intensity(nodes), device.rep(nodes))
-                         + device.children(nodes)):
-        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    view = device.node(tree.n_nodes - 1 - nodes)   # the packet loads, at lanes in another order than the nodes'
+    reverse = slice(None, None, -1)
+    for got, want in zip(view.cluster, (tree.bbox_min, tree.bbox_max, tree.power, tree.intensity, tree.length_max)):
+        np.testing.assert_array_equal(got.numpy().T, want[reverse])
+    np.testing.assert_array_equal(view.parent.numpy(), np.maximum(tree.parent, 0)[reverse])
+    np.testing.assert_array_equal(view.rep.numpy(), tree.rep[reverse])
     tree.intensity[...] = -1.0   # the frozen dataclass still holds mutable arrays
     np.testing.assert_array_equal(device.cluster(nodes)[3].numpy(), before[3])
     assert device.n_nodes == tree.n_nodes and device.max_depth == tree.max_depth

@@ -47,47 +47,38 @@ class DeviceLightTree:
     def nbytes(self):
         return 4 * (dr.width(self.records) + dr.width(self.links) + dr.width(self.vrl) + dr.width(self.leaf_node))
 
-    def _link(self, node, k, active):
-        return dr.gather(mi.Int32, self.links, node * _LINKS + k, active)
-
     def node(self, node, active=True):
         """Everything a traversal step reads about ``node``: a :class:`NodeView` from two
-        packet loads (one 64-byte record, one 16-byte link row) instead of twenty gathers."""
-        width = dr.width(node)
-        record = dr.gather(mi.ArrayXf, self.records, node, active, shape=(_RECORD, width))
-        links = dr.gather(mi.ArrayXi, self.links, node, active, shape=(_LINKS, width))
+        packet loads (one 64-byte record, one 16-byte link row) instead of twenty gathers.
+        The accessors below read through it, so every traversal gets the packet loads."""
+        width = max(dr.width(node), dr.width(active))
+        record = dr.gather(mi.ArrayXf, self.records, mi.UInt32(node), active, shape=(_RECORD, width))
+        links = dr.gather(mi.ArrayXi, self.links, mi.UInt32(node), active, shape=(_LINKS, width))
         return NodeView(record, links)
 
     def children(self, node, active=True):
         """(left, right, is_leaf) of ``node``; children are meaningless for leaves."""
-        left, right = self._link(node, 0, active), self._link(node, 1, active)
-        return mi.UInt32(dr.maximum(left, 0)), mi.UInt32(dr.maximum(right, 0)), left < 0
+        return self.node(node, active).children
 
     def parent(self, node, active=True):
         """Parent of ``node`` (0 for the root, whose own index is 0)."""
-        return mi.UInt32(dr.maximum(self._link(node, 2, active), 0))
+        return self.node(node, active).parent
 
     def rep(self, node, active=True):
         """Representative VRL of ``node``."""
-        return mi.UInt32(self._link(node, 3, active))
-
-    def _record(self, dtype, node, offset, active):
-        if dtype is mi.Float:
-            return dr.gather(mi.Float, self.records, node * _RECORD + offset, active)
-        return dtype(*(dr.gather(mi.Float, self.records, node * _RECORD + offset + k, active) for k in range(3)))
+        return self.node(node, active).rep
 
     def box(self, node, active=True):
         """(bbox_min, bbox_max) of ``node``."""
-        return self._record(mi.Point3f, node, 0, active), self._record(mi.Point3f, node, 3, active)
+        return self.node(node, active).cluster[:2]
 
     def cluster(self, node, active=True):
         """(bbox_min, bbox_max, Σ Φ, Σ Φt, longest length) of ``node``."""
-        return (*self.box(node, active), self._record(mi.Color3f, node, 6, active),
-                self._record(mi.Color3f, node, 9, active), self._record(mi.Float, node, 12, active))
+        return self.node(node, active).cluster
 
     def rep_intensity(self, node, active=True):
         """Φ t of the representative of ``node`` (RGB)."""
-        return self._record(mi.Color3f, node, 13, active)
+        return self.node(node, active).rep_intensity
 
     def bound(self, query, node, sigma_s, sigma_t, g, active=True, tight=True):
         """:func:`~nlvrl.tree.bound.cluster_bound` of ``node`` for ``query`` (RGB)."""
@@ -109,6 +100,11 @@ class NodeView:
         """(left, right, is_leaf), as :meth:`DeviceLightTree.children`."""
         left, right = self._links[0], self._links[1]
         return mi.UInt32(dr.maximum(left, 0)), mi.UInt32(dr.maximum(right, 0)), left < 0
+
+    @property
+    def parent(self):
+        """Parent (0 for the root, whose own index is 0)."""
+        return mi.UInt32(dr.maximum(self._links[2], 0))
 
     @property
     def rep(self):

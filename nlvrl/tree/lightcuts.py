@@ -133,7 +133,7 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
 
     # Phase 1: the cut is the root, estimated by its representative. The cut's nodes live in
     # slots that never move; the heap orders (key, slot) pairs of the cut's internal nodes
-    # only (leaves are never split), so sifting moves two words and skips the leaves.
+    # only (leaves are never split), so sifting moves one word and skips the leaves.
     root = dr.zeros(mi.UInt32, width)
     heap = local_heap.allocate(max_cut)
     slots = dr.alloc_local(CutSlot, int(max_cut))
@@ -186,16 +186,15 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         (heap, slots, heap_size, cut_size, estimate, evaluations, wants_split(key, estimate, heap_size, cut_size)),
         lambda heap, slots, heap_size, cut_size, total, evaluations, split: split, body,
         labels=("heap", "slots", "heap_size", "cut_size", "total", "evaluations", "split"), mode=mode)
-    size = cut_size
 
     # Phase 3: sum the cut afresh (the running total only steered the loop).
     def add(slots, slot, estimate):
-        estimate += slots.read(dr.minimum(slot, max_cut - 1), slot < size).estimate
+        estimate += slots.read(dr.minimum(slot, max_cut - 1), slot < cut_size).estimate
         return slots, slot + 1, estimate
 
     _, _, estimate = dr.while_loop((slots, dr.zeros(mi.UInt32, width), dr.zeros(mi.Color3f, width)),
-                                   lambda slots, slot, estimate: slot < size, add, mode=mode)
-    return LightcutResult(dr.select(active, estimate, 0), dr.select(active, size, 0),
+                                   lambda slots, slot, estimate: slot < cut_size, add, mode=mode)
+    return LightcutResult(dr.select(active, estimate, 0), dr.select(active, cut_size, 0),
                           dr.select(active, evaluations, 0))
 
 
@@ -324,8 +323,9 @@ def lightcut_stochastic(tree, query, sigma_s, sigma_t, g, leaf_estimate, sampler
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
 
     def cut_node(node, mask):
-        _, _, leaf = tree.children(node, mask)
-        key = luminance(tree.bound(query, node, sigma_s, sigma_t, g, mask))
+        view = tree.node(node, mask)
+        _, _, leaf = view.children
+        key = luminance(query.cluster_bound(*view.cluster, sigma_s, sigma_t, g, mask))
         return local_heap.entry(dr.select(leaf, 0.0, key), node)   # leaves (key 0) are never split
 
     # Phase 1: the cut, by largest bound first (independent of the random numbers).
