@@ -117,7 +117,7 @@ class PhotonBeams:
             self.beams = VRLSet.from_numpy(records.origin, records.direction, records.length, records.power)
             self.tree = DeviceLightTree.from_tree(build_tree(records.origin, records.direction, records.length,
                                                              records.power, method=tree_method, seed=seed))
-            self.nbytes = self.tree.nbytes + 4 * 10 * self.count
+            self.nbytes = self.tree.nbytes + self.beams.nbytes
 
     def chord(self, origin, direction, length, σs, σt, g, squared_index=None, active=True):
         """The beams' light scattered once on each lane's camera chord, as a :class:`RangeResult`."""

@@ -349,12 +349,12 @@ class VirtualRayLights(mi.SamplingIntegrator):
                     tree_vrls = VRLSet.from_numpy(*leaves)
                 host_tree = build_tree(*leaves, method=self.tree_method, seed=self.photons.seed)
                 tree = DeviceLightTree.from_tree(host_tree)
-                tree_bytes = tree.nbytes + (4 * 10 * tree_vrls.count if tree_vrls is not vrls else 0)
+                tree_bytes = tree.nbytes + (tree_vrls.nbytes if tree_vrls is not vrls else 0)
         build_s = time.perf_counter() - start
         self._prepared = (estimates, vrls, tree, tree_vrls if tree is not None else None)
         # Queries, cut nodes, leaf evaluations, cuts that reached max_cut.
         self._counters = [dr.zeros(mi.UInt32, 1) for _ in range(4)]
-        vrl_bytes = 4 * 10 * (vrls.count if vrls is not None else 0)
+        vrl_bytes = vrls.nbytes if vrls is not None else 0
         beam_bytes = sum(b.nbytes for b in self._beams)
         self.record = {"trace_s": photons.trace_s, "build_s": build_s,
                        "map_bytes": estimates.nbytes + vrl_bytes + tree_bytes + beam_bytes, "tree_bytes": tree_bytes,

@@ -481,6 +481,11 @@ class VRLSet:
         return cls(owned(mi.Point3f, origin.T), owned(mi.Vector3f, direction.T), owned(mi.Float, length),
                    owned(mi.Spectrum, power.T), count, opaque_count(mi.UInt32, count))
 
+    @property
+    def nbytes(self):
+        """Device bytes of the list: 10 float32 per VRL (origin, direction, length, Φ)."""
+        return 4 * 10 * self.count
+
     def gather(self, index, active=True):
         """(y, ωl, t, Φ) of the VRLs at ``index``."""
         return (dr.gather(mi.Point3f, self.origin, index, active),
