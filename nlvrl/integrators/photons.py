@@ -312,9 +312,6 @@ def trace_photons(scene, targets, progress=None):
     if medium is None and (targets.volume or targets.vrls or targets.indirect_beams):
         raise ValueError("scene: volume photons and VRLs need an nlvrl_nonlinear medium, and this scene has "
                          "none; set those counts to 0")
-    albedo = medium.albedo if medium is not None else 0.0
-    g = medium.g if medium is not None else 0.0
-    medium_ptr = medium_pointer(medium) if medium is not None else None
     wanted = _what_the_scene_can_store(scene, {"volume": targets.volume, "global": targets.global_surface,
                                                "caustic": targets.caustic_surface, "vrls": targets.vrls,
                                                "indirect_beams": targets.indirect_beams})
@@ -348,8 +345,7 @@ def trace_photons(scene, targets, progress=None):
             if n not in CHORD_MAPS:
                 capacity[n] = min(capacity[n], batch_size * targets.max_depth)
             capacity[n] = max(capacity[n], retry_capacity.get(n, 0))
-        records, produced = _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity,
-                                         batch_size, emissions)
+        records, produced = _trace_batch(scene, medium, targets, open_maps, capacity, batch_size, emissions)
         if records is None:
             # A buffer overflowed: trace the same emissions again (same random
             # streams) with room for what they stored, or half of them if that
@@ -432,11 +428,14 @@ def trace_photons(scene, targets, progress=None):
                             emissions_per_map, time.perf_counter() - start, nbytes)
 
 
-def _trace_batch(scene, medium, medium_ptr, albedo, g, targets, open_maps, capacity, batch_size, first_emission,
+def _trace_batch(scene, medium, targets, open_maps, capacity, batch_size, first_emission,
                  vertices=None):
     """Trace emissions ``first_emission`` … ``+ batch_size``. Returns (numpy
     records per open map, or None if a buffer overflowed; records stored per open map).
     ``vertices`` (a :class:`_VertexMap`) adds the map ``"vertices"`` of its callback's records."""
+    albedo = medium.albedo if medium is not None else 0.0
+    g = medium.g if medium is not None else 0.0
+    medium_ptr = medium_pointer(medium) if medium is not None else None
     # VRLs: an event may close two chords (one it could not join, one it ends).
     buffers = {name: _Buffer(capacity[name], stride, 2 if name in CHORD_MAPS else 1)
                for name, stride in STRIDES.items()}
@@ -612,9 +611,6 @@ def trace_vertices(scene, on_vertex, stride, emissions, seed=0, max_depth=32, pr
     if max_depth < 1:
         raise ValueError(f"max_depth: must be >= 1, got {max_depth}")
     medium = scene_medium(scene)
-    albedo = medium.albedo if medium is not None else 0.0
-    g = medium.g if medium is not None else 0.0
-    medium_ptr = medium_pointer(medium) if medium is not None else None
     settings = _PassSettings(seed=int(seed), max_depth=int(max_depth))
     no_maps, no_room = {name: False for name in STRIDES}, {name: 0 for name in STRIDES}
     done, rows_so_far, batch_size = 0, 0, 1 << 12
@@ -623,7 +619,7 @@ def trace_vertices(scene, on_vertex, stride, emissions, seed=0, max_depth=32, pr
         per_emission = rows_so_far / done if done else 16.0
         capacity = int(max(1 << 14, 2 * count * per_emission))
         while True:
-            records, stored = _trace_batch(scene, medium, medium_ptr, albedo, g, settings, no_maps, no_room, count,
+            records, stored = _trace_batch(scene, medium, settings, no_maps, no_room, count,
                                            done, vertices=_VertexMap(on_vertex, int(stride), capacity))
             if records is not None:
                 break
