@@ -1,0 +1,620 @@
+r"""Point-to-point connections through the index field: every curved ray from A that reaches B.
+
+A straight connection (:mod:`nlvrl.media.connections`) joins two points by the segment
+between them. In a medium whose index varies, light goes from A to B along the rays of
+the field, and there may be none, one or several of them (a mirage has two: the direct
+ray and the one that turns above the hot layer). :class:`PointConnections` finds them,
+for many pairs at once (one lane per pair and candidate, no Python loop over rays), and
+gives each what an estimator needs (the weight is derived in ``docs/design.md`` §15):
+
+- its launch direction at A and its direction of arrival at B;
+- its arc length, and its optical depth σt ℓ over the parts inside the medium, as the
+  straight connection counts them; a ray blocked by a surface with a BSDF before it
+  reaches B is no connection;
+- the radiance model's index factor (:mod:`nlvrl.media.radiance`): 1/ñ²(B), B being the
+  light's end, as for a straight connection; the ray is a ray of the model, so under
+  ``plain`` it conserves L and under ``basic`` L/n², and it needs nothing more;
+- the ray-tube Jacobian J = dA⊥(B)/dΩ(A), the area the rays of a solid angle dΩ at A
+  sweep at B, measured across the ray. It replaces d² (J = d² for a straight ray), so a
+  connection weighs 1/J where a straight one weighs 1/d².
+
+The rays are the renderer's: each candidate is traced by :func:`nlvrl.media.marcher.march`
+(no scattering, every piece reported), which refracts or reflects at index faces and steps
+the ray equation as every integrator's paths do, crosses null surfaces straight and stops
+at the first surface with a BSDF. A ray's miss is its closest approach to B over its
+pieces (each piece straight: the closest point is a projection); the ray reaches B when
+the miss is at most ``connection_tolerance`` × the scene's bounding-box diagonal. The
+Jacobian comes from forward-mode differentiation through that march (the AD variants,
+``llvm_ad_rgb`` or ``cuda_ad_rgb``): the launch direction is perturbed along the two axes
+of a frame around it, dr.forward carries the perturbations to the closest point p, and
+J = |(∂p/∂α₁ × ∂p/∂α₂) · t_B| (t_B the arriving direction: the triple product measures the
+area across the ray, so the closest point's slide along the ray drops out).
+
+Per field type:
+
+- **Constant index** (or no medium): the straight segment, exactly; J = d² and the
+  visibility and transmittance of :func:`~nlvrl.media.connections.straight_connection`.
+- **Layered**: a ray keeps its plane through the layer axis, so every connection lies in
+  the plane through A and B that contains the axis, and leaves A toward B's side of the
+  axis (n sin θ to the axis is conserved, so the ray never turns back across it). The
+  launch angle θ to the axis is scanned at ``connection_scan`` angles uniform over [0, π],
+  the straight direction, and both sides of every critical angle (n_A sin θ = an index
+  value of the field, where a face starts reflecting the ray totally). The signed miss
+  (the closest point's offset from B across the ray, in the plane) changes sign at every
+  root between neighbouring angles; each such bracket is refined by the Illinois variant of
+  regula falsi for up to ``connection_iterations`` marches. A bracket around a jump of the
+  miss (the ray switching between refracting and reflecting at a face) converges to the
+  jump and is dropped: its miss stays above the tolerance. Two roots closer than the scan's
+  spacing (near a fold caustic, where J → 0) share a bracket and are missed.
+- **Smooth and grid**: Newton on the two launch angles from ``connection_starts`` starts
+  (the straight direction, then a Fibonacci spiral over the sphere around it). Each
+  iteration marches once with tangents; the 2×2 system is the closest point's offset from
+  B across the ray and its derivatives, and a step turns the direction by at most
+  :data:`MAX_TURN` radians. Starts that reach the tolerance are kept, duplicates of an
+  earlier start's root (directions within :data:`DUPLICATE_SPREAD` × the tolerance / √J)
+  dropped.
+
+Misses. A connection the solver does not find is light the estimator loses: the estimate
+is biased low by the missed roots' share (§15). :meth:`PointConnections.connect` counts the
+brackets and starts that ended unconverged; :func:`miss_rate` measures the share of
+connections missed directly, by solving for points known to lie on rays from A.
+
+Parameters (``props``, a mapping, read with :mod:`nlvrl.params`; each refused by name
+outside its range):
+
+=======================  =====  =======  ================================================
+Name                     Type   Default  Meaning
+=======================  =====  =======  ================================================
+connection_tolerance     float  1e-5     the miss at which a ray reaches B, as a fraction
+                                         of the scene's bounding-box diagonal, in
+                                         (0, 0.01]
+connection_iterations    int    24       refinement marches of a bracket (layered) or
+                                         Newton steps of a start (smooth, grid), in
+                                         [1, 200]
+connection_starts        int    8        Newton starts per pair (smooth, grid), in
+                                         [1, 64]
+connection_scan          int    256      launch angles scanned per pair (layered), in
+                                         [8, 8192]
+=======================  =====  =======  ================================================
+
+Example::
+
+    connections = PointConnections(scene, medium, {'connection_starts': 12})
+    found = connections.connect(A, B, inside_A)
+    weight = found.transmittance * found.index_factor / found.jacobian   # where found.found
+"""
+import dataclasses
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from nlvrl._device import owned
+from nlvrl.media import marcher, radiance
+from nlvrl.media.connections import straight_connection
+from nlvrl.media.fields import LayeredField
+from nlvrl.params import read_float, read_integer
+
+#: The critical angles' samples lie this many radians either side (float32 launch angles
+#: resolve it; the marcher's TIR test is exact to ~1e-7 in n sin θ).
+CRITICAL_SIDE = 1e-6
+#: Parameters: (default, minimum, maximum).
+TOLERANCE = (1e-5, 0.0, 1e-2)
+ITERATIONS = (24, 1, 200)
+STARTS = (8, 1, 64)
+SCAN = (256, 8, 8192)
+#: The most a Newton step turns the launch direction, in radians.
+MAX_TURN = 0.25
+#: The spacing of the central differences of n² that aim the starts, in diagonals.
+GRADIENT_SPACING = 0.02
+#: A Newton start stops when its backtracked step is below this, in radians.
+MIN_TURN = 1e-6
+#: Two converged starts are one root when their directions differ by less than this
+#: many tolerances over √J (the spread of directions that all reach B within it).
+DUPLICATE_SPREAD = 100.0
+#: A ray is followed for |B − A| plus this many scene diagonals of arc length.
+ARC_DIAGONALS = 2.0
+
+
+@dataclasses.dataclass
+class Connections:
+    """The candidates of a :meth:`PointConnections.connect` call, one lane each.
+
+    A pair has :attr:`count` connections: its candidates with ``found`` set. The other
+    fields are meaningful where ``found`` is set."""
+    pair: mi.UInt32            # the pair (index into A, B) of each candidate
+    found: mi.Bool             # a distinct ray from A that reaches B unblocked
+    direction: mi.Vector3f     # the launch direction at A
+    arrival: mi.Vector3f       # the ray's direction where it passes B
+    endpoint: mi.Point3f       # the ray's point nearest B
+    miss: mi.Float             # |endpoint − B|
+    arc_length: mi.Float       # arc length from A to the endpoint
+    optical_depth: mi.Float    # σt × the arc length inside the medium
+    transmittance: mi.Float    # exp(−optical_depth)
+    index_factor: mi.Float     # the radiance model's 1/ñ²(B) (1 at constant index)
+    jacobian: mi.Float         # dA⊥(B)/dΩ(A): replaces d²
+    count: mi.UInt32           # per pair: connections found
+    unconverged: mi.UInt32     # per pair: brackets or starts that ended above the tolerance
+
+
+@dataclasses.dataclass
+class _Closest:
+    """A shot's state: the ray's point nearest B so far (the march's user state)."""
+    distance: mi.Float         # its distance to B
+    point: mi.Point3f          # the point
+    direction: mi.Vector3f     # the ray's direction there
+    arc: mi.Float              # arc length from A to it
+    optical_depth: mi.Float    # σt × medium length from A to it
+    inside: mi.Bool            # whether it lies in the medium
+    travelled: mi.Float        # arc length of the pieces marched so far
+
+
+def read_settings(props):
+    """(tolerance, iterations, starts, scan) from ``props`` (module docstring), each
+    validated with a ValueError naming the parameter and its range."""
+    tolerance = read_float(props, "connection_tolerance", TOLERANCE[0], minimum=TOLERANCE[1],
+                           maximum=TOLERANCE[2], exclusive_minimum=True)
+    counts = []
+    for key, (default, low, high) in (("connection_iterations", ITERATIONS), ("connection_starts", STARTS),
+                                      ("connection_scan", SCAN)):
+        value = read_integer(props, key, default, minimum=low)
+        if value > high:
+            raise ValueError(f"{key}: must be an integer in [{low}, {high}], got {value}")
+        counts.append(value)
+    return (tolerance, *counts)
+
+
+def _take(value, index):
+    """``value[index]``, a scalar array or a 3-vector gathered component by component."""
+    if dr.size_v(type(value)) == 3:
+        return type(value)(*(dr.gather(dr.value_t(type(value)), value[a], index) for a in range(3)))
+    return dr.gather(type(value), value, index)
+
+
+def _frame(direction):
+    """Two unit vectors completing ``direction`` to an orthonormal frame."""
+    return mi.coordinate_system(mi.Vector3f(direction))
+
+
+def _starts(straight, uphill, count, index):
+    """Start ``index`` (0 … count − 1) of a pair. Rays bend toward higher n², so a second
+    root of a two-point problem (the lob, as a projectile's) leaves A turned from the
+    straight direction away from ∇n². Start 0 is the straight direction; starts 1 … m
+    (m = ⌊count/2⌋) turn it toward ``uphill`` (−∇n² across the chord: a unit vector
+    ⊥ ``straight``) by k·π/(m + 1); the others follow a Fibonacci spiral over the sphere
+    around it (cos of the angle to it from 1 down to −1)."""
+    turned = count // 2
+    spiral = count - turned
+    k = mi.Float(index)
+    in_plane = (index >= 1) & (index <= turned)
+    turn = k * (math.pi / (turned + 1))
+    j = dr.select(in_plane, 0.0, dr.select(index > turned, k - turned, k))
+    e1, e2 = _frame(straight)
+    cos_angle = 1.0 - 2.0 * j / max(spiral - 1, 1)
+    sin_angle = dr.safe_sqrt(1.0 - cos_angle * cos_angle)
+    azimuth = j * (math.pi * (3.0 - math.sqrt(5.0)))
+    around = cos_angle * straight + sin_angle * (dr.cos(azimuth) * e1 + dr.sin(azimuth) * e2)
+    return dr.normalize(dr.select(in_plane, dr.cos(turn) * straight + dr.sin(turn) * uphill, around))
+
+
+def _uphill(field, A, straight, spacing):
+    """−∇n² at A by central differences over ``spacing`` (the trend of a grid's cells too),
+    made ⊥ ``straight`` and unit; any unit vector ⊥ ``straight`` where it vanishes."""
+    gradient = mi.Vector3f(0.0)
+    for a in range(3):
+        offset = mi.Vector3f(0.0)
+        offset[a] = spacing
+        up, down = field.index_at(A + offset), field.index_at(A - offset)
+        gradient[a] = (up * up - down * down) / (2.0 * spacing)
+    across = dr.dot(gradient, straight) * straight - gradient
+    length = dr.norm(across)
+    return dr.select(length > 0, across / dr.maximum(length, 1e-30), _frame(straight)[0])
+
+
+class PointConnections:
+    """Curved connections between points A and B, per lane (module docstring).
+
+    Parameters
+    ----------
+    scene : mi.Scene
+    medium : NonlinearMedium or None
+        The scene's ``nlvrl_nonlinear`` medium (:func:`nlvrl.media.nonlinear.scene_medium`).
+    props : mapping, optional
+        ``connection_tolerance``, ``connection_iterations``, ``connection_starts``,
+        ``connection_scan`` (module docstring's table).
+
+    After each :meth:`connect`, ``record`` holds ``pairs``, ``candidates`` (lanes
+    solved), ``connections`` (found), ``unconverged`` and ``method`` (``straight``,
+    ``layered scan`` or ``newton``).
+    """
+
+    def __init__(self, scene, medium, props=None):
+        self.tolerance, self.iterations, self.starts, self.scan = read_settings(props or {})
+        self.scene, self.medium = scene, medium
+        field = medium.field if medium is not None else None
+        self.straight = field is None or field.is_constant
+        self.layered = isinstance(field, LayeredField) and not self.straight
+        if not self.straight and not dr.is_diff_v(mi.Float):
+            raise ValueError(f"variant: curved point connections differentiate the march and need an AD "
+                             f"variant (llvm_ad_rgb, cuda_ad_rgb), got {mi.variant()}")
+        box = scene.bbox()
+        self.diagonal = float(dr.norm(box.max - box.min))
+        self._tolerance = dr.opaque(mi.Float, self.tolerance * self.diagonal)
+        self._arc_margin = dr.opaque(mi.Float, ARC_DIAGONALS * self.diagonal)
+        self._sigma_t = float(medium.sigma_t) if medium is not None else 0.0
+        self._rescales = radiance.rescales(medium)
+        self._sampler = mi.load_dict({"type": "independent"})
+        self.record = {}
+
+    # -- one shot: march from A along a direction, keep the point nearest B ------------
+
+    def _shoot(self, origin, direction, target, inside, active):
+        """:class:`_Closest` of the rays from ``origin`` along ``direction``: marched (no
+        scattering, every piece) until they pass ``target`` within the tolerance, meet a
+        surface with a BSDF, escape, or run |target − origin| + ARC_DIAGONALS diagonals."""
+        width = dr.width(direction)
+        tolerance, sigma_t = self._tolerance, self._sigma_t
+        max_arc = dr.norm(target - origin) + self._arc_margin
+
+        def on_event(event, s, sampler):
+            o, d = event.origin, event.direction
+            finite = dr.isfinite(event.length)
+            length = dr.select(finite, event.length, max_arc)
+            along = dr.dot(target - o, d)
+            t = dr.clip(along, 0.0, length)
+            point = dr.fma(d, t, o)
+            distance = dr.norm(point - target)
+            nearer = distance < s.distance
+            s.distance = dr.select(nearer, distance, s.distance)
+            s.point = dr.select(nearer, point, s.point)
+            s.direction = dr.select(nearer, d, s.direction)
+            s.arc = dr.select(nearer, s.travelled + t, s.arc)
+            depth = event.optical_depth + dr.select(event.inside, sigma_t * t, 0.0) if sigma_t > 0 else 0.0
+            s.optical_depth = dr.select(nearer, depth, s.optical_depth)
+            s.inside = dr.select(nearer, event.inside, s.inside)
+            s.travelled += dr.select(finite, event.length, 0.0)
+            # Stop once B is passed within the tolerance (its projection not beyond the piece).
+            passed = (s.distance <= tolerance) & (along < length)
+            going = ((event.kind == marcher.FACE) | (event.kind == marcher.PASS)) & ~passed & (s.travelled < max_arc)
+            return s, d, going
+
+        state = _Closest(distance=dr.full(mi.Float, dr.inf, width), point=dr.zeros(mi.Point3f, width),
+                         direction=mi.Vector3f(direction), arc=dr.zeros(mi.Float, width),
+                         optical_depth=dr.zeros(mi.Float, width), inside=dr.zeros(mi.Bool, width),
+                         travelled=dr.zeros(mi.Float, width))
+        self._sampler.seed(0, width)
+        state, _ = marcher.march(self.scene, self.medium, origin, direction, inside, self._sampler, on_event, state,
+                                 sample_scattering=False, report_faces=True, active=active)
+        return state
+
+    def _shoot_with_tangents(self, origin, direction, target, inside, active):
+        """(:class:`_Closest`, ∂p/∂α₁, ∂p/∂α₂, e₁, e₂): the shot and the derivatives of its
+        closest point p for the launch direction normalize(d + α₁e₁ + α₂e₂) at α = 0, by
+        forward-mode AD. The two tangents run in one march of twice the lanes."""
+        width = dr.width(direction)
+        e1, e2 = _frame(direction)
+        lanes = dr.arange(mi.UInt32, 2 * width)
+        half = dr.opaque(mi.UInt32, width, 1)
+        second = lanes >= half
+        source = dr.select(second, lanes - half, lanes)
+
+        def doubled(value):
+            return _take(value, source)
+
+        alpha = dr.zeros(mi.Float, 2 * width)
+        dr.enable_grad(alpha)
+        axis = dr.select(second, doubled(e2), doubled(e1))
+        launch = dr.normalize(doubled(mi.Vector3f(direction)) + alpha * axis)
+        shot = self._shoot(doubled(mi.Point3f(origin)), launch, doubled(mi.Point3f(target)),
+                           doubled(mi.Bool(inside) | dr.zeros(mi.Bool, width)),
+                           doubled(mi.Bool(active) | dr.zeros(mi.Bool, width)))
+        dr.forward_from(alpha)
+        tangent = dr.grad(shot.point)
+        shot = dr.detach(shot)
+        first_half = dr.arange(mi.UInt32, width)
+        pick = dataclasses.replace(shot, **{f.name: _take(getattr(shot, f.name), first_half)
+                                            for f in dataclasses.fields(shot)})
+        return pick, _take(mi.Vector3f(tangent), first_half), _take(mi.Vector3f(tangent), first_half + half), e1, e2
+
+    def _finish(self, pair, origin, direction, target, inside, active, pairs):
+        """:class:`Connections` fields of the candidates (launch ``direction``), from one
+        shot with tangents: reached, arc length, depth, index factor and Jacobian."""
+        shot, dp1, dp2, _, _ = self._shoot_with_tangents(origin, direction, target, inside, active)
+        jacobian = dr.abs(dr.dot(dr.cross(dp1, dp2), shot.direction))
+        found = mi.Bool(active) & (shot.distance <= self._tolerance) & (jacobian > 0)
+        return self._connections(pair, found, direction, shot.direction, shot.point, shot.distance, shot.arc,
+                                 shot.optical_depth, shot.inside, jacobian, pairs=pairs)
+
+    def _connections(self, pair, found, direction, arrival, endpoint, miss, arc, depth, inside_b, jacobian,
+                     pairs):
+        index_factor = (1.0 / radiance.squared_index(self.medium, endpoint, inside_b) if self._rescales
+                        else dr.ones(mi.Float, dr.width(miss)))
+        count = dr.zeros(mi.UInt32, pairs)
+        dr.scatter_add(count, mi.UInt32(1), pair, found)
+        return Connections(pair=pair, found=found, direction=direction, arrival=arrival, endpoint=endpoint,
+                           miss=miss, arc_length=arc, optical_depth=depth, transmittance=dr.exp(-depth),
+                           index_factor=index_factor, jacobian=jacobian, count=count,
+                           unconverged=dr.zeros(mi.UInt32, pairs))
+
+    # -- the solvers -----------------------------------------------------------------
+
+    def connect(self, A, B, inside, active=True):
+        """Every ray from A to B (:class:`Connections`).
+
+        Parameters
+        ----------
+        A, B : mi.Point3f
+            The pairs' ends, one lane per pair; B is the light's end (its ñ² divides).
+        inside : mi.Bool
+            Whether each A lies in the medium (as :func:`~nlvrl.media.marcher.march` takes it).
+        active : mi.Bool
+            Pairs to connect; the others get no connection.
+        """
+        A, B = mi.Point3f(A), mi.Point3f(B)
+        pairs = dr.width(A)
+        active = mi.Bool(active) & (dr.norm(B - A) > 0) & dr.full(mi.Bool, True, pairs)
+        inside = mi.Bool(inside) | dr.zeros(mi.Bool, pairs)
+        if self.straight:
+            found, method = self._straight(A, B, inside, active, pairs), "straight"
+        elif self.layered:
+            found, method = self._layered(A, B, inside, active, pairs), "layered scan"
+        else:
+            found, method = self._newton(A, B, inside, active, pairs), "newton"
+        dr.eval(found)
+        self.record = {"method": method, "pairs": pairs, "candidates": dr.width(found.found),
+                       "connections": int(dr.sum(mi.UInt32(found.found))[0]) if dr.width(found.found) else 0,
+                       "unconverged": int(dr.sum(found.unconverged)[0]) if pairs else 0}
+        return found
+
+    def _straight(self, A, B, inside, active, pairs):
+        """The segment: J = d², visibility and transmittance of the straight connection."""
+        diff = B - A
+        distance = dr.norm(diff)
+        direction = diff / dr.maximum(distance, 1e-30)
+        if self.medium is not None:
+            weight = straight_connection(self.scene, self.medium, index_factor=False)(A, B, active, inside)
+        else:
+            ray = mi.Ray3f(A, direction)
+            ray.maxt = distance * (1.0 - 1e-4)
+            weight = dr.select(active & ~self.scene.ray_test(ray, active), 1.0, 0.0)
+        found = active & (weight > 0)
+        depth = dr.select(found, -dr.log(dr.maximum(weight, 1e-38)), 0.0)
+        return self._connections(dr.arange(mi.UInt32, pairs), found, direction, direction, B,
+                                 dr.zeros(mi.Float, pairs), distance, depth, inside, distance * distance,
+                                 pairs=pairs)
+
+    def _scan_angles(self, theta_straight, A, inside, pairs):
+        """(θ, valid, angles per pair): each pair's scan, sorted, pair-major. ``connection_scan``
+        angles uniform over [0, π], the straight direction θ_s, and both sides of every critical
+        angle: where n_A sin θ equals an index value of the field, a face starts or stops
+        reflecting the ray, its path jumps, and the angles between two critical ones hold one
+        branch (rays through the same faces), on which the miss is continuous
+        (``docs/design.md`` §15). A pair has fewer critical angles than the field has values
+        (only values below n_A give one); its row is padded at the end with invalid angles.
+        A outside the medium gets no critical angles: its rays' invariant is the index where
+        they enter, which the entry point decides."""
+        uniform = np.linspace(0.0, np.pi, self.scan)[None, :].repeat(pairs, axis=0)
+        straight = np.asarray(theta_straight.numpy(), np.float64)[:, None]
+        n_a = np.asarray(dr.select(inside, self.medium.field.index_at(A), 0.0).numpy(), np.float64)[:, None]
+        values = np.unique(self.medium.field.values_np)[None, :]
+        ratio = values / np.maximum(n_a, 1e-30)
+        critical = np.where((ratio < 1.0) & (n_a > 0), np.arcsin(np.clip(ratio, 0.0, 1.0)), np.nan)
+        sides = [critical - CRITICAL_SIDE, critical + CRITICAL_SIDE]
+        angles = np.concatenate([uniform, straight, *sides, *(np.pi - side for side in sides)], axis=1)
+        angles = np.sort(angles, axis=1)   # NaN last
+        # Columns that no pair uses carry no angle: dropped.
+        used = np.any(np.isfinite(angles), axis=0)
+        angles = angles[:, used]
+        valid = np.isfinite(angles)
+        angles = np.where(valid, np.clip(angles, 0.0, np.pi), np.pi)
+        return (owned(mi.Float, angles.astype(np.float32).ravel()), owned(mi.UInt32, valid.ravel().astype(np.uint32)) > 0,
+                angles.shape[1])
+
+    def _layered(self, A, B, inside, active, pairs):
+        """Scan the launch angle in the plane through A, B and the layer axis; refine every
+        sign change of the signed miss (module docstring)."""
+        axis = mi.Vector3f(0.0)
+        axis[self.medium.field.axis] = 1.0
+        diff = B - A
+        height = dr.dot(diff, axis)
+        across = diff - height * axis
+        rho = dr.norm(across)
+        # B on the axis through A: any plane through the axis holds the vertical rays.
+        fallback = _frame(axis)[0]
+        side = dr.select(rho > 1e-7 * self.diagonal, across / dr.maximum(rho, 1e-30), fallback)
+        normal = dr.cross(axis, side)
+        theta_straight = dr.atan2(rho, height)
+
+        def launch(theta, lanes_axis, lanes_side):
+            return dr.cos(theta) * lanes_axis + dr.sin(theta) * lanes_side
+
+        def signed_miss(shot, lanes_normal, target):
+            return dr.dot(shot.point - target, dr.cross(lanes_normal, shot.direction))
+
+        theta, valid, scan = self._scan_angles(theta_straight, A, inside, pairs)
+        pair = dr.arange(mi.UInt32, pairs * scan) // scan
+        lane_axis = dr.zeros(mi.Vector3f, pairs * scan) + axis
+        shooting = valid & _take(active, pair)
+        shot = self._shoot(_take(A, pair), launch(theta, lane_axis, _take(side, pair)), _take(B, pair),
+                           _take(inside, pair), shooting)
+        f = dr.select(shooting, signed_miss(shot, _take(normal, pair), _take(B, pair)), dr.nan)
+        dr.eval(theta, f)
+
+        # Brackets: neighbouring angles whose misses differ in sign.
+        left = dr.arange(mi.UInt32, pairs * scan)
+        left_pair = left // scan
+        right = dr.minimum(left + 1, pairs * scan - 1)
+        f_left, f_right = dr.gather(mi.Float, f, left), dr.gather(mi.Float, f, right)
+        changes = ((left - left_pair * scan) < scan - 1) & dr.gather(mi.Bool, active, left_pair) & \
+            ((f_left < 0) != (f_right < 0)) & dr.isfinite(f_left) & dr.isfinite(f_right)
+        brackets = dr.compress(changes)
+        count = dr.width(brackets)
+        if count == 0:
+            empty = dr.zeros(mi.UInt32, 0)
+            return self._connections(empty, dr.zeros(mi.Bool, 0), dr.zeros(mi.Vector3f, 0), dr.zeros(mi.Vector3f, 0),
+                                     dr.zeros(mi.Point3f, 0), dr.zeros(mi.Float, 0), dr.zeros(mi.Float, 0),
+                                     dr.zeros(mi.Float, 0), dr.zeros(mi.Bool, 0), dr.zeros(mi.Float, 0), pairs=pairs)
+        pair_b = brackets // scan
+        lo, hi = dr.gather(mi.Float, theta, brackets), dr.gather(mi.Float, theta, brackets + 1)
+        f_lo, f_hi = dr.gather(mi.Float, f, brackets), dr.gather(mi.Float, f, brackets + 1)
+        A_b, B_b, inside_b = _take(A, pair_b), _take(B, pair_b), _take(inside, pair_b)
+        axis_b, side_b, normal_b = dr.zeros(mi.Vector3f, count) + axis, _take(side, pair_b), _take(normal, pair_b)
+        best = dr.select(dr.abs(f_lo) < dr.abs(f_hi), lo, hi)
+        best_miss = dr.minimum(dr.abs(f_lo), dr.abs(f_hi))
+        refining = best_miss > self._tolerance
+        for _ in range(self.iterations):
+            # Illinois regula falsi: the secant through the ends; where the same end stays,
+            # its value is halved, so the bracket shrinks from both sides.
+            step = f_hi * (hi - lo) / (f_hi - f_lo)
+            mid = dr.select(dr.isfinite(step), hi - step, 0.5 * (lo + hi))
+            mid = dr.clip(mid, dr.minimum(lo, hi), dr.maximum(lo, hi))
+            shot = self._shoot(A_b, launch(mid, axis_b, side_b), B_b, inside_b, refining)
+            f_mid = signed_miss(shot, normal_b, B_b)
+            f_mid = dr.select(dr.isfinite(f_mid), f_mid, dr.copysign(dr.largest(mi.Float), f_hi))
+            keeps_lo = (f_mid < 0) == (f_hi < 0)
+            lo, f_lo = (dr.select(refining, dr.select(keeps_lo, lo, hi), lo),
+                        dr.select(refining, dr.select(keeps_lo, 0.5 * f_lo, f_hi), f_lo))
+            hi, f_hi = dr.select(refining, mid, hi), dr.select(refining, f_mid, f_hi)
+            nearer = refining & (dr.abs(f_mid) < best_miss)
+            best = dr.select(nearer, mid, best)
+            best_miss = dr.select(nearer, dr.abs(f_mid), best_miss)
+            refining &= best_miss > self._tolerance
+            dr.eval(lo, hi, f_lo, f_hi, best, best_miss, refining)
+            if not dr.any(refining)[0]:
+                break
+        converged = best_miss <= self._tolerance
+        found = self._finish(pair_b, A_b, launch(best, axis_b, side_b), B_b, inside_b, converged, pairs)
+        # Most unconverged brackets hold a jump of the miss, no root (module docstring).
+        dr.scatter_add(found.unconverged, mi.UInt32(1), pair_b, ~converged)
+        return found
+
+    def _newton(self, A, B, inside, active, pairs):
+        """Newton on the two launch angles from ``starts`` starts per pair; duplicates dropped."""
+        starts = self.starts
+        lanes = dr.arange(mi.UInt32, pairs * starts)
+        pair = lanes // starts
+        k = lanes - pair * starts
+        A_s, B_s = _take(A, pair), _take(B, pair)
+        inside_s, active_s = dr.gather(mi.Bool, inside, pair), dr.gather(mi.Bool, active, pair)
+        straight = dr.normalize(B_s - A_s)
+        uphill = _uphill(self.medium.field, A_s, straight, GRADIENT_SPACING * self.diagonal)
+        direction = _starts(straight, uphill, starts, k)
+        # Newton with backtracking: a trial that does not come nearer B than the best
+        # direction so far halves the step taken from that direction.
+        best, best_miss = mi.Vector3f(direction), dr.full(mi.Float, dr.inf, pairs * starts)
+        step = dr.zeros(mi.Vector3f, pairs * starts)
+        solving = mi.Bool(active_s)
+        for _ in range(self.iterations):
+            shot, dp1, dp2, e1, e2 = self._shoot_with_tangents(A_s, direction, B_s, inside_s, solving)
+            nearer = solving & (shot.distance < best_miss)
+            best = dr.select(nearer, direction, best)
+            best_miss = dr.select(nearer, shot.distance, best_miss)
+            solving &= best_miss > self._tolerance
+            # The Newton step: the offset from B across the ray, against its derivatives.
+            f1, f2 = _frame(shot.direction)
+            offset = shot.point - B_s
+            m11, m12, m21, m22 = dr.dot(f1, dp1), dr.dot(f1, dp2), dr.dot(f2, dp1), dr.dot(f2, dp2)
+            r1, r2 = dr.dot(f1, offset), dr.dot(f2, offset)
+            det = m11 * m22 - m12 * m21
+            a1 = -(m22 * r1 - m12 * r2) / det
+            a2 = -(m11 * r2 - m21 * r1) / det
+            turn = dr.sqrt(a1 * a1 + a2 * a2)
+            newton = dr.select(turn > MAX_TURN, MAX_TURN / turn, 1.0) * (a1 * e1 + a2 * e2)
+            step = dr.select(nearer, newton, 0.5 * step)
+            solving &= dr.isfinite(turn) | ~nearer
+            solving &= dr.norm(step) > MIN_TURN
+            direction = dr.select(solving, dr.normalize(best + step), best)
+            dr.eval(direction, best, best_miss, step, solving)
+            if not dr.any(solving)[0]:
+                break
+        found = self._finish(pair, A_s, direction, B_s, inside_s, active_s, pairs)
+        unconverged = dr.zeros(mi.UInt32, pairs)
+        dr.scatter_add(unconverged, mi.UInt32(1), pair, active_s & ~found.found)
+        # A start that met an earlier start's root is that root again.
+        spread = DUPLICATE_SPREAD * self._tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
+        duplicate = dr.zeros(mi.Bool, pairs * starts)
+        for earlier in range(starts - 1):
+            other = pair * starts + earlier
+            same = (k > earlier) & dr.gather(mi.Bool, found.found, other) & \
+                (dr.norm(_take(found.direction, other) - found.direction) < spread)
+            duplicate |= same
+        found.found &= ~duplicate
+        count = dr.zeros(mi.UInt32, pairs)
+        dr.scatter_add(count, mi.UInt32(1), pair, found.found)
+        found.count, found.unconverged = count, unconverged
+        return found
+
+
+def miss_rate(connections, A, inside, samples, seed=0):
+    """The share of connections the solver misses, measured on points known to be reached:
+    rays leave each A in uniform directions, B is the marched ray's point at a uniform arc
+    length in (0, one scene diagonal) (rays that end before it, at a surface or by escaping,
+    make no pair), and a pair is missed when no connection found leaves A within
+    :data:`DUPLICATE_SPREAD` tolerances / √J of the ray's direction. It is the missed share
+    of the measure dΩ(A) ds over the rays' first diagonal.
+
+    Parameters
+    ----------
+    connections : PointConnections
+    A : mi.Point3f
+        Start points; each gets ``samples`` rays.
+    inside : mi.Bool
+        Whether each A lies in the medium.
+    samples : int
+        Rays per start point, >= 1.
+    seed : int
+        The directions' and arc lengths' random stream.
+
+    Returns a dict: ``pairs`` (rays that made a point B), ``missed``, ``miss_rate`` and its
+    binomial ``standard_error``.
+    """
+    samples = read_integer({"samples": samples}, "samples", 1, minimum=1)
+    A = mi.Point3f(A)
+    starts = dr.width(A)
+    start = dr.arange(mi.UInt32, starts * samples) // samples
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(seed, starts * samples)
+    direction = mi.warp.square_to_uniform_sphere(sampler.next_2d())
+    arc = sampler.next_1d() * connections.diagonal
+    origin = _take(A, start)
+    inside = dr.gather(mi.Bool, mi.Bool(inside) | dr.zeros(mi.Bool, starts), start)
+    target = _point_at(connections, origin, direction, inside, arc)
+    made = dr.isfinite(target.x)
+    found = connections.connect(origin, target, inside, made)
+    sampled = _take(direction, found.pair)
+    spread = DUPLICATE_SPREAD * connections.tolerance * connections.diagonal / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
+    hits = dr.zeros(mi.UInt32, starts * samples)
+    dr.scatter_add(hits, mi.UInt32(1), found.pair, found.found & (dr.norm(found.direction - sampled) < spread))
+    hit = hits > 0
+    pairs = int(dr.sum(mi.UInt32(made))[0])
+    missed = int(dr.sum(mi.UInt32(made & ~hit))[0])
+    rate = missed / pairs if pairs else 0.0
+    return {"pairs": pairs, "missed": missed, "miss_rate": rate,
+            "standard_error": math.sqrt(rate * (1.0 - rate) / pairs) if pairs else 0.0}
+
+
+@dataclasses.dataclass
+class _Walk:
+    point: mi.Point3f     # the point at the wanted arc length (NaN until reached)
+    travelled: mi.Float   # arc length of the pieces so far
+
+
+def _point_at(connections, origin, direction, inside, arc):
+    """The point at arc length ``arc`` along the marched rays (NaN where they end before)."""
+    width = dr.width(arc)
+
+    def on_event(event, s, sampler):
+        finite = dr.isfinite(event.length)
+        length = dr.select(finite, event.length, dr.inf)
+        here = ~dr.isfinite(s.point.x) & (s.travelled + length >= arc)
+        s.point = dr.select(here, dr.fma(event.direction, arc - s.travelled, event.origin), s.point)
+        s.travelled += dr.select(finite, event.length, 0.0)
+        going = ((event.kind == marcher.FACE) | (event.kind == marcher.PASS)) & ~dr.isfinite(s.point.x)
+        return s, event.direction, going
+
+    state = _Walk(point=dr.full(mi.Point3f, dr.nan, width), travelled=dr.zeros(mi.Float, width))
+    connections._sampler.seed(0, width)
+    state, _ = marcher.march(connections.scene, connections.medium, origin, direction, inside, connections._sampler,
+                             on_event, state, sample_scattering=False, report_faces=True)
+    return state.point
