@@ -17,7 +17,16 @@ p ≈ 6e-5 per check; the seeds are fixed, so the tests are deterministic):
 - a laser inside a closed two-sided diffuse sphere (reflectance ρ, no medium)
   aimed at a mirror: one caustic photon per emission, at the analytic point
   where the reflected beam meets the sphere, and ρ/(1 − ρ) global photons per
-  emission on average.
+  emission on average;
+- Russian roulette from the first vertex in the thick medium: each vertex
+  passes the albedo, then the roulette (survival q = 0.95, power × 1/q), so
+  the k-th flight carries q^−k; the collision power and the VRL track length
+  per emission keep their analog means 1/(1 − α) and 1/(σt (1 − α)), with
+  variances derived below. Power check: the same paths without the division,
+  and VRLs given the power from before their start's roulette, are rejected.
+
+Those scenes run their paths analog (``rr_depth`` at ``DEPTH_CAP``: no
+roulette), so that their counts keep the laws above.
 
 Also: the flag split of volume photons, disjoint global and caustic maps,
 maps independent of batching and of the other maps traced, and refusals of
@@ -34,9 +43,11 @@ import nlvrl  # noqa: F401  (variant and LLVM set-up before mitsuba)
 import mitsuba as mi
 
 from nlvrl import scenes
-from nlvrl.integrators.photons import AFTER_MEDIUM, CAUSTIC, DIRECT, PhotonTargets, trace_photons
+from nlvrl.integrators.photons import (AFTER_MEDIUM, CAUSTIC, DEPTH_CAP, DIRECT, RR_MAX_SURVIVAL, PhotonTargets,
+                                      trace_photons, trace_vertices)
 
 Z_MAX = 4.0
+NO_ROULETTE = dict(rr_depth=DEPTH_CAP)   # an rr_depth at max_depth: analog paths
 T = mi.ScalarTransform4f
 
 
@@ -65,7 +76,7 @@ SLAB_SIGMA_T, SLAB_ALBEDO, SLAB_LENGTH = 1.0, 0.5, 2.0
 @pytest.fixture(scope="module")
 def slab():
     scene = medium_box(SLAB_SIGMA_T, SLAB_ALBEDO, (-3.0, 0.0, 0.0))
-    return trace_photons(scene, PhotonTargets(volume=20_000, vrls=20_000, seed=1))
+    return trace_photons(scene, PhotonTargets(volume=20_000, vrls=20_000, seed=1, **NO_ROULETTE))
 
 
 def test_direct_photons_per_emission_match_the_beam_attenuation(slab):
@@ -128,7 +139,7 @@ THICK_SIGMA_T, THICK_ALBEDO = 40.0, 0.6
 @pytest.fixture(scope="module")
 def thick():
     scene = medium_box(THICK_SIGMA_T, THICK_ALBEDO, (0.0, 0.0, 0.0))
-    return trace_photons(scene, PhotonTargets(volume=20_000, vrls=20_000, seed=2))
+    return trace_photons(scene, PhotonTargets(volume=20_000, vrls=20_000, seed=2, **NO_ROULETTE))
 
 
 def test_every_emission_scatters_once_directly_then_survives_by_the_albedo(thick):
@@ -151,6 +162,76 @@ def test_vrl_track_length_per_emission_is_one_over_sigma_a(thick):
     assert abs(z) < Z_MAX, f"VRL length × power {observed:.5f} per emission, expected {mean:.5f} (z = {z:.2f})"
     # Each VRL is one free flight ending in a collision, so they pair with the collisions.
     assert abs(vrls.count / emissions - 1 / (1 - THICK_ALBEDO)) < 0.05
+
+
+# ---------------------------------------------------------------------------
+# Russian roulette from the first vertex, in the thick medium
+# ---------------------------------------------------------------------------
+
+def roulette_moments(α, q=RR_MAX_SURVIVAL):
+    """Per emission in the thick medium with roulette at every vertex: the flights K (a path goes
+    on with β = α q at each vertex, so P(K = k) = (1 − β) β^(k−1)), the k-th flight (k = 0, 1, …)
+    carrying r^k, r = 1/q. Returns E[S], Var S of S = Σ_{k<K} r^k = (r^K − 1)/(r − 1), the
+    collision power, with E[x^K] = (1 − β) x/(1 − β x); and E[Σ_{k<K} r^(2k)] = 1/(1 − β r²)."""
+    β, r = α * q, 1.0 / q
+
+    def generating(x):
+        assert β * x < 1, "the moment is infinite"
+        return (1 - β) * x / (1 - β * x)
+
+    mean = 1.0 / (1 - α)   # Σ_k β^k r^k: the analog mean
+    second = (generating(r * r) - 2 * generating(r) + 1) / (r - 1) ** 2
+    return mean, second - mean ** 2, 1.0 / (1 - β * r * r)
+
+
+@pytest.fixture(scope="module")
+def thick_roulette():
+    scene = medium_box(THICK_SIGMA_T, THICK_ALBEDO, (0.0, 0.0, 0.0))
+    return trace_photons(scene, PhotonTargets(volume=100_000, vrls=300_000, rr_depth=1, seed=2))
+
+
+def flight_of(power, emissions):
+    """k of each record whose power is q^−k / emissions, checked to be a whole number."""
+    k = np.log(power[:, 0].astype(np.float64) * emissions) / -math.log(RR_MAX_SURVIVAL)
+    np.testing.assert_allclose(k, np.round(k), atol=1e-3)
+    return np.round(k).astype(np.int64)
+
+
+def test_roulette_keeps_the_collision_power_and_rejects_a_missing_division(thick_roulette):
+    volume, emissions = thick_roulette.volume, thick_roulette.emissions_per_map["volume"]
+    mean, variance, _ = roulette_moments(THICK_ALBEDO)
+    observed = float(volume.power[:, 0].sum(dtype=np.float64))
+    z = z_score(observed, mean, variance, emissions)
+    assert abs(z) < Z_MAX, f"collision power {observed:.4f} per emission with roulette, expected {mean:.4f} (z = {z:.2f})"
+    # Records come before their vertex's roulette: the direct photon carries the emitted power.
+    direct = (volume.flags & DIRECT) != 0
+    assert direct.sum() == emissions and np.all(flight_of(volume.power[direct], emissions) == 0)
+    assert flight_of(volume.power, emissions).max() >= 5
+    # The paths end sooner (mean 1/(1 − α q)); without the division their power is biased low.
+    β = THICK_ALBEDO * RR_MAX_SURVIVAL
+    count = volume.count / emissions
+    z_count = z_score(count, 1 / (1 - β), β / (1 - β) ** 2, emissions)
+    assert abs(z_count) < Z_MAX, f"{count:.4f} collisions per emission, expected {1 / (1 - β):.4f}"
+    z_biased = z_score(count, mean, variance, emissions)
+    assert z_biased < -Z_MAX, f"undivided powers {count:.4f} per emission pass as {mean:.4f} (z = {z_biased:.2f})"
+
+
+def test_roulette_keeps_the_vrl_track_length_and_rejects_vrls_without_their_start_division(thick_roulette):
+    """T = Σ_{k<K} r^k E_k, with E_k the exponential flights: E[T] = E[S]/σt and
+    E[T²] = (E[S²] + E[Σ_{k<K} r^(2k)])/σt². The wrong variant gives each VRL the power from
+    before its start's roulette (r^(k−1) for k ≥ 1)."""
+    vrls, emissions = thick_roulette.vrls, thick_roulette.emissions_per_map["vrls"]
+    σt = THICK_SIGMA_T
+    mean_s, variance_s, squares = roulette_moments(THICK_ALBEDO)
+    mean, variance = mean_s / σt, (variance_s + mean_s ** 2 + squares) / σt ** 2 - (mean_s / σt) ** 2
+    observed = float((vrls.length * vrls.power[:, 0]).sum(dtype=np.float64))
+    z = z_score(observed, mean, variance, emissions)
+    assert abs(z) < Z_MAX, f"VRL length × power {observed:.5f} per emission, expected {mean:.5f} (z = {z:.2f})"
+    k = flight_of(vrls.power, emissions)
+    undivided = vrls.power[:, 0] * np.where(k > 0, RR_MAX_SURVIVAL, 1.0)
+    wrong = float((vrls.length * undivided).sum(dtype=np.float64))
+    z_wrong = z_score(wrong, mean, variance, emissions)
+    assert z_wrong < -Z_MAX, f"VRLs without their start's division {wrong:.5f} pass as {mean:.5f} (z = {z_wrong:.2f})"
 
 
 # ---------------------------------------------------------------------------
@@ -185,7 +266,8 @@ def mirror_in_sphere():
 @pytest.fixture(scope="module")
 def mirror_sphere():
     scene, caustic_point, reflected = mirror_in_sphere()
-    return trace_photons(scene, PhotonTargets(global_surface=20_000, caustic_surface=2_000, seed=3)), caustic_point, reflected
+    return trace_photons(scene, PhotonTargets(global_surface=20_000, caustic_surface=2_000, seed=3,
+                                                   **NO_ROULETTE)), caustic_point, reflected
 
 
 def test_caustic_map_holds_the_mirrored_beam_only(mirror_sphere):
@@ -256,12 +338,40 @@ def test_flags_in_the_cornell_box_with_a_glass_sphere():
     (dict(global_surface=-10), "global_surface"),
     (dict(), "all counts are zero"),
     (dict(volume=10, max_depth=0), "max_depth"),
+    (dict(volume=10, max_depth=math.nan), "max_depth"),
+    (dict(volume=10, rr_depth=0), r"rr_depth: must be an integer in \[1, 2\^31\)"),
+    (dict(volume=10, rr_depth=-3), "rr_depth"),
+    (dict(volume=10, rr_depth=2.5), "rr_depth"),
+    (dict(volume=10, rr_depth=math.nan), "rr_depth"),
+    (dict(volume=10, rr_depth=2**31), "rr_depth"),
     (dict(volume=10, vrl_tolerance=0.5), "vrl_tolerance"),
     (dict(volume=10, seed=-1), "seed"),
 ])
 def test_bad_targets_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         PhotonTargets(**kwargs)
+
+
+@pytest.mark.parametrize("value", [0, -3, 2.5, math.nan])
+def test_a_bad_rr_depth_is_refused_by_the_vertex_pass_and_the_integrators(value):
+    scene = medium_box(1.0, 0.5, (-3.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="rr_depth"):
+        next(trace_vertices(scene, lambda vertex: ([vertex.power[0]], vertex.scatter), 1, 10, rr_depth=value))
+    for plugin in ("nlvrl_vpm", "nlvrl_vrl", "nlvrl_lighttrace"):
+        with pytest.raises((ValueError, RuntimeError), match=r"rr_depth: must be an integer >= 1"):
+            mi.load_dict({"type": plugin, "rr_depth": value})
+
+
+def test_other_depths_compile_no_kernel():
+    """max_depth and rr_depth reach the pass's kernels as opaque values: a pass with other
+    depths (the roulette on or off, another cap) reuses the compiled kernels."""
+    from nlvrl.integrators.common import CompileMeter
+    scene = _layered_cube_with_laser(np.array([0.35, 1.0, 0.0]) / np.linalg.norm([0.35, 1.0, 0.0]))
+    trace_photons(scene, PhotonTargets(volume=5000, vrls=5000, seed=4))
+    for depths in (dict(rr_depth=2), dict(max_depth=7, rr_depth=DEPTH_CAP), dict(max_depth=3, rr_depth=1)):
+        meter = CompileMeter().start()
+        trace_photons(scene, PhotonTargets(volume=5000, vrls=5000, seed=4, **depths))
+        assert meter.stop()["kernels_compiled"] == 0, f"{depths} compiled a kernel"
 
 
 def test_targets_beyond_memory_are_refused_with_the_estimate():
@@ -318,11 +428,12 @@ def test_vrls_without_a_tolerance_chain_through_many_index_faces():
     must size its buffers by what was stored. The first flight lies in the
     plane z = 0."""
     direction = np.array([0.35, 1.0, 0.0]) / np.linalg.norm([0.35, 1.0, 0.0])
-    photons = trace_photons(_layered_cube_with_laser(direction), PhotonTargets(vrls=100_000, seed=8))
+    targets = PhotonTargets(vrls=100_000, max_depth=32, seed=8)
+    photons = trace_photons(_layered_cube_with_laser(direction), targets)
     vrls, emissions = photons.vrls, photons.emissions_per_map["vrls"]
     first = (np.abs(vrls.origin[:, 2]) < 1e-6) & (np.abs(vrls.direction[:, 2]) < 1e-6)
     # About one piece per layer crossed (a mean free path crosses ~100): twice the depth bound.
-    assert first.sum() > 2 * PhotonTargets(vrls=1).max_depth * emissions
+    assert first.sum() > 2 * targets.max_depth * emissions
     assert np.all(np.isfinite(vrls.length)) and np.all(vrls.length >= 0)
 
 def test_a_seed_gives_the_same_records_in_the_same_order():

@@ -9,11 +9,16 @@ import dataclasses
 import drjit as dr
 
 from nlvrl import memory
-from nlvrl.integrators.photons import PhotonTargets
+from nlvrl.integrators.photons import DEPTH_CAP, PhotonTargets
 from nlvrl.params import read_choice, read_float, read_integer
 
 CAMERA_RAYS = ("curved", "linear")
 RADIUS_UNITS = ("relative", "absolute")
+#: What :func:`read_depth` returns for -1.
+UNBOUNDED = 2**31 - 1
+#: The camera paths' specular bounces where ``max_depth`` is -1: camera paths know no roulette,
+#: and a trap of total internal reflection between mirrors would hold them to the marcher's limit.
+CAMERA_DEPTH = 32
 
 
 def read_depth(props, key, default):
@@ -21,7 +26,7 @@ def read_depth(props, key, default):
     value = read_integer(props, key, default)
     if value == 0 or value < -1:
         raise ValueError(f"{key}: must be -1 (unbounded) or >= 1, got {value}")
-    return 2**31 - 1 if value == -1 else value
+    return UNBOUNDED if value == -1 else value
 
 
 def read_positive_int(props, key, default):
@@ -84,7 +89,8 @@ class PhotonSettings:
     radius_units: str
     components: Components
     camera_rays: str
-    max_depth: int
+    max_depth: int              # the property: photon path vertices, camera specular bounces
+    rr_depth: int               # the photon path vertex from which Russian roulette may end it
     seed: int
     memory_limit: object        # bytes, or None (nlvrl.memory.limit_bytes)
 
@@ -98,7 +104,8 @@ class PhotonSettings:
                    radius_units=read_choice(props, "radius_units", "relative", RADIUS_UNITS),
                    components=Components.from_props(props),
                    camera_rays=read_choice(props, "camera_rays", "curved", CAMERA_RAYS),
-                   max_depth=read_depth(props, "max_depth", 32),
+                   max_depth=read_depth(props, "max_depth", -1),
+                   rr_depth=read_positive_int(props, "rr_depth", 5),
                    seed=read_count(props, "seed", 0),
                    memory_limit=memory.read_limit(props))
 
@@ -111,8 +118,13 @@ class PhotonSettings:
                              global_surface=self.global_photons if uses_surface else 0,
                              caustic_surface=self.caustic_photons if uses_surface else 0,
                              vrls=vrls, indirect_beams=indirect_beams, vrl_tolerance=vrl_tolerance,
-                             max_depth=min(self.max_depth, 1 << 16), seed=self.seed,
-                             memory_limit=self.memory_limit)
+                             max_depth=min(self.max_depth, DEPTH_CAP), rr_depth=min(self.rr_depth, DEPTH_CAP),
+                             seed=self.seed, memory_limit=self.memory_limit)
+
+    @property
+    def camera_depth(self):
+        """The camera paths' most specular bounces: ``max_depth``, or CAMERA_DEPTH where it is -1."""
+        return CAMERA_DEPTH if self.max_depth == UNBOUNDED else self.max_depth
 
     def radii(self, scene):
         """(volume, surface) radius in scene units."""

@@ -17,8 +17,11 @@ camera_rays  string  linear    ``linear`` (straight connections to the pinhole, 
                                it needs point-to-point connections through the index
                                field, which do not exist yet
 max_depth    int     -1        most vertices (scatterings and surfaces) of a photon
-                               path, -1: unbounded (paths end by absorption, escape
-                               or the marcher's piece bound, so no light is cut)
+                               path, -1: 65536 (paths end by absorption, escape,
+                               Russian roulette or the marcher's piece bound, so no
+                               light is cut)
+rr_depth     int     5         the photon path vertex from which Russian roulette
+                               may end the path, >= 1 (beyond ``max_depth``: off)
 mirror_      int     2         most reflections in the scene's planar mirrors on a
 bounces                        connection to the camera, in [0, 8]: every vertex also
                                connects to the pinhole's images in each ordered
@@ -110,10 +113,10 @@ from tqdm import tqdm
 
 from nlvrl import memory
 from nlvrl._device import medium_pointer, owned
-from nlvrl.integrators._props import Components, read_depth
+from nlvrl.integrators._props import Components, read_depth, read_positive_int
 from nlvrl.integrators.camera_path import sensor_of
 from nlvrl.integrators.common import CompileMeter, camera_pass, camera_pass_items, check_scene, count_nonfinite
-from nlvrl.integrators.photons import DIRECT, VERTEX_BATCH_RECORDS, trace_vertices
+from nlvrl.integrators.photons import DEPTH_CAP, DIRECT, VERTEX_BATCH_RECORDS, trace_vertices
 from nlvrl.media import marcher, mirrors
 from nlvrl.media.connections import first_surface, straight_connection
 from nlvrl.media.marcher import PathsCut
@@ -131,8 +134,6 @@ CONNECTION_FLOATS = 3
 SHADOW_MARGIN = 1e-4
 #: Slack of the view cone's cosine (the film's corner rays in float32).
 CONE_MARGIN = 1e-4
-#: The most vertices of a photon path (``max_depth=-1``), as the other integrators cap theirs.
-DEPTH_CAP = 1 << 16
 #: The most mirror reflections of a camera connection (sequences grow as M (M − 1)^(k − 1)).
 MAX_MIRROR_BOUNCES = 8
 
@@ -155,6 +156,7 @@ class LightTracer(mi.SamplingIntegrator):
             raise ValueError("camera_rays: 'curved' needs point-to-point connections through the index field, "
                              "which nlvrl does not have yet; use 'linear' (straight connections to the pinhole)")
         self.max_depth = min(read_depth(props, "max_depth", -1), DEPTH_CAP)
+        self.rr_depth = min(read_positive_int(props, "rr_depth", 5), DEPTH_CAP)
         self.mirror_bounces = read_integer(props, "mirror_bounces", 2, minimum=0)
         if self.mirror_bounces > MAX_MIRROR_BOUNCES:
             raise ValueError(f"mirror_bounces: must be an integer in [0, {MAX_MIRROR_BOUNCES}], "
@@ -339,7 +341,8 @@ class LightTracer(mi.SamplingIntegrator):
         trace_s = splat_s = 0.0
         connections = splats = nonfinite = done = 0
         batches = trace_vertices(scene, connect, record_floats(images), self.emissions, seed=self.seed,
-                                 max_depth=self.max_depth, progress=lambda n: bar.update(n - bar.n))
+                                 max_depth=self.max_depth, rr_depth=self.rr_depth,
+                                 progress=lambda n: bar.update(n - bar.n))
         try:
             while True:
                 start = time.perf_counter()

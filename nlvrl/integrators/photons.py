@@ -24,8 +24,18 @@ also carry the radiance model's index weights (:mod:`nlvrl.media.radiance`):
 photon powers are divided by ñ² where they are stored and, under ``plain``,
 multiplied by the light path's weight w, as VRL powers are. Paths are analog: scattering
 survives with probability equal to the albedo, surfaces by their reflectance,
-so stored powers stay near the emitted power. Everything is vectorised over
-photons in batches; no Python code runs per photon.
+so a path's power keeps the level of its emitted power. From the ``rr_depth``-th
+vertex (scattering or surface, mirrors included) on, Russian roulette ends paths
+too: after the vertex's own records, a path survives with probability
+q = min(max component of its power over its emitted power, :data:`RR_MAX_SURVIVAL`)
+and its power is divided by q. Every record after that vertex (photons, the VRLs
+of the flights that follow, the vertices of :func:`trace_vertices`) carries the
+divided power, so its expected power is the analog one: unbiased. Analog powers
+keep that ratio at 1 or above, so q is 0.95 in practice, and a path that passes
+k roulettes carries 0.95^−k. Light that nothing absorbs (a furnace whose total
+internal reflection traps it) is then not cut at ``max_depth``, which is only a
+safety cap (:data:`DEPTH_CAP`). Everything is vectorised over photons in
+batches; no Python code runs per photon.
 
 Every emission draws its random numbers from its own stream, keyed by
 (``seed``, emission number), so a photon path does not depend on how the
@@ -41,6 +51,7 @@ hands a :class:`PhotonVertex` to a callback, which computes a record of its own
 their random streams, are those of :func:`trace_photons` for the same seed.
 """
 import dataclasses
+import math
 import time
 
 import drjit as dr
@@ -67,6 +78,11 @@ STRIDES = {"volume": FLOATS_PER_VOLUME_PHOTON, "global": FLOATS_PER_SURFACE_PHOT
 CHORD_MAPS = ("vrls", "indirect_beams")
 # A batch whose records would need more device memory than this is split.
 MAX_BATCH_BUFFER_BYTES = 1 << 30
+#: The default and largest ``max_depth``: a safety cap on a path's vertices (roulette ends paths).
+DEPTH_CAP = 1 << 16
+#: The most a path survives Russian roulette with, as Mitsuba's volpath: 1 would never end a
+#: path that nothing absorbs.
+RR_MAX_SURVIVAL = 0.95
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,7 +94,8 @@ class PhotonTargets:
     vrls: int = 0
     indirect_beams: int = 0       # VRL records of flights from a surface after a medium scattering, alone
     vrl_tolerance: object = None  # chords.FootprintTolerance (or a callable like it); None: exact pieces
-    max_depth: int = 32
+    max_depth: int = DEPTH_CAP    # most vertices (scatterings, surfaces) of a path
+    rr_depth: int = 5             # the vertex from which Russian roulette may end a path
     seed: int = 0
     max_emissions: int = 1 << 26
     memory_limit: object = None   # bytes (None: nlvrl.memory.limit_bytes)
@@ -92,8 +109,7 @@ class PhotonTargets:
             raise ValueError("photon targets: all counts are zero; ask for at least one photon or VRL")
         if self.vrl_tolerance is not None and not callable(self.vrl_tolerance):
             raise ValueError(f"vrl_tolerance: expected None or a chord tolerance, got {self.vrl_tolerance!r}")
-        if self.max_depth < 1:
-            raise ValueError(f"max_depth: must be >= 1, got {self.max_depth}")
+        _check_depths(self.max_depth, self.rr_depth)
         if int(self.seed) != self.seed or not 0 <= self.seed < 2**32:
             raise ValueError(f"seed: must be an integer in [0, 2^32), got {self.seed}")
 
@@ -209,7 +225,17 @@ class _PassSettings:
     """What :func:`_trace_batch` reads of the targets, for a pass that fills no map."""
     seed: int
     max_depth: int
+    rr_depth: int
     vrl_tolerance: object = None
+
+
+def _check_depths(max_depth, rr_depth):
+    """Both depths count a path's vertices; an rr_depth of max_depth or more turns roulette off."""
+    for name, value in (("max_depth", max_depth), ("rr_depth", rr_depth)):
+        valid = (not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+                 and int(value) == value and 1 <= value < 2**31)
+        if not valid:
+            raise ValueError(f"{name}: must be an integer in [1, 2^31), got {value}")
 
 
 def _empty(shape_tail):
@@ -336,8 +362,9 @@ def trace_photons(scene, targets, progress=None):
             break
         open_maps = {n: counts[n] < wanted[n] for n in wanted}
         # Buffers sized from the store rates seen so far (generous: overflow only costs a
-        # retry). Photons are bounded by max_depth per emission; VRLs are not (one per
-        # index face crossed without a chord tolerance).
+        # retry). Photons are bounded by max_depth per emission (a bound that only a small
+        # cap makes tight: roulette keeps the mean near rr_depth + 1/(1 - RR_MAX_SURVIVAL));
+        # VRLs are not bounded (one per index face crossed without a chord tolerance).
         capacity = {}
         for n in wanted:
             estimate = 3 * batch_size * counts[n] / emissions if emissions else batch_size * 64
@@ -449,7 +476,9 @@ def _trace_batch(scene, medium, targets, open_maps, capacity, batch_size, first_
     lane = mi.Float(dr.arange(mi.UInt32, batch_size))
     vrl_tolerance = targets.vrl_tolerance if targets.vrl_tolerance is not None else _exact_pieces
     traces_chords = any(open_maps[name] for name in CHORD_MAPS)
-    max_depth = int(targets.max_depth)
+    # Opaque: renders with other depths reuse the compiled kernels.
+    max_depth = dr.opaque(mi.UInt32, int(targets.max_depth))
+    rr_depth = dr.opaque(mi.UInt32, int(targets.rr_depth))
     # Photons carry flux: adjoint BSDFs (no 1/η² radiance scaling at refraction).
     bsdf_context = mi.BSDFContext(mi.TransportMode.Importance)
     light_index = light_weight(medium)
@@ -561,8 +590,18 @@ def _trace_batch(scene, medium, targets, open_maps, capacity, batch_size, first_
         if light_index is not None:
             path.index_weight *= crossing_factor(light_index, medium, medium_ptr, event,
                                                  dr.select(kind == marcher.PASS, event.direction, next_dir))
+        bounced = scatter | surface
         keep = ((~scatter | survives_scatter) & (~surface | survives_surface)
-                & ((~scatter & ~surface) | (event.depth + 1 < max_depth)))
+                & (~bounced | (event.depth + 1 < max_depth)))
+
+        # Russian roulette, after this vertex's records, on the power relative to the emitted
+        # power (the index weight w left out, so that a path is the same under both radiance
+        # models): the chords that open at the next piece, and the photons further on, get
+        # the divided power. Drawn under its mask, so each emission's stream stays its own.
+        roulette = keep & bounced & (event.depth + 1 >= rr_depth)
+        survival = dr.minimum(dr.max(dr.select(weight > 0, path.power / weight, 0.0)), RR_MAX_SURVIVAL)
+        keep &= ~roulette | (sampler.next_1d(roulette) < survival)
+        path.power = dr.select(roulette, path.power / dr.maximum(survival, 1e-8), path.power)
         return path, next_dir, keep, sampler
 
     path = _PathState(power=mi.Spectrum(weight), medium_events=dr.zeros(mi.UInt32, batch_size),
@@ -587,7 +626,7 @@ def _trace_batch(scene, medium, targets, open_maps, capacity, batch_size, first_
 VERTEX_BATCH_RECORDS = 1 << 21
 
 
-def trace_vertices(scene, on_vertex, stride, emissions, seed=0, max_depth=32, progress=None):
+def trace_vertices(scene, on_vertex, stride, emissions, seed=0, max_depth=DEPTH_CAP, rr_depth=5, progress=None):
     """Trace exactly ``emissions`` photon paths, those of :func:`trace_photons` for ``seed``,
     and yield, batch by batch, the records their callback computed.
 
@@ -608,10 +647,9 @@ def trace_vertices(scene, on_vertex, stride, emissions, seed=0, max_depth=32, pr
         raise ValueError(f"emissions: must be an integer >= 1, got {emissions}")
     if int(seed) != seed or not 0 <= seed < 2**32:
         raise ValueError(f"seed: must be an integer in [0, 2^32), got {seed}")
-    if max_depth < 1:
-        raise ValueError(f"max_depth: must be >= 1, got {max_depth}")
+    _check_depths(max_depth, rr_depth)
     medium = scene_medium(scene)
-    settings = _PassSettings(seed=int(seed), max_depth=int(max_depth))
+    settings = _PassSettings(seed=int(seed), max_depth=int(max_depth), rr_depth=int(rr_depth))
     no_maps, no_room = {name: False for name in STRIDES}, {name: 0 for name in STRIDES}
     done, rows_so_far, batch_size = 0, 0, 1 << 12
     while done < emissions:

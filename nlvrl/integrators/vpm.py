@@ -20,8 +20,12 @@ components        string  all         ``all`` (= ``volume`` + ``surface``; a pho
                                       directly seen emitters)
 camera_rays       string  curved      ``curved`` follows the index field; ``linear``
                                       sends camera rays straight (the thesis's option)
-max_depth         int     32          longest photon path, and most specular bounces of
-                                      camera paths
+max_depth         int     -1          most vertices (scatterings, surfaces) of a photon
+                                      path, and most specular bounces of camera paths;
+                                      -1: photon paths end by Russian roulette (at most
+                                      65536 vertices), camera paths after 32 bounces
+rr_depth          int     5           the photon path vertex from which Russian roulette
+                                      may end the path, >= 1 (beyond ``max_depth``: off)
 chord_tolerance   float   0.25        camera paths inside the medium are gathered along
                                       chords that stay within this fraction of a pixel
                                       footprint of the curved path, in (0, 4]
@@ -137,7 +141,7 @@ class VolumetricPhotonMapping(mi.SamplingIntegrator):
         radiance, polyline = gather_camera_path(
             scene, nl_medium, ray, inside, sampler, self._tolerance, surface_estimate=surface,
             chord_estimate=chord_estimate, include_emission=components.surface,
-            follow_field=self.photons.camera_rays == "curved", max_depth=self.photons.max_depth, active=active)
+            follow_field=self.photons.camera_rays == "curved", max_depth=self.photons.camera_depth, active=active)
         self._path_counters.add(polyline, radiance, active)
         return radiance, mi.Bool(active), []
 
