@@ -11,8 +11,8 @@ import mitsuba as mi
 from nlvrl.integrators.beams import PhotonBeams, beam_camera_estimate
 from nlvrl.integrators.photons import VRLRecords
 from nlvrl.media.phase import hg_eval
-from nlvrl.tree import DeviceLightTree, build_tree
-from nlvrl.tree.ranges import segment_range_sum
+from nlvrl.tree import build_tree, split_segments
+from nlvrl.tree.ranges import RangeTree, segment_range_sum
 
 from recording import vectors
 
@@ -158,7 +158,7 @@ def test_range_query_visits_every_beam_within_the_radius(method):
     n, q, radius = 2000, 512, 0.03
     o, d, t = random_segments(rng, n)
     power = rng.uniform(0.1, 1.0, (n, 3))
-    tree = DeviceLightTree.from_tree(build_tree(o, d, t, power, method=method))
+    tree = RangeTree.from_tree(build_tree(o, d, t, power, method=method))
     x, ωc, s = random_segments(rng, q, length=(0.2, 1.0))
     weights = rng.uniform(0.5, 1.5, n)
 
@@ -194,6 +194,28 @@ def test_beam_set_equals_the_sum_of_its_kernels():
                                     vectors(power[index], mi.Color3f), radius, σs, σt, g)
     expected = np.array(every).T.reshape(q, n, 3).sum(axis=1)
     np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
+    assert np.count_nonzero(expected[:, 0]) > q // 4
+
+
+def test_beams_cut_into_pieces_give_the_same_estimate():
+    """The estimate is a sum over each beam's point nearest the camera line, so a beam cut
+    into pieces for the tree (beam_piece_fraction) adds up to the whole beam: only the piece
+    that holds that point contributes."""
+    rng = np.random.default_rng(5)
+    n, q, radius, σs, σt, g = 600, 256, 0.04, 0.6, 0.8, 0.3
+    o, d, t = random_segments(rng, n)
+    power = rng.uniform(0.1, 1.0, (n, 3))
+    records = VRLRecords(o, d, t, power, np.zeros(n, np.uint32))
+
+    def cut(*segments):
+        return split_segments(*segments, 0.05)[:4]
+
+    whole, pieces = PhotonBeams(records, radius), PhotonBeams(records, radius, pieces=cut)
+    assert whole.pieces == n and pieces.pieces > 3 * n
+    x, ωc, s = random_segments(rng, q, length=(0.2, 1.0))
+    queries = (vectors(x, mi.Point3f), vectors(ωc), mi.Float(s), σs, σt, g)
+    expected, got = (np.array(b.chord(*queries).estimate).T for b in (whole, pieces))
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-7)
     assert np.count_nonzero(expected[:, 0]) > q // 4
 
 

@@ -41,8 +41,8 @@ import numpy as np
 
 from nlvrl.integrators.vrl_kernels import VRLSet
 from nlvrl.media.phase import hg_eval
-from nlvrl.tree import DeviceLightTree, build_tree
-from nlvrl.tree.ranges import RangeResult, segment_range_sum
+from nlvrl.tree import build_tree
+from nlvrl.tree.ranges import RangeResult, RangeTree, segment_range_sum
 
 _PARALLEL_SIN2 = 1e-12   # sin² θ below which the crossing is lost in float32
 
@@ -103,20 +103,29 @@ class PhotonBeams:
     ``records`` is a :class:`~nlvrl.integrators.photons.VRLRecords` (already the
     subset to use); ``radius`` is in scene units. ``squared_index(point)``, if
     given, divides each estimate by ñ² at the beam point (the radiance model).
+    ``pieces(origin, direction, length, power)``, if given, cuts the beams into the
+    tree's leaves (:func:`~nlvrl.tree.split_segments`, ``(origin, direction, length,
+    power)`` back): the estimate is a sum over the beam's points nearest each camera
+    line, so pieces add up to their beam exactly, and their smaller boxes let the
+    range walk enter fewer nodes and estimate fewer beams that miss the chord.
     """
 
-    def __init__(self, records, radius, tree_method="ploc", seed=0):
+    def __init__(self, records, radius, tree_method="ploc", seed=0, pieces=None):
         if not (np.isfinite(radius) and radius > 0):
             raise ValueError(f"beam_radius: must be finite and > 0, got {radius}")
         self.radius = float(radius)
         self._radius = dr.opaque(mi.Float, self.radius, 1)   # renders at other radii reuse the kernels
         self.count = records.count
+        self.pieces = 0
         self.beams = self.tree = None
         self.nbytes = 0
         if self.count:
-            self.beams = VRLSet.from_numpy(records.origin, records.direction, records.length, records.power)
-            self.tree = DeviceLightTree.from_tree(build_tree(records.origin, records.direction, records.length,
-                                                             records.power, method=tree_method, seed=seed))
+            leaves = (records.origin, records.direction, records.length, records.power)
+            if pieces is not None:
+                leaves = pieces(*leaves)
+            self.pieces = len(leaves[2])
+            self.beams = VRLSet.from_numpy(*leaves)
+            self.tree = RangeTree.from_tree(build_tree(*leaves, method=tree_method, seed=seed))
             self.nbytes = self.tree.nbytes + self.beams.nbytes
 
     def chord(self, origin, direction, length, σs, σt, g, squared_index=None, active=True):

@@ -1,30 +1,82 @@
 """Range queries over a light tree: every VRL whose segment may pass within a
 radius of a query segment, one query per lane.
 
-:func:`segment_range_sum` walks the tree without a stack: it follows the
-parent links of :class:`~nlvrl.tree.device.DeviceLightTree`. A node is
-entered when the query segment meets its box grown by the radius in every
-axis (a slab test), which holds for every VRL within the radius of the
-segment: the VRL's nearest point lies in the node's box, and the segment's
-nearest point within the radius of it in each axis. At every leaf entered the
-caller's ``leaf_estimate(vrl_index, active) -> mi.Spectrum`` is added.
+:class:`RangeTree` holds a :class:`~nlvrl.tree.build.LightTree`'s boxes in
+depth-first (pre-)order, where a node's left child is the next node and
+``skip``, the node after its subtree, is its index plus its subtree's size.
+:func:`segment_range_sum` walks it without a stack and without climbing back:
+a node whose box, grown by the radius in every axis, the query segment meets
+(a slab test) hands over to the next node, any other node to its ``skip``, and
+the walk ends past the last node. The grown box holds every VRL within the
+radius of the segment: the VRL's nearest point lies in the node's box, and the
+segment's nearest point within the radius of it in each axis. At every leaf
+entered the caller's ``leaf_estimate(vrl_index, active) -> mi.Spectrum`` is
+added.
 
-Every step enters or leaves one node, so a query costs about twice the nodes
-it enters, with no local memory. All loop state is created at full width
-(``docs/design.md`` §3, the local-array pitfall).
+So a query costs one step per box tested, each step one packet load of the
+node's 8-float record (box, skip, leaf), with no local memory. All loop state
+is created at full width (``docs/design.md`` §3, the local-array pitfall).
 """
 import dataclasses
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
-_DOWN, _UP = 0, 1   # entering a node from its parent; leaving it for the next one
+from .._device import opaque_count, owned
+
+_RECORD = 8   # floats per node: box min and max, then skip and the leaf's VRL + 1 (0: internal) as int bits
+
+
+@dataclasses.dataclass(frozen=True)
+class RangeTree:
+    """A light tree's boxes in depth-first order, for :func:`segment_range_sum` (:meth:`from_tree`)."""
+    records: mi.Float
+    end: mi.UInt32   # the node count, opaque: walks over trees of every size compile once
+    n_nodes: int
+    n_vrls: int
+
+    @classmethod
+    def from_tree(cls, tree):
+        """Lay a numpy :class:`~nlvrl.tree.build.LightTree` out depth-first on the device (owned arrays)."""
+        n_nodes = tree.n_nodes
+        left, right, depth = tree.left.astype(np.int64), tree.right.astype(np.int64), tree.depth
+        internal = np.flatnonzero(left >= 0)
+        levels = [internal[depth[internal] == d] for d in range(int(depth.max()) + 1)]
+        size = np.ones(n_nodes, np.int64)
+        for level in reversed(levels):   # deepest first: subtree sizes
+            size[level] = 1 + size[left[level]] + size[right[level]]
+        order = np.zeros(n_nodes, np.int64)   # node -> its depth-first index
+        for level in levels:              # root first: left child next, the right one after the left subtree
+            order[left[level]] = order[level] + 1
+            order[right[level]] = order[level] + 1 + size[left[level]]
+        records = np.zeros((n_nodes, _RECORD), np.float32)
+        records[order, :6] = np.hstack([tree.bbox_min, tree.bbox_max])
+        links = records[:, 6:].view(np.int32)
+        links[order, 0] = order + size
+        links[order, 1] = np.where(left < 0, tree.vrl.astype(np.int64) + 1, 0)
+        # Copied as integers: owned() adds a zero, which would flush the links' denormal bits to 0.
+        bits = owned(mi.UInt32, records.view(np.uint32).ravel())
+        records = dr.reinterpret_array(mi.Float, bits)
+        dr.eval(records)
+        return cls(records=records, end=opaque_count(mi.UInt32, n_nodes),
+                   n_nodes=n_nodes, n_vrls=tree.n_vrls)
+
+    @property
+    def nbytes(self):
+        return 4 * dr.width(self.records)
+
+    def node(self, node, active=True):
+        """(bbox_min, bbox_max, skip, leaf's VRL + 1 or 0) of depth-first ``node``: one packet load."""
+        width = max(dr.width(node), dr.width(active))
+        record = dr.gather(mi.ArrayXf, self.records, mi.UInt32(node), active, shape=(_RECORD, width))
+        return (mi.Point3f(record[0], record[1], record[2]), mi.Point3f(record[3], record[4], record[5]),
+                dr.reinterpret_array(mi.UInt32, record[6]), dr.reinterpret_array(mi.UInt32, record[7]))
 
 
 @dataclasses.dataclass
 class _Walk:
     node: mi.UInt32
-    heading: mi.UInt32
     total: mi.Spectrum
     entered: mi.UInt32   # nodes whose grown box the segment met
     leaves: mi.UInt32    # leaf_estimate calls
@@ -61,7 +113,7 @@ def segment_range_sum(tree, origin, direction, length, radius, leaf_estimate, ac
     ================  ===============  ==============================================
     Parameter         Type             Meaning
     ================  ===============  ==============================================
-    ``tree``          DeviceLightTree  the VRLs (or beams) to search
+    ``tree``          RangeTree        the VRLs (or beams) to search
     ``origin``        mi.Point3f       query segment start, per lane
     ``direction``     mi.Vector3f      its unit direction
     ``length``        mi.Float         its length (finite)
@@ -75,35 +127,20 @@ def segment_range_sum(tree, origin, direction, length, radius, leaf_estimate, ac
     width = max(dr.width(origin), dr.width(direction), dr.width(length))
     origin, direction, length = mi.Point3f(origin), mi.Vector3f(direction), mi.Float(length)
     grow = mi.Vector3f(radius)
-    walk = _Walk(node=dr.zeros(mi.UInt32, width), heading=dr.full(mi.UInt32, _DOWN, width),
-                 total=dr.zeros(mi.Spectrum, width), entered=dr.zeros(mi.UInt32, width),
-                 leaves=dr.zeros(mi.UInt32, width),
-                 alive=dr.full(mi.Bool, True, width) & mi.Bool(active) & (tree.n_vrls > 0))
+    walk = _Walk(node=dr.zeros(mi.UInt32, width), total=dr.zeros(mi.Spectrum, width),
+                 entered=dr.zeros(mi.UInt32, width), leaves=dr.zeros(mi.UInt32, width),
+                 alive=dr.full(mi.Bool, True, width) & mi.Bool(active) & (tree.end > 0))
 
     def step(walk):
-        node = walk.node
-        entering = walk.alive & (walk.heading == _DOWN)
-        bmin, bmax = tree.box(node, entering)
-        meets = entering & segment_meets_box(origin, direction, length, bmin - grow, bmax + grow, entering)
-        left, _, is_leaf = tree.children(node, walk.alive)
+        bmin, bmax, skip, leaf_vrl = tree.node(walk.node, walk.alive)
+        meets = walk.alive & segment_meets_box(origin, direction, length, bmin - grow, bmax + grow, walk.alive)
+        is_leaf = leaf_vrl > 0
         at_leaf = meets & is_leaf
-        walk.total += leaf_estimate(dr.gather(mi.UInt32, tree.vrl, node, at_leaf), at_leaf)
+        walk.total += leaf_estimate(leaf_vrl - 1, at_leaf)
         walk.entered += mi.UInt32(meets)
         walk.leaves += mi.UInt32(at_leaf)
-        descend = meets & ~is_leaf
-
-        # A node that is done hands over to its right sibling, or to its
-        # parent, which is then done too; the root being done ends the walk.
-        done = walk.alive & ~descend
-        parent = tree.parent(node, done)
-        sibling_left, sibling_right, _ = tree.children(parent, done)
-        is_left_child = (node != 0) & (sibling_left == node)
-        to_sibling = done & is_left_child
-        to_parent = done & ~is_left_child & (node != 0)
-        walk.alive &= ~(done & (node == 0))
-        walk.node = dr.select(descend, left, dr.select(to_sibling, sibling_right,
-                                                       dr.select(to_parent, parent, node)))
-        walk.heading = mi.UInt32(dr.select(descend | to_sibling, _DOWN, _UP))
+        walk.node = dr.select(meets & ~is_leaf, walk.node + 1, skip)
+        walk.alive &= walk.node < tree.end
         return (walk,)
 
     (walk,) = dr.while_loop((walk,), lambda walk: walk.alive, step, labels=("walk",), mode=mode)
