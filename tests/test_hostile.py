@@ -459,6 +459,8 @@ BAD_INTEGRATOR_PROPS = [
     ("nlvrl_vrl", {"tree_piece_fraction": -0.1}, "tree_piece_fraction"),
     ("nlvrl_vrl", {"tree_piece_fraction": 2.0}, "tree_piece_fraction"),
     ("nlvrl_vrl", {"tree_piece_fraction": "fine"}, "tree_piece_fraction"),
+    ("nlvrl_vrl", {"beam_piece_fraction": -0.1}, "beam_piece_fraction"),
+    ("nlvrl_vrl", {"beam_piece_fraction": float("nan")}, "beam_piece_fraction"),
     ("nlvrl_vrl", {"min_distance_clamp": -1.0}, "min_distance_clamp"),
     ("nlvrl_vrl", {"indirect_beam_count": -2}, "indirect_beam_count"),
     ("nlvrl_vrl", {"indirect_beam_radius": 0.0}, "indirect_beam_radius"),

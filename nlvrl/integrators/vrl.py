@@ -31,6 +31,12 @@ fraction                                pieces of the VRLs no longer than this f
                                         the VRLs' bounding-box diagonal (0: whole VRLs);
                                         pieces add up to their VRL exactly and their
                                         smaller boxes give smaller cuts
+beam_piece_         float   1/32        the photon beams' range tree is built over pieces
+fraction                                of the beams no longer than this fraction of their
+                                        bounding-box diagonal (0: whole beams); the
+                                        estimate is the same (only the piece holding a
+                                        beam's point nearest the camera line adds), and
+                                        smaller boxes let the walk test fewer beams
 tree_method         string  ploc        light-tree build (:func:`nlvrl.tree.build_tree`)
 visibility          bool    true        connections see the scene
                                         (:mod:`nlvrl.media.connections`): surfaces block,
@@ -70,7 +76,10 @@ caustic_photons             10000       from the medium (VRLs carry the rest)
 volume_radius,      float   0.005,      radii as ``nlvrl_vpm``
 surface_radius              0.01
 radius_units        string  relative    as ``nlvrl_vpm``
-max_depth           int     32          photon path length, camera specular bounces
+max_depth           int     -1          as ``nlvrl_vpm``: photon path vertices, camera
+                                        specular bounces (-1: roulette, and 32 bounces)
+rr_depth            int     5           as ``nlvrl_vpm``: the photon path vertex from which
+                                        Russian roulette may end the path
 seed                int     0           seed of the photon pass and the light tree
 memory_limit        float   (free       bytes the render may take (:mod:`nlvrl.memory`:
                             memory)     film, camera samples, photon and VRL records,
@@ -221,6 +230,9 @@ def _from_light_mask(flags, components):
 #: (16k VRLs, 128², linear rays) shrink from 458 to 268 nodes, and their camera pass's CPU time
 #: by 1.4×, at a lower error against brute force (docs/design.md §12).
 TREE_PIECE_FRACTION = 1 / 32
+#: Default ``beam_piece_fraction``: the laser's beam walk tests 437 nodes per camera chord instead
+#: of 745, and estimates 109 beams instead of 241 (docs/design.md §12).
+BEAM_PIECE_FRACTION = 1 / 32
 MAX_LOCAL_ARRAY = 65535     # Dr.Jit's limit on a local array's entries ("limited to 65536" refuses 65536)
 SURFACE_QUERY = 0xFFFFFFFF  # query_seed key of a path's surface query (chords count from 0)
 
@@ -253,6 +265,8 @@ class VirtualRayLights(mi.SamplingIntegrator):
                                  f"Dr.Jit limits to {MAX_LOCAL_ARRAY} entries), got {getattr(self, key)}")
         self.tree_method = read_choice(props, "tree_method", "ploc", TREE_METHODS)
         self.tree_piece_fraction = read_float(props, "tree_piece_fraction", TREE_PIECE_FRACTION, minimum=0.0,
+                                              maximum=1.0)
+        self.beam_piece_fraction = read_float(props, "beam_piece_fraction", BEAM_PIECE_FRACTION, minimum=0.0,
                                               maximum=1.0)
         self.visibility = read_bool(props, "visibility", True)
         self.min_distance_clamp = read_float(props, "min_distance_clamp", 0.0, minimum=0.0)
@@ -334,7 +348,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
                 return photons.vrls.subset(mask)
             self._beams = [PhotonBeams(beam_records(key, mask),
                                        scene_radius(scene, self.beam_radii[key], self.photons.radius_units),
-                                       self.tree_method, self.photons.seed)
+                                       self.tree_method, self.photons.seed, self._tree_pieces("beam_piece_fraction"))
                            for key, mask in _flight_classes(photons.vrls.flags, components.name)]
             self._beam_counters = BeamCounters.zeros()
         vrls = tree = None
@@ -344,8 +358,9 @@ class VirtualRayLights(mi.SamplingIntegrator):
             vrls = tree_vrls = VRLSet.from_numpy(v.origin, v.direction, v.length, v.power)
             if self.lightcut != "none":
                 leaves = (v.origin, v.direction, v.length, v.power)
-                if self.lightcut == "deterministic" and self.tree_piece_fraction > 0:
-                    leaves = self._tree_pieces(*leaves)
+                pieces = self._tree_pieces("tree_piece_fraction")
+                if self.lightcut == "deterministic" and pieces is not None:
+                    leaves = pieces(*leaves)
                     tree_vrls = VRLSet.from_numpy(*leaves)
                 host_tree = build_tree(*leaves, method=self.tree_method, seed=self.photons.seed)
                 tree = DeviceLightTree.from_tree(host_tree)
@@ -364,19 +379,26 @@ class VirtualRayLights(mi.SamplingIntegrator):
                        "photons": photons.volume.count, "tree_leaves": tree.n_vrls if tree is not None else 0}
         for key, beam_set in zip(_flight_class_keys(components.name), self._beams):
             name = key.replace("_radius", "s")
-            self.record.update({name: beam_set.count, key: beam_set.radius})
+            self.record.update({name: beam_set.count, key: beam_set.radius, f"{name}_pieces": beam_set.pieces})
         return photons
 
-    def _tree_pieces(self, origin, direction, length, power):
-        """The VRLs cut for the light tree (:func:`~nlvrl.tree.split_segments`) at
-        ``tree_piece_fraction`` of their bounding box's diagonal, within the memory budget."""
-        ends = np.concatenate([origin, origin + direction * length[:, None]])
-        diagonal = float(np.linalg.norm(ends.max(axis=0) - ends.min(axis=0)))
-        *pieces, _ = split_segments(origin, direction, length, power, self.tree_piece_fraction * diagonal)
-        count = len(pieces[2])
-        memory.check([("tree_piece_fraction", f"light tree over {count} VRL pieces",
-                       count * memory.TREE_BYTES_PER_VRL)], self.memory_limit, PLUGIN_NAME)
-        return pieces
+    def _tree_pieces(self, key):
+        """``(origin, direction, length, power) -> pieces``: segments cut for a light tree
+        (:func:`~nlvrl.tree.split_segments`) at the fraction ``key`` names of their bounding
+        box's diagonal, within the memory budget; None where that fraction is 0."""
+        fraction = getattr(self, key)
+        if not fraction > 0:
+            return None
+
+        def cut(origin, direction, length, power):
+            ends = np.concatenate([origin, origin + direction * length[:, None]])
+            diagonal = float(np.linalg.norm(ends.max(axis=0) - ends.min(axis=0)))
+            *pieces, _ = split_segments(origin, direction, length, power, fraction * diagonal)
+            count = len(pieces[2])
+            memory.check([(key, f"light tree over {count} pieces", count * memory.TREE_BYTES_PER_VRL)],
+                         self.memory_limit, PLUGIN_NAME)
+            return pieces
+        return cut
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         return render_with_prepass(self, scene, sensor, seed, spp, develop, evaluate)
@@ -517,7 +539,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
             scene, nl_medium, ray, inside, sampler, self._tolerance, surface_estimate=surface,
             chord_estimate=chord_estimate if components.volume else None, path_estimate=path_estimate,
             include_emission=components.surface, follow_field=self.photons.camera_rays == "curved",
-            max_depth=self.photons.max_depth, active=active)
+            max_depth=self.photons.camera_depth, active=active)
         self._path_counters.add(polyline, radiance, active)
         return radiance, mi.Bool(active), []
 
