@@ -44,15 +44,23 @@ Per field type:
   root between neighbouring angles; each such bracket is refined by the Illinois variant of
   regula falsi for up to ``connection_iterations`` marches. A bracket around a jump of the
   miss (the ray switching between refracting and reflecting at a face) converges to the
-  jump and is dropped: its miss stays above the tolerance. Two roots closer than the scan's
-  spacing (near a fold caustic, where J → 0) share a bracket and are missed.
-- **Smooth and grid**: Newton on the two launch angles from ``connection_starts`` starts
-  (the straight direction, then a Fibonacci spiral over the sphere around it). Each
-  iteration marches once with tangents; the 2×2 system is the closest point's offset from
-  B across the ray and its derivatives, and a step turns the direction by at most
-  :data:`MAX_TURN` radians. Starts that reach the tolerance are kept, duplicates of an
-  earlier start's root (directions within :data:`DUPLICATE_SPREAD` × the tolerance / √J)
-  dropped.
+  jump and is dropped: its miss stays above the tolerance. A root whose ray crosses a side
+  wall of the medium (normal ⊥ the axis) leaves the plane by the marcher's spawn offset
+  there (~1e-4 of the scene's extent); those within :data:`POLISH_DIAGONALS` are polished
+  by the Newton steps below. Missed: two roots closer than the scan's spacing (near a fold
+  caustic, where J → 0), and roots next to a jump that no scan angle separates from it. A
+  side wall that cuts the layers makes such jumps: the boundary does not refract, so a ray
+  that enters or leaves through the wall just above a face and one just below it differ by
+  that face's refraction (``docs/design.md`` §15 measures the share).
+- **Smooth and grid**: Newton on the two launch angles. Its starts: a scan of
+  ``connection_scan`` angles over the circle in the plane through A, B and ∇n²(A) (for a
+  linear n² every connection lies in it: a parabola), each sign change of the in-plane miss
+  giving one start at its secant root; and ``connection_starts`` more around the straight
+  direction (itself, then a Fibonacci spiral over the sphere). Each iteration marches once
+  with tangents; the 2×2 system is the closest point's offset from B across the ray and its
+  derivatives, and a step turns the direction by at most :data:`MAX_TURN` radians. Starts
+  that reach the tolerance are kept, duplicates of an earlier start's root (directions
+  within :data:`DUPLICATE_SPREAD` × the tolerance / √J) dropped.
 
 Misses. A connection the solver does not find is light the estimator loses: the estimate
 is biased low by the missed roots' share (§15). :meth:`PointConnections.connect` counts the
@@ -71,10 +79,12 @@ connection_tolerance     float  1e-5     the miss at which a ray reaches B, as a
 connection_iterations    int    24       refinement marches of a bracket (layered) or
                                          Newton steps of a start (smooth, grid), in
                                          [1, 200]
-connection_starts        int    8        Newton starts per pair (smooth, grid), in
-                                         [1, 64]
-connection_scan          int    256      launch angles scanned per pair (layered), in
-                                         [8, 8192]
+connection_starts        int    8        Newton starts per pair around the straight
+                                         direction (smooth, grid), besides the plane
+                                         scan's, in [1, 64]
+connection_scan          int    256      launch angles scanned per pair: over [0, π] in
+                                         the layer plane (layered), over the circle in
+                                         the plane of ∇n² (smooth, grid), in [8, 8192]
 =======================  =====  =======  ================================================
 
 Example::
@@ -104,6 +114,11 @@ TOLERANCE = (1e-5, 0.0, 1e-2)
 ITERATIONS = (24, 1, 200)
 STARTS = (8, 1, 64)
 SCAN = (256, 8, 8192)
+#: Regula falsi stops where the in-plane miss is below this many tolerances.
+SETTLED = 0.1
+#: A layered root whose ray misses B by less than this many diagonals after regula falsi
+#: is polished by Newton on both angles.
+POLISH_DIAGONALS = 0.01
 #: The most a Newton step turns the launch direction, in radians.
 MAX_TURN = 0.25
 #: The spacing of the central differences of n² that aim the starts, in diagonals.
@@ -158,10 +173,14 @@ def read_settings(props):
     counts = []
     for key, (default, low, high) in (("connection_iterations", ITERATIONS), ("connection_starts", STARTS),
                                       ("connection_scan", SCAN)):
-        value = read_integer(props, key, default, minimum=low)
-        if value > high:
-            raise ValueError(f"{key}: must be an integer in [{low}, {high}], got {value}")
-        counts.append(value)
+        value = props.get(key, default)
+        try:
+            counted = read_integer(props, key, default, minimum=low)
+        except ValueError:
+            counted = None
+        if counted is None or counted > high:
+            raise ValueError(f"{key}: must be an integer in [{low}, {high}], got {value!r}")
+        counts.append(counted)
     return (tolerance, *counts)
 
 
@@ -177,25 +196,22 @@ def _frame(direction):
     return mi.coordinate_system(mi.Vector3f(direction))
 
 
-def _starts(straight, uphill, count, index):
-    """Start ``index`` (0 … count − 1) of a pair. Rays bend toward higher n², so a second
-    root of a two-point problem (the lob, as a projectile's) leaves A turned from the
-    straight direction away from ∇n². Start 0 is the straight direction; starts 1 … m
-    (m = ⌊count/2⌋) turn it toward ``uphill`` (−∇n² across the chord: a unit vector
-    ⊥ ``straight``) by k·π/(m + 1); the others follow a Fibonacci spiral over the sphere
-    around it (cos of the angle to it from 1 down to −1)."""
-    turned = count // 2
-    spiral = count - turned
+def _starts(straight, count, index):
+    """Start ``index`` (0 … count − 1) of a pair: a Fibonacci spiral over the sphere around
+    the straight direction (cos of the angle to it from 1 down to −1), start 0 the straight
+    direction itself."""
     k = mi.Float(index)
-    in_plane = (index >= 1) & (index <= turned)
-    turn = k * (math.pi / (turned + 1))
-    j = dr.select(in_plane, 0.0, dr.select(index > turned, k - turned, k))
     e1, e2 = _frame(straight)
-    cos_angle = 1.0 - 2.0 * j / max(spiral - 1, 1)
+    cos_angle = 1.0 - 2.0 * k / max(count - 1, 1)
     sin_angle = dr.safe_sqrt(1.0 - cos_angle * cos_angle)
-    azimuth = j * (math.pi * (3.0 - math.sqrt(5.0)))
-    around = cos_angle * straight + sin_angle * (dr.cos(azimuth) * e1 + dr.sin(azimuth) * e2)
-    return dr.normalize(dr.select(in_plane, dr.cos(turn) * straight + dr.sin(turn) * uphill, around))
+    azimuth = k * (math.pi * (3.0 - math.sqrt(5.0)))
+    return dr.normalize(cos_angle * straight + sin_angle * (dr.cos(azimuth) * e1 + dr.sin(azimuth) * e2))
+
+
+def _signed_miss(shot, normal, target):
+    """The closest point's offset from ``target`` across the ray, within the plane of
+    ``normal``: it changes sign where the ray passes ``target``."""
+    return dr.dot(shot.point - target, dr.cross(normal, shot.direction))
 
 
 def _uphill(field, A, straight, spacing):
@@ -429,17 +445,15 @@ class PointConnections:
         def launch(theta, lanes_axis, lanes_side):
             return dr.cos(theta) * lanes_axis + dr.sin(theta) * lanes_side
 
-        def signed_miss(shot, lanes_normal, target):
-            return dr.dot(shot.point - target, dr.cross(lanes_normal, shot.direction))
-
         theta, valid, scan = self._scan_angles(theta_straight, A, inside, pairs)
         pair = dr.arange(mi.UInt32, pairs * scan) // scan
         lane_axis = dr.zeros(mi.Vector3f, pairs * scan) + axis
         shooting = valid & _take(active, pair)
         shot = self._shoot(_take(A, pair), launch(theta, lane_axis, _take(side, pair)), _take(B, pair),
                            _take(inside, pair), shooting)
-        f = dr.select(shooting, signed_miss(shot, _take(normal, pair), _take(B, pair)), dr.nan)
-        dr.eval(theta, f)
+        f = dr.select(shooting, _signed_miss(shot, _take(normal, pair), _take(B, pair)), dr.nan)
+        distance = dr.select(shooting, shot.distance, dr.inf)
+        dr.eval(theta, f, distance)
 
         # Brackets: neighbouring angles whose misses differ in sign.
         left = dr.arange(mi.UInt32, pairs * scan)
@@ -458,11 +472,12 @@ class PointConnections:
         pair_b = brackets // scan
         lo, hi = dr.gather(mi.Float, theta, brackets), dr.gather(mi.Float, theta, brackets + 1)
         f_lo, f_hi = dr.gather(mi.Float, f, brackets), dr.gather(mi.Float, f, brackets + 1)
+        d_lo, d_hi = dr.gather(mi.Float, distance, brackets), dr.gather(mi.Float, distance, brackets + 1)
         A_b, B_b, inside_b = _take(A, pair_b), _take(B, pair_b), _take(inside, pair_b)
         axis_b, side_b, normal_b = dr.zeros(mi.Vector3f, count) + axis, _take(side, pair_b), _take(normal, pair_b)
-        best = dr.select(dr.abs(f_lo) < dr.abs(f_hi), lo, hi)
-        best_miss = dr.minimum(dr.abs(f_lo), dr.abs(f_hi))
-        refining = best_miss > self._tolerance
+        best = dr.select(d_lo < d_hi, lo, hi)
+        best_distance = dr.minimum(d_lo, d_hi)
+        refining = best_distance > self._tolerance
         for _ in range(self.iterations):
             # Illinois regula falsi: the secant through the ends; where the same end stays,
             # its value is halved, so the bracket shrinks from both sides.
@@ -470,50 +485,105 @@ class PointConnections:
             mid = dr.select(dr.isfinite(step), hi - step, 0.5 * (lo + hi))
             mid = dr.clip(mid, dr.minimum(lo, hi), dr.maximum(lo, hi))
             shot = self._shoot(A_b, launch(mid, axis_b, side_b), B_b, inside_b, refining)
-            f_mid = signed_miss(shot, normal_b, B_b)
+            f_mid = _signed_miss(shot, normal_b, B_b)
             f_mid = dr.select(dr.isfinite(f_mid), f_mid, dr.copysign(dr.largest(mi.Float), f_hi))
             keeps_lo = (f_mid < 0) == (f_hi < 0)
             lo, f_lo = (dr.select(refining, dr.select(keeps_lo, lo, hi), lo),
                         dr.select(refining, dr.select(keeps_lo, 0.5 * f_lo, f_hi), f_lo))
             hi, f_hi = dr.select(refining, mid, hi), dr.select(refining, f_mid, f_hi)
-            nearer = refining & (dr.abs(f_mid) < best_miss)
+            nearer = refining & (shot.distance < best_distance)
             best = dr.select(nearer, mid, best)
-            best_miss = dr.select(nearer, dr.abs(f_mid), best_miss)
-            refining &= best_miss > self._tolerance
-            dr.eval(lo, hi, f_lo, f_hi, best, best_miss, refining)
+            best_distance = dr.select(nearer, shot.distance, best_distance)
+            # In-plane miss solved but B still missed: the ray left the plane (below).
+            refining &= (best_distance > self._tolerance) & (dr.abs(f_mid) > SETTLED * self._tolerance)
+            dr.eval(lo, hi, f_lo, f_hi, best, best_distance, refining)
             if not dr.any(refining)[0]:
                 break
-        converged = best_miss <= self._tolerance
-        found = self._finish(pair_b, A_b, launch(best, axis_b, side_b), B_b, inside_b, converged, pairs)
+        direction = launch(best, axis_b, side_b)
+        # A ray that crosses a side of the medium's box leaves its plane there (the marcher
+        # spawns it off the surface along the normal, ~1e-4 of the scene's extent): a few
+        # Newton steps on both angles take it the rest of the way.
+        polish = (best_distance > self._tolerance) & (best_distance < POLISH_DIAGONALS * self.diagonal)
+        polished = bool(dr.any(polish)[0])
+        if polished:
+            direction = self._solve(A_b, B_b, inside_b, polish, direction)
+        found = self._finish(pair_b, A_b, direction, B_b, inside_b, dr.full(mi.Bool, True, count), pairs)
+        if polished:
+            self._drop_duplicates(found, pair_b, np.bincount(pair_b.numpy(), minlength=pairs), pairs)
         # Most unconverged brackets hold a jump of the miss, no root (module docstring).
-        dr.scatter_add(found.unconverged, mi.UInt32(1), pair_b, ~converged)
+        dr.scatter_add(found.unconverged, mi.UInt32(1), pair_b, ~found.found)
         return found
 
+    def _plane_starts(self, A, B, inside, active, pairs):
+        """(pair, direction) of the Newton starts a scan in the plane through A, B and ∇n²(A)
+        finds: ``connection_scan`` launch angles over the circle, and the secant root of every
+        sign change of the signed miss between neighbours. For a linear n² every ray from A
+        to B lies in that plane (a parabola in it); elsewhere the plane holds a start near
+        each root that the field bends little out of it."""
+        scan = self.scan
+        straight = dr.normalize(B - A)
+        uphill = _uphill(self.medium.field, A, straight, GRADIENT_SPACING * self.diagonal)
+        normal = dr.cross(straight, uphill)
+        spacing = 2.0 * math.pi / scan
+        lanes = dr.arange(mi.UInt32, pairs * scan)
+        pair = lanes // scan
+        phi = mi.Float(lanes - pair * scan) * spacing - math.pi
+        straight_s, uphill_s = _take(straight, pair), _take(uphill, pair)
+        shot = self._shoot(_take(A, pair), dr.cos(phi) * straight_s + dr.sin(phi) * uphill_s, _take(B, pair),
+                           _take(inside, pair), _take(active, pair))
+        f = dr.select(_take(active, pair), _signed_miss(shot, _take(normal, pair), _take(B, pair)), dr.nan)
+        dr.eval(f)
+        # Neighbours around the circle: the last angle's right neighbour is the first.
+        right = dr.select(lanes - pair * scan == scan - 1, lanes + 1 - scan, lanes + 1)
+        f_right = dr.gather(mi.Float, f, right)
+        changes = ((f < 0) != (f_right < 0)) & dr.isfinite(f) & dr.isfinite(f_right)
+        brackets = dr.compress(changes)
+        pair_b = brackets // scan
+        f_lo, f_hi = dr.gather(mi.Float, f, brackets), dr.gather(mi.Float, f_right, brackets)
+        lo = dr.gather(mi.Float, phi, brackets)
+        root = lo + spacing * dr.clip(f_lo / (f_lo - f_hi), 0.0, 1.0)
+        return pair_b, dr.cos(root) * _take(straight, pair_b) + dr.sin(root) * _take(uphill, pair_b)
+
     def _newton(self, A, B, inside, active, pairs):
-        """Newton on the two launch angles from ``starts`` starts per pair; duplicates dropped."""
-        starts = self.starts
-        lanes = dr.arange(mi.UInt32, pairs * starts)
-        pair = lanes // starts
-        k = lanes - pair * starts
+        """Newton on the two launch angles, from the plane scan's starts and ``starts`` more
+        per pair around the straight direction; duplicates dropped."""
+        pair_p, direction_p = self._plane_starts(A, B, inside, active, pairs)
+        fixed = dr.arange(mi.UInt32, pairs * self.starts)
+        pair_f = fixed // self.starts
+        direction_f = _starts(dr.normalize(_take(B, pair_f) - _take(A, pair_f)), self.starts, fixed - pair_f * self.starts)
+        # Lanes sorted by pair (the duplicates' test compares neighbours of one pair).
+        pair_np = np.concatenate([pair_f.numpy(), pair_p.numpy()]).astype(np.uint32)
+        order = owned(mi.UInt32, np.argsort(pair_np, kind="stable").astype(np.uint32))
+        per_pair = np.bincount(pair_np, minlength=pairs)
+        pair = dr.gather(mi.UInt32, owned(mi.UInt32, pair_np), order)
+        joined = mi.Vector3f(*(dr.concat([direction_f[a], direction_p[a]]) for a in range(3)))
+        direction = _take(joined, order)
         A_s, B_s = _take(A, pair), _take(B, pair)
         inside_s, active_s = dr.gather(mi.Bool, inside, pair), dr.gather(mi.Bool, active, pair)
-        straight = dr.normalize(B_s - A_s)
-        uphill = _uphill(self.medium.field, A_s, straight, GRADIENT_SPACING * self.diagonal)
-        direction = _starts(straight, uphill, starts, k)
-        # Newton with backtracking: a trial that does not come nearer B than the best
-        # direction so far halves the step taken from that direction.
-        best, best_miss = mi.Vector3f(direction), dr.full(mi.Float, dr.inf, pairs * starts)
-        step = dr.zeros(mi.Vector3f, pairs * starts)
-        solving = mi.Bool(active_s)
+        direction = self._solve(A_s, B_s, inside_s, active_s, direction)
+        found = self._finish(pair, A_s, direction, B_s, inside_s, active_s, pairs)
+        unconverged = dr.zeros(mi.UInt32, pairs)
+        dr.scatter_add(unconverged, mi.UInt32(1), pair, active_s & ~found.found)
+        self._drop_duplicates(found, pair, per_pair, pairs)
+        found.unconverged = unconverged
+        return found
+
+    def _solve(self, A, B, inside, solving, direction):
+        """Newton on the two launch angles from ``direction`` where ``solving``: the launch
+        direction that reaches B (within the tolerance) or the nearest one found. A trial that
+        does not come nearer B than the best direction so far halves the step taken from it."""
+        best, best_miss = mi.Vector3f(direction), dr.full(mi.Float, dr.inf, dr.width(direction))
+        step = dr.zeros(mi.Vector3f, dr.width(direction))
+        solving = mi.Bool(solving)
         for _ in range(self.iterations):
-            shot, dp1, dp2, e1, e2 = self._shoot_with_tangents(A_s, direction, B_s, inside_s, solving)
+            shot, dp1, dp2, e1, e2 = self._shoot_with_tangents(A, direction, B, inside, solving)
             nearer = solving & (shot.distance < best_miss)
             best = dr.select(nearer, direction, best)
             best_miss = dr.select(nearer, shot.distance, best_miss)
             solving &= best_miss > self._tolerance
             # The Newton step: the offset from B across the ray, against its derivatives.
             f1, f2 = _frame(shot.direction)
-            offset = shot.point - B_s
+            offset = shot.point - B
             m11, m12, m21, m22 = dr.dot(f1, dp1), dr.dot(f1, dp2), dr.dot(f2, dp1), dr.dot(f2, dp2)
             r1, r2 = dr.dot(f1, offset), dr.dot(f2, offset)
             det = m11 * m22 - m12 * m21
@@ -528,22 +598,26 @@ class PointConnections:
             dr.eval(direction, best, best_miss, step, solving)
             if not dr.any(solving)[0]:
                 break
-        found = self._finish(pair, A_s, direction, B_s, inside_s, active_s, pairs)
-        unconverged = dr.zeros(mi.UInt32, pairs)
-        dr.scatter_add(unconverged, mi.UInt32(1), pair, active_s & ~found.found)
-        # A start that met an earlier start's root is that root again.
+        return direction
+
+    def _drop_duplicates(self, found, pair, per_pair, pairs):
+        """Unsets ``found.found`` where a candidate's root is an earlier candidate's of the same
+        pair (launch directions within :data:`DUPLICATE_SPREAD` tolerances / √J), and sets
+        ``found.count``. The candidates are sorted by pair; ``per_pair`` (numpy) counts them."""
+        width = dr.width(pair)
+        first = np.concatenate([[0], np.cumsum(per_pair)[:-1]]).astype(np.uint32)
         spread = DUPLICATE_SPREAD * self._tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
-        duplicate = dr.zeros(mi.Bool, pairs * starts)
-        for earlier in range(starts - 1):
-            other = pair * starts + earlier
-            same = (k > earlier) & dr.gather(mi.Bool, found.found, other) & \
+        lane = dr.arange(mi.UInt32, width)
+        rank = lane - dr.gather(mi.UInt32, owned(mi.UInt32, first), pair)
+        duplicate = dr.zeros(mi.Bool, width)
+        for earlier in range(1, int(per_pair.max()) if width else 0):
+            other = dr.select(rank >= earlier, lane - earlier, lane)
+            duplicate |= (rank >= earlier) & dr.gather(mi.Bool, found.found, other) & \
                 (dr.norm(_take(found.direction, other) - found.direction) < spread)
-            duplicate |= same
         found.found &= ~duplicate
         count = dr.zeros(mi.UInt32, pairs)
         dr.scatter_add(count, mi.UInt32(1), pair, found.found)
-        found.count, found.unconverged = count, unconverged
-        return found
+        found.count = count
 
 
 def miss_rate(connections, A, inside, samples, seed=0):
