@@ -19,6 +19,7 @@ import nlvrl  # noqa: F401  (variant and plugins first)
 import mitsuba as mi
 import numpy as np
 
+from nlvrl import io
 from nlvrl.experiments import charts, load_experiment, runner, scenes_cornell, scenes_laser, stability, store
 from nlvrl.experiments.__main__ import main
 from nlvrl.experiments.config import REFERENCE_SEED_OFFSET, VOLPATH, Experiment, Reference, geometric
@@ -289,6 +290,89 @@ def test_interrupted_run_resumes_without_repeating_points(fake_file, tmp_path, m
     assert all(r["warm_up"] for r in rows_of(out))
 
 
+# ------------------------------------------------ shipped references (fake)
+
+@pytest.fixture
+def shipped(tmp_path, monkeypatch):
+    """An empty folder in place of the references that ship with the package."""
+    directory = tmp_path / "shipped"
+    monkeypatch.setattr(store, "SHIPPED_REFERENCES", directory)
+    return directory
+
+
+def rebuild_argv(fake_file, tmp_path, *extra):
+    return [str(fake_file), "--quick", "--rebuild-reference", "--no-progress", "--out", str(tmp_path / "unused"),
+            *extra]
+
+
+def test_a_shipped_reference_with_the_same_key_is_copied_not_rendered(fake_file, shipped, tmp_path, monkeypatch):
+    spy = RenderSpy(monkeypatch)
+    argv = rebuild_argv(fake_file, tmp_path)
+    assert main(argv) == 0
+    assert [p.role for p in spy.points] == ["reference"] * 4   # two models, two parts each
+    built = store.shipped_references("fake", "quick", shipped)
+    assert sorted(p["camera_rays"] for p in built.values()) == ["curved", "linear"]
+    for stem, provenance in built.items():
+        # Provenance: command, commit, seeds, time.
+        by = provenance["built_by"]
+        assert by["command"] == "python -m nlvrl.experiments " + " ".join(argv) and by["preset"] == "quick"
+        assert len(by["commit"]) == 40 and isinstance(by["dirty"], list) and by["machine"]
+        assert by["started_at"] <= provenance["finished_at"] and provenance["wall_s"] > 0
+        assert provenance["parts"] == 2 and len(set(provenance["part_seeds"])) == 2
+        assert provenance["seed"] == REFERENCE_SEED_OFFSET and provenance["shipped"]
+        assert len(provenance["part_region_means"]) == 2 and not (shipped / f"{stem}.parts").exists()
+
+    spy.points.clear()
+    out = tmp_path / "run"
+    assert main([str(fake_file), "--quick", "--out", str(out), "--no-progress"]) == 0
+    assert "reference" not in {p.role for p in spy.points}
+    references = store.load_references(out)
+    for mode, provenance in references.items():
+        assert built[pathlib.Path(provenance["exr"]).stem]["key"] == provenance["key"] and provenance["shipped"]
+        name = pathlib.Path(provenance["exr"]).name
+        assert (out / provenance["exr"]).read_bytes() == (shipped / name).read_bytes()
+    assert all(r["reference_sha256"] == references[r["camera_rays"]]["exr_sha256"] for r in rows_of(out))
+    assert "shipped with the package" in (out / "summary.md").read_text()
+
+
+def test_a_shipped_reference_of_another_key_or_part_count_is_not_used(fake_file, shipped, tmp_path, monkeypatch):
+    assert main(rebuild_argv(fake_file, tmp_path, "--seed", "5")) == 0   # another key: another seed
+    spy = RenderSpy(monkeypatch)
+    out = tmp_path / "run"
+    assert main([str(fake_file), "--quick", "--out", str(out), "--no-progress"]) == 0
+    assert [p.role for p in spy.points][:4] == ["reference"] * 4
+    assert not any(p.get("shipped") for p in store.load_references(out).values())
+
+    # The same key, but the mean of three parts where the experiment asks for two.
+    assert main(rebuild_argv(fake_file, tmp_path)) == 0
+    for path in shipped.glob("*.json"):
+        provenance = json.loads(path.read_text())
+        path.write_text(json.dumps({**provenance, "parts": 3}))
+    spy.points.clear()
+    assert main([str(fake_file), "--quick", "--out", str(tmp_path / "again"), "--no-progress"]) == 0
+    assert [p.role for p in spy.points][:4] == ["reference"] * 4
+
+
+def test_an_interrupted_rebuild_resumes_from_its_finished_parts(fake_file, shipped, tmp_path, monkeypatch, capsys):
+    argv = rebuild_argv(fake_file, tmp_path)
+    first = RenderSpy(monkeypatch, interrupt_at=2)   # the first reference's second part
+    assert main(argv) == 130
+    assert "finished parts are kept" in capsys.readouterr().err
+    (kept,) = first.points
+    assert not store.shipped_references("fake", "quick", shipped)
+
+    again = RenderSpy(monkeypatch)
+    assert main(argv) == 0
+    experiment = load_experiment(str(fake_file), "quick")
+    jobs = runner.experiment_sweep(experiment, "quick", log=lambda message: None).references
+    expected = [part.key() for mode in sorted(jobs) for part in runner.reference_parts(jobs[mode].point)]
+    assert expected[0] == kept.key() and [p.key() for p in again.points] == expected[1:]
+    curved = jobs["curved"].point
+    image = io.read_exr(shipped / f"{curved.stem}.exr")[0]
+    parts = [REAL_RENDER_POINT(part, runner.SceneCache()).image for part in runner.reference_parts(curved)]
+    np.testing.assert_allclose(image, (parts[0].astype(np.float64) + parts[1]) / 2, rtol=1e-6)
+
+
 # ----------------------------------------------------------- the pieces
 
 def test_presets_derive_and_full_has_the_thesis_ranges():
@@ -408,3 +492,42 @@ def test_a_seed_beyond_32_bits_is_refused_before_anything_is_written(capsys, tmp
     message = usage_error(capsys, ["laser", "--seed", "99999999999", "--out", str(tmp_path / "run")])
     assert "--seed" in message and "[0, 4294967295]" in message
     assert not (tmp_path / "run").exists()
+
+
+def pooled_region_test(shipped_parts, shipped_emissions, quick_parts, quick_emissions):
+    """Per region (and for the whole image), t = (quick mean − shipped mean) / its standard error,
+    both from the same estimator's per-emission variance pooled over the two sets of parts, and
+    the Bonferroni threshold on |t| for a false alarm rate of 1e-3 over all of them."""
+    from scipy import stats
+    tests = []
+    for a, b in ((shipped_parts, quick_parts), (shipped_parts.mean(axis=(1, 2)), quick_parts.mean(axis=(1, 2)))):
+        a, b = a.reshape(len(a), -1), b.reshape(len(b), -1)
+        # Each part's variance is per-emission variance / its emissions.
+        pooled = (a.var(axis=0, ddof=1) * (len(a) - 1) * shipped_emissions
+                  + b.var(axis=0, ddof=1) * (len(b) - 1) * quick_emissions) / (len(a) + len(b) - 2)
+        error = np.sqrt(pooled / (len(a) * shipped_emissions) + pooled / (len(b) * quick_emissions))
+        tests.append((b.mean(axis=0) - a.mean(axis=0)) / error)
+    t = np.concatenate(tests)
+    return t, stats.t.ppf(1 - 1e-3 / (2 * len(t)), len(shipped_parts) + len(quick_parts) - 2)
+
+
+@pytest.mark.slow
+def test_a_quick_rebuild_agrees_with_the_shipped_laser_reference():
+    """The light tracer's reference of the default laser preset, as it ships, against a rebuild of
+    1/32 its emissions under other seeds: no region differs beyond noise; scaled by 1.05 it does."""
+    candidate, job = runner.choose_reference(scenes_laser.DEFAULT, "linear")
+    assert candidate.method.plugin == "nlvrl_lighttrace"
+    provenance, problem = store.reference_in(store.SHIPPED_REFERENCES, job.point)
+    assert provenance is not None, problem or "none shipped: python -m nlvrl.experiments laser --rebuild-reference"
+    shipped_parts = np.array(provenance["part_region_means"])
+    emissions = candidate.count // 16
+    quick = dataclasses.replace(scenes_laser.DEFAULT, seed=777)   # seeds the shipped parts did not use
+    point = quick.reference_for(dataclasses.replace(candidate, count=emissions), "linear")
+    scene_cache = runner.SceneCache()
+    quick_parts = np.array([runner.region_means(runner.render_point(part, scene_cache).image)
+                            for part in runner.reference_parts(point, 8)])
+    t, threshold = pooled_region_test(shipped_parts, candidate.count, quick_parts, emissions)
+    assert np.all(np.abs(t) < threshold), (t, threshold)
+    # Power: a copy 5% brighter (a wrong weight, a lost factor) is rejected.
+    t, threshold = pooled_region_test(shipped_parts * 1.05, candidate.count, quick_parts, emissions)
+    assert np.any(np.abs(t) > threshold), (t, threshold)

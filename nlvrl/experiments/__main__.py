@@ -91,6 +91,13 @@ def build_parser():
     again.add_argument("--overwrite", action="store_true",
                        help="delete the folder's previous results (only the files this command writes) "
                             "and start again, even if their configuration differs")
+    again.add_argument("--rebuild-reference", action="store_true",
+                       help="render the preset's references (one per camera-ray model; a tqdm bar over the "
+                            "independent renders of each) into nlvrl/experiments/references/, the copies that "
+                            "ship with the package, with their provenance (command, commit, seeds, count, "
+                            "time), then exit without a sweep. A run whose reference has the same key copies "
+                            "the shipped one instead of rendering its own. Resumes from the finished renders of "
+                            "an interrupted rebuild; for laser, mirage, cornell or an experiment file")
     again.add_argument("--rebuild-config", action="store_true",
                        help="rewrite the folder's config.json (damaged or missing) from this command's "
                             "configuration, keep every row whose point belongs to it (others are set aside "
@@ -144,6 +151,11 @@ def run_scene(name, args, out, argv, strict=True):
         experiment = dataclasses.replace(experiment, seed=args.seed)
     if args.list:
         list_experiment(experiment, args.preset)
+        return 0
+    if args.rebuild_reference:
+        provenances = runner.rebuild_references(experiment, args.preset, argv=argv, progress=not args.no_progress)
+        for mode, provenance in sorted(provenances.items()):
+            print(f"{experiment.name} {mode} camera rays: {store.describe_reference(provenance)}", file=sys.stderr)
         return 0
     methods = scene_methods(experiment, args.methods, strict)
     if methods == []:
@@ -206,6 +218,8 @@ def main(argv=None):
         parser.error("--methods selects scene methods; choose stability studies with --studies")
     if args.rebuild_config and args.target in ("stability", "all"):
         parser.error("--rebuild-config applies to one folder: laser, mirage, cornell or an experiment file")
+    if args.rebuild_reference and args.target in ("stability", "all"):
+        parser.error("--rebuild-reference applies to one experiment: laser, mirage, cornell or an experiment file")
     if args.target == "all":
         base = args.out or pathlib.Path("results")
         jobs = [(t, base / t) for t in (*SCENE_EXPERIMENTS, "stability")]
@@ -244,8 +258,9 @@ def main(argv=None):
     except (RuntimeError, OSError, MemoryError) as error:
         return report(parser.prog, error, args.debug)
     except KeyboardInterrupt:
-        print(f"{parser.prog}: interrupted ({runner.Interrupt.signal_name or 'SIGINT'}); finished points, "
-              "charts and summary are saved: rerun with --resume", file=sys.stderr)
+        saved = ("the reference's finished parts are kept: rerun --rebuild-reference" if args.rebuild_reference
+                 else "finished points, charts and summary are saved: rerun with --resume")
+        print(f"{parser.prog}: interrupted ({runner.Interrupt.signal_name or 'SIGINT'}); {saved}", file=sys.stderr)
         return 130
     return status
 

@@ -62,7 +62,7 @@ class Results:
     def sweep_rows(self):
         """Rows of the count sweeps (at the experiment's spp) and of the spp-swept methods."""
         spp = self.experiment["spp"]
-        return [r for r in self.rows if (r["count_param"] is None) or r["spp"] == spp]
+        return [r for r in self.rows if r.get("role") != "bias" and (r["count_param"] is None or r["spp"] == spp)]
 
     def spp_rows(self):
         """Rows of the error-vs-spp study."""
@@ -409,6 +409,57 @@ def reference_noise_lines(results):
     return lines
 
 
+def bias_check_rows(results):
+    """``(check, count, rows)``: the experiment's bias check, its count and its rows (one per
+    seed); ``(None, None, [])`` without one."""
+    check = results.experiment.get("bias_check")
+    if not check:
+        return None, None, []
+    method = next(m for m in results.experiment["methods"] if m["name"] == check["method"])
+    count = check["count"] or max(results.experiment["counts"][method["count_param"]])
+    rows = [r for r in results.rows if r["method"] == check["method"] and r["camera_rays"] == check["camera_rays"]
+            and r["count"] == count and r["spp"] == results.experiment["spp"] and r.get("image_mean")]
+    return check, count, rows
+
+
+def ratio_bias(values, reference_values):
+    """``(bias, standard error, z)`` of mean(values) / mean(reference_values) − 1, each list
+    holding independent estimates of one image mean (seeds, a reference's parts)."""
+    x, ref = np.asarray(values, np.float64), np.asarray(reference_values, np.float64)
+    ratio = x.mean() / ref.mean()
+    error = ratio * math.hypot(x.std(ddof=1) / math.sqrt(len(x)) / x.mean(),
+                               ref.std(ddof=1) / math.sqrt(len(ref)) / ref.mean())
+    return ratio - 1, error, (ratio - 1) / error
+
+
+def bias_lines(results):
+    """The closing note: the bias check's method against the reference, per camera-ray model,
+    with its standard error (from its seeds and the reference's parts) and z."""
+    check, count, rows = bias_check_rows(results)
+    if check is None:
+        return []
+    label = next(m["label"] for m in results.experiment["methods"] if m["name"] == check["method"])
+    lines = ["", "## Closing note: bias against the reference", ""]
+    for mode, provenance in sorted(results.references.items()):
+        reference = f"the reference ({provenance['label']}, {provenance['plugin']})"
+        if mode != check["camera_rays"]:
+            same = provenance.get("method") == check["method"]
+            lines.append(f"- {mode} camera rays: not measured: " + (
+                f"the reference is {label} itself, which cannot show its own bias." if same else
+                f"the bias check runs with {check['camera_rays']} camera rays only."))
+            continue
+        parts = provenance.get("part_means") or []
+        if len(rows) < 2 or len(parts) < 2:
+            lines.append(f"- {mode} camera rays: {label} at {count:,}: {len(rows)} of {check['seeds']} seeds "
+                         f"finished, {len(parts)} reference parts with image means; no standard error yet.")
+            continue
+        bias, error, z = ratio_bias([float(np.mean(r["image_mean"])) for r in rows], parts)
+        lines.append(f"- {mode} camera rays: {label} at {count:,} {rows[0]['count_param']}, image mean over "
+                     f"{len(rows)} seeds against {reference} over its {len(parts)} parts: bias {bias:+.2%} "
+                     f"± {error:.2%} (z {z:+.1f}; the standard error from the seeds' and the parts' spread).")
+    return lines
+
+
 def summary_markdown(results):
     """The whole summary.md text."""
     experiment = results.experiment
@@ -459,6 +510,7 @@ def summary_markdown(results):
             lines.append(f"| {row['series']} | {_fmt(row['count']) if row['count'] is not None else '—'} | "
                          f"{row['spp']} | {_fmt(row['total_s'])} | {_fmt(row['rmse'])} | "
                          f"{_fmt(row['relative_mse'])} | {_fmt(row['mean_relative_bias'], 2)} |")
+    lines += bias_lines(results)
     lines += ["", "Charts: " + ", ".join(f"[{name}](charts/{name}.png)" for name in CHART_NAMES), ""]
     return "\n".join(lines)
 

@@ -101,7 +101,7 @@ class Reference:
     """How the reference image of a scene is made (one candidate)."""
 
     method: Method
-    """The estimator; its ``camera_rays`` are ignored (see ``Experiment.reference_for``)."""
+    """The estimator; its ``camera_rays`` are ignored (see ``camera_rays`` and ``Experiment.reference_for``)."""
     spp: int
     """Samples per pixel."""
     count: Optional[int] = None
@@ -112,6 +112,21 @@ class Reference:
     """Extra integrator properties per camera-ray model, e.g. ``{'curved': {'query': 'atomic'}}``."""
     note: str = ""
     """Why this reference (printed and written to summary.md)."""
+    camera_rays: tuple = CAMERA_RAYS
+    """The camera-ray models it makes references for; a model it does not serve takes the next
+    candidate that does (the light tracer serves linear camera rays only, for now)."""
+    parts: int = 2
+    """Independent renders (other seeds, each with the full count and spp / parts) whose mean is the
+    reference; their spread measures its own noise, and an interrupted reference keeps its finished parts."""
+
+    def __post_init__(self):
+        unknown = [mode for mode in self.camera_rays if mode not in CAMERA_RAYS]
+        if unknown or not self.camera_rays:
+            raise ValueError(f"reference {self.method.name!r}: camera_rays must be a non-empty subset of "
+                             f"{CAMERA_RAYS}, got {self.camera_rays}")
+        if self.parts < 2:
+            raise ValueError(f"reference {self.method.name!r}: parts must be at least 2 (its noise is "
+                             f"measured from their spread), got {self.parts}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,6 +143,27 @@ class SppStudy:
 
 
 @dataclasses.dataclass(frozen=True)
+class BiasCheck:
+    """More seeds of one method at one count, so that its bias against the reference (the image
+    mean's) has a standard error and a z: one render's image mean does not say how noisy it is."""
+
+    method: str
+    """Name of a method in ``Experiment.methods``."""
+    camera_rays: str = "linear"
+    seeds: int = 4
+    """Renders in all (the sweep's own point, at the experiment's seed, is the first), >= 2."""
+    count: Optional[int] = None
+    """Its count; None: the largest the experiment sweeps for it."""
+
+    def __post_init__(self):
+        if self.camera_rays not in CAMERA_RAYS:
+            raise ValueError(f"bias check: camera_rays must be one of {CAMERA_RAYS}, got {self.camera_rays!r}")
+        if int(self.seeds) != self.seeds or self.seeds < 2:
+            raise ValueError(f"bias check: seeds must be an integer >= 2 (their spread is its noise), "
+                             f"got {self.seeds}")
+
+
+@dataclasses.dataclass(frozen=True)
 class Experiment:
     """A sweep over methods, counts and spp in one scene, against one reference."""
 
@@ -140,7 +176,8 @@ class Experiment:
     methods: tuple
     """The :class:`Method` objects to sweep."""
     references: tuple
-    """:class:`Reference` candidates, best first; the first whose plugin is registered is used."""
+    """:class:`Reference` candidates, best first: per camera-ray model, the first that serves it and
+    whose plugin is registered is used."""
     scene_overrides: Mapping = dataclasses.field(default_factory=dict)
     """Keyword arguments of the scene builder besides resolution and spp."""
     plugin_params: Mapping = dataclasses.field(default_factory=dict)
@@ -153,6 +190,8 @@ class Experiment:
     """Samples per pixel of methods without a count (the path tracer)."""
     spp_study: Optional[SppStudy] = None
     """An error-vs-spp sweep (SLC convergence), or None."""
+    bias_check: Optional[BiasCheck] = None
+    """Extra seeds of one method (role ``bias``) for its bias's z in summary.md, or None."""
     seed: int = 0
     """Seed of every point (sampler and pre-pass); references add REFERENCE_SEED_OFFSET."""
     radiance: str = "basic"
@@ -175,6 +214,11 @@ class Experiment:
             missing = [n for n in self.spp_study.methods if n not in names]
             if missing:
                 raise ValueError(f"experiment {self.name!r}: spp_study names unknown methods {missing}")
+        if self.bias_check is not None:
+            method = self.method(self.bias_check.method)
+            if self.bias_check.camera_rays not in method.camera_rays or method.count_param is None:
+                raise ValueError(f"experiment {self.name!r}: bias_check needs a counted method with "
+                                 f"{self.bias_check.camera_rays} camera rays, got {method.name!r}")
         if not self.references:
             raise ValueError(f"experiment {self.name!r}: needs at least one reference candidate")
         if self.radiance not in RADIANCE_MODELS:
@@ -225,10 +269,22 @@ class Experiment:
                 method = self.method(name)
                 points += [self.point(method, study.camera_rays, study.count, spp, role="spp")
                            for spp in study.spp_values]
+        points += self.bias_points()[1:]
         unique = {}
         for point in points:
             unique.setdefault(point.key(), point)
         return list(unique.values())
+
+    def bias_points(self):
+        """The points of the bias check, the sweep's own first (seeds ``seed``, ``seed`` + 1, …); []
+        without one."""
+        check = self.bias_check
+        if check is None:
+            return []
+        method = self.method(check.method)
+        count = check.count if check.count is not None else max(self.counts[method.count_param])
+        return [self.point(method, check.camera_rays, count, self.spp, seed=self.seed + k,
+                           role="sweep" if k == 0 else "bias") for k in range(check.seeds)]
 
     def reference_for(self, candidate, camera_rays):
         """The reference :class:`Point` of ``candidate`` for points with ``camera_rays``.
@@ -305,6 +361,8 @@ class Point:
 VOLPATH = Method("volpath", "Path tracer", {"type": "nlvrl_volpath"}, camera_rays_param=False, seeded=False)
 VPM = Method("vpm", "VPM", {"type": "nlvrl_vpm"}, count_param="volume_photons", camera_rays=CAMERA_RAYS)
 _VRL = {"type": "nlvrl_vrl", "sampling": "importance", "query": "segment"}
+LIGHT_TRACER = Method("lighttrace", "Light tracer", {"type": "nlvrl_lighttrace"}, count_param="emissions",
+                      camera_rays=CAMERA_RAYS)
 VRL_BRUTE = Method("vrl", "VRL brute force", {**_VRL, "lightcut": "none"}, count_param="vrl_count",
                    camera_rays=CAMERA_RAYS)
 VRL_LC = Method("vrl_lc", "VRL LC", {**_VRL, "lightcut": "deterministic"}, count_param="vrl_count",

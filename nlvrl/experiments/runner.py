@@ -22,7 +22,10 @@ import datetime
 import operator
 import os
 import pathlib
+import platform
+import shutil
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -218,71 +221,171 @@ def now():
 
 # ------------------------------------------------------------ references
 
-def ensure_reference(folder, point, note, scene_cache, log=print, need_image=True):
-    """The reference image of ``point``: from ``folder``'s reference cache if there
-    (same key, its files whole: :func:`~nlvrl.experiments.store.cached_reference`),
-    else rendered and cached with its provenance, which records its files' sizes
-    and checksums. A damaged cached reference is rendered again, saying why.
+#: Regions per side whose per-part means a reference's provenance keeps (:func:`region_means`).
+REGION_GRID = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceJob:
+    """How the reference of one group of points is made."""
+    point: object       # the reference Point (its count, spp, seeds)
+    note: str = ""      # why this reference (summary.md)
+    parts: int = 2      # independent renders whose mean it is (config.Reference.parts)
+
+
+def ensure_reference(directory, job, scene_cache, log=print, need_image=True, use_shipped=True, progress=True,
+                     built_by=None):
+    """The reference image of ``job.point`` in the folder ``directory``.
+
+    In order: the reference already there (same key, its files whole:
+    :func:`~nlvrl.experiments.store.reference_in`); when ``use_shipped``, a copy
+    of the one in :data:`~nlvrl.experiments.store.SHIPPED_REFERENCES` with the
+    same key and as many parts; else rendered as
+    ``job.parts`` independent renders (:func:`reference_parts`, a tqdm bar over
+    them), each kept in ``STEM.parts/`` as it finishes so that an interrupted
+    reference resumes from its finished parts, and cached with its provenance
+    (its files' sizes and checksums, its own noise from the parts' spread, and
+    ``built_by`` when given). A damaged reference is rendered again, saying why.
 
     Returns ``(image, provenance)``; ``image`` is None when ``need_image`` is
-    false and the cached reference is whole (it is not read then).
+    false and the reference was there and whole (it is not read then).
     """
-    folder.reference_dir.mkdir(parents=True, exist_ok=True)
-    stem = folder.reference_stem(point)
-    provenance, problem = store.cached_reference(folder, point)
+    point = job.point
+    directory = pathlib.Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    stem = directory / point.stem
+    provenance, problem = store.reference_in(directory, point)
     if provenance is not None:
         image = io.read_exr(f"{stem}.exr")[0] if need_image else None
         log(f"reference (cached): {store.describe_reference(provenance)}")
         return image, provenance
+    shipped = store.SHIPPED_REFERENCES
+    if use_shipped and (store.reference_in(shipped, point)[0] or {}).get("parts") == job.parts:
+        for source in store.reference_paths(shipped, point).values():
+            shutil.copyfile(source, directory / source.name)
+        provenance = store.reference_in(directory, point)[0]
+        log(f"reference: {store.describe_reference(provenance)}")
+        return (io.read_exr(f"{stem}.exr")[0] if need_image else None), provenance
     if problem:
         log(f"the reference {point.label} ({stem.name}) is damaged: {problem}; rendering it again")
-    log(f"rendering the reference: {point.label}, {point.spp} spp, as two independent halves ...")
-    halves = [render_point(half, scene_cache) for half in reference_halves(point)]
-    image = (halves[0].image.astype(np.float64) + halves[1].image) / 2
-    timing = timing_fields(halves[0])
+    log(f"rendering the reference: {point.label}, {point.camera_rays} camera rays, {job.parts} independent "
+        f"renders{f' of {point.count:,} {point.count_param}' if point.count else ''} ...")
+    parts = render_reference_parts(stem, job, scene_cache, log, progress)
+    stack = np.stack([part.image.astype(np.float64) for part in parts])
+    image = stack.mean(axis=0)
+    timing = timing_fields(parts[0])
     for key in ("wall_s", "total_s", "render_s", "trace_s", "build_s"):
-        values = [h.record.get(key) if key != "wall_s" else h.wall_s for h in halves]
+        values = [part.wall_s if key == "wall_s" else part.record.get(key) for part in parts]
         if all(isinstance(v, (int, float)) for v in values):
             timing[key] = float(sum(values))
-    provenance = {**store.point_fields(point), **timing, "record": halves[0].record, "note": note,
-                  # Independent halves: E|h1 − h2|² is twice a half's error, four times their mean's.
-                  "noise_rmse": metrics.rmse(halves[0].image, halves[1].image) / 2,
+    emissions = [part.record.get("emissions") for part in parts]
+    provenance = {**store.point_fields(point), **timing, "record": parts[0].record, "note": job.note,
+                  "parts": len(parts), "part_seeds": [part.seed for part in parts],
+                  "part_integrator_seeds": [part.integrator_seed for part in parts],
+                  # Independent estimates of the image mean: the bias check's standard error.
+                  "part_means": [float(part.image.mean(dtype=np.float64)) for part in parts],
+                  # Per part, the means of REGION_GRID² regions: a rebuild is checked against them.
+                  "part_region_means": [region_means(part.image).tolist() for part in parts],
+                  "total_emissions": int(sum(emissions)) if all(isinstance(e, int) for e in emissions) else None,
+                  # The mean of K independent parts: per value, the parts' variance / K.
+                  "noise_rmse": float(np.sqrt(np.mean(stack.var(axis=0, ddof=1) / len(parts)))),
                   "finished_at": now(), "nlvrl": nlvrl.__version__, "mitsuba": mi.__version__,
                   "variant": mi.variant(), "exr": f"reference/{point.stem}.exr",
                   "png": f"reference/{point.stem}.png"}
+    if built_by is not None:
+        provenance["built_by"] = built_by
+        provenance["shipped"] = True
     if problem:
         provenance["rebuilt_because"] = problem
     image = image.astype(np.float32)
     paths = io.save_render(stem, image, store.json_ready(provenance))
     provenance.update(store.file_fields(dict(zip(store.IMAGE_FILES, paths))))
     store.write_json_atomic(f"{stem}.json", provenance)
+    shutil.rmtree(f"{stem}.parts", ignore_errors=True)
     log(f"reference: {store.describe_reference(provenance)}")
     return image, provenance
 
 
-def reference_halves(point):
-    """Two renders whose mean is the reference: half the spp each, other render seeds, and for
-    seeded integrators other pre-pass seeds (a VRL or photon set's own noise must be halved too)."""
-    halves = []
-    for k in (0, 1):
+@dataclasses.dataclass
+class Part:
+    """One finished part of a reference."""
+    image: np.ndarray
+    wall_s: float
+    load_s: float
+    record: dict
+    seed: int
+    integrator_seed: Optional[int]
+
+
+def render_reference_parts(stem, job, scene_cache, log, progress):
+    """The parts of ``job``'s reference (:func:`reference_parts`), each rendered or, when
+    ``STEM.parts/K.exr`` holds it (same point key), read back."""
+    folder = pathlib.Path(f"{stem}.parts")
+    folder.mkdir(parents=True, exist_ok=True)
+    points = reference_parts(job.point, job.parts)
+    finished = []
+    bar = tqdm(points, desc=f"reference ({job.point.camera_rays})", unit="part", disable=not progress,
+               file=sys.stderr, dynamic_ncols=True)
+    try:
+        for k, part in enumerate(bar):
+            path = folder / f"{k}.exr"
+            image, metadata = None, {}
+            if path.is_file():
+                try:
+                    image, metadata = io.read_exr(path)
+                except (OSError, ValueError) as error:
+                    log(f"{path}: unreadable ({error}); rendering that part again")
+                if metadata.get("key") != part.key():
+                    image = None
+            if image is None:
+                result = render_point(part, scene_cache)
+                image = result.image
+                metadata = {"key": part.key(), "wall_s": result.wall_s, "load_s": result.load_s,
+                            "record": result.record}
+                io.write_exr(path, image, store.json_ready(metadata))
+            finished.append(Part(image=image, wall_s=metadata["wall_s"], load_s=metadata.get("load_s", 0.0),
+                                 record=metadata["record"], seed=part.seed,
+                                 integrator_seed=part.integrator.get("seed")))
+    finally:
+        bar.close()
+    return finished
+
+
+def region_means(image, grid=None):
+    """``grid`` × ``grid`` (default :data:`REGION_GRID`) means of ``image`` (H×W×C) over regions
+    of about equal size, pixels and channels alike."""
+    grid = grid or REGION_GRID
+    return np.array([[block.mean(dtype=np.float64) for block in np.array_split(band, grid, axis=1)]
+                     for band in np.array_split(np.asarray(image), grid, axis=0)])
+
+
+def reference_parts(point, parts=2):
+    """``parts`` renders whose mean is the reference: ``point``'s spp divided among them (at least
+    1 each), other render seeds, and for seeded integrators other pre-pass seeds (a VRL or photon
+    set's own noise must fall too); each keeps the full count."""
+    renders = []
+    for k in range(parts):
         integrator = dict(point.integrator)
         if "seed" in integrator:
             integrator["seed"] = int(integrator["seed"]) + k
-        halves.append(dataclasses.replace(point, spp=max(point.spp // 2, 1), seed=point.seed + 7 * k,
-                                          integrator=integrator))
-    return halves
+        renders.append(dataclasses.replace(point, spp=max(point.spp // parts, 1), seed=point.seed + 7 * k,
+                                           integrator=integrator))
+    return renders
 
 
 def choose_reference(experiment, camera_rays):
-    """The first reference candidate whose plugin Mitsuba knows, as
-    ``(candidate, point)``; ``(None, reasons)`` when none does."""
+    """The first reference candidate that serves ``camera_rays`` and whose plugin Mitsuba knows, as
+    ``(candidate, job)`` (a :class:`ReferenceJob`); ``(None, reasons)`` when none does."""
     reasons = []
     for candidate in experiment.references:
+        if camera_rays not in candidate.camera_rays:
+            continue
         reason = missing_plugin(candidate.method.plugin)
         if reason is None:
-            return candidate, experiment.reference_for(candidate, camera_rays)
+            return candidate, ReferenceJob(experiment.reference_for(candidate, camera_rays), candidate.note,
+                                           candidate.parts)
         reasons.append(f"{candidate.method.label}: {reason}")
-    return None, reasons
+    return None, reasons or [f"no candidate serves {camera_rays} camera rays"]
 
 
 # ----------------------------------------------------------------- the run
@@ -300,7 +403,7 @@ class Sweep:
     name: str
     identity: Mapping                   # config.json
     points: tuple                       # the points to render, in order
-    references: Mapping                 # group -> (note on how it is made, reference Point)
+    references: Mapping                 # group -> ReferenceJob (its point, the note on it, its parts)
     group: Callable                     # Point -> its group
     warm_up: bool = False               # render each series' first point once untimed first
     methods: tuple = ()                 # method names, for runs.jsonl
@@ -362,7 +465,7 @@ def experiment_sweep(experiment, preset, methods=None, log=print):
         if candidate is None:
             raise NoReferenceError(f"{experiment.name}: no reference for {mode} camera rays can be made "
                                    f"({'; '.join(reference)}); nothing rendered")
-        references[mode] = (candidate.note, reference)
+        references[mode] = reference
     return Sweep(name=experiment.name, identity=store.identity_of(experiment, preset), points=tuple(points),
                  references=references, group=operator.attrgetter("camera_rays"), warm_up=experiment.warm_up,
                  methods=tuple(wanted), unavailable=unavailable)
@@ -406,6 +509,52 @@ def run_experiment(experiment, out, *, preset="default", resume=False, overwrite
     return run_sweep(experiment_sweep(experiment, preset, methods, log), out, preset=preset, resume=resume,
                      overwrite=overwrite, rebuild_config=rebuild_config, argv=argv, progress=progress, log=log,
                      reference_dir=reference_dir)
+
+
+def rebuild_references(experiment, preset, *, argv=(), progress=True, log=None, directory=None):
+    """Render ``experiment``'s references, one per camera-ray model its points use, into
+    ``directory`` (default :data:`~nlvrl.experiments.store.SHIPPED_REFERENCES`, the copies that
+    ship with the package), each with ``built_by`` in its provenance: the command, the preset,
+    the commit and the files changed since, the machine. References there of the same experiment
+    and preset under other keys (an older configuration) are removed. A reference interrupted by
+    Ctrl-C keeps its finished parts (``STEM.parts/``), which the next rebuild uses.
+
+    Returns ``{camera rays: provenance}``.
+    """
+    log = log or _log_to_stderr
+    directory = pathlib.Path(directory or store.SHIPPED_REFERENCES)
+    jobs = experiment_sweep(experiment, preset, None, log).references
+    current = {job.point.stem for job in jobs.values()}
+    for stem in store.shipped_references(experiment.name, preset, directory):
+        if stem not in current:
+            log(f"removing the reference {stem}, made for another configuration of {experiment.name} ({preset})")
+            for suffix in (*store.IMAGE_FILES, "json"):
+                (directory / f"{stem}.{suffix}").unlink(missing_ok=True)
+    built_by = {"command": " ".join(["python -m nlvrl.experiments", *argv]), "preset": preset,
+                **source_state(), "cpus": os.cpu_count(), "machine": platform.platform()}
+    scene_cache = SceneCache()
+    provenances = {}
+    with Interrupt():
+        for mode, job in jobs.items():
+            for path in store.reference_paths(directory, job.point).values():
+                path.unlink(missing_ok=True)
+            provenances[mode] = ensure_reference(directory, job, scene_cache, log, need_image=False, use_shipped=False,
+                                                 progress=progress, built_by={**built_by, "started_at": now()})[1]
+    return provenances
+
+
+def source_state():
+    """``{commit, dirty}``: the repository's HEAD and the tracked files changed since (None
+    outside a git checkout)."""
+    root = pathlib.Path(nlvrl.__file__).resolve().parents[1]
+
+    def git(*args):
+        result = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True)
+        return result.stdout.strip() if result.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    dirty = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": None if commit is None else [line[3:] for line in dirty.splitlines()]}
 
 
 def _log_to_stderr(message):
@@ -469,7 +618,7 @@ def _run_sweep(sweep, folder, preset, argv, progress, log):
     try:
         # A row is current when it was scored against its group's reference of this run (by
         # key, and by checksum of the reference file) and its own files are whole.
-        reference_key = {p.key(): sweep.references[sweep.group(p)][1].key() for p in sweep.points}
+        reference_key = {p.key(): sweep.references[sweep.group(p)].point.key() for p in sweep.points}
         done = finished_rows(sweep, folder, reference_key, report, log)
         todo = [p for p in sweep.points if p.key() not in done]
         report.skipped_done = len(sweep.points) - len(todo)
@@ -477,14 +626,16 @@ def _run_sweep(sweep, folder, preset, argv, progress, log):
             log(f"{sweep.name}: {report.skipped_done} point(s) already done, {len(todo)} to render")
         scene_cache = SceneCache()
         images = {}
-        for group, (note, reference) in sweep.references.items():
+        for group, job in sweep.references.items():
+            reference = job.point
             members = {p.key() for p in sweep.points if sweep.group(p) == group}
             pending = any(p.key() in members for p in todo)
             if not pending and not members & done.keys():
                 report.references[group] = store.cached_provenance(folder, reference)
                 continue
             damage = store.cached_reference(folder, reference)[1]
-            image, provenance = ensure_reference(folder, reference, note, scene_cache, log, need_image=pending)
+            image, provenance = ensure_reference(folder.reference_dir, job, scene_cache, log, need_image=pending,
+                                                 progress=progress)
             report.references[group] = provenance
             if damage:
                 report.rebuilt_references[group] = damage

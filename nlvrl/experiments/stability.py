@@ -116,10 +116,11 @@ def laser_studies(base, vrl_counts, photon_counts, slc_count, leaves=(1, 2, 4, 1
     """
     linear = ("linear",)
     radius = base.plugin_params["nlvrl_vpm"]["volume_radius"]
-    # One reference shared by the three (same key): the laser's, at fixed counts.
-    swept = {"vrl_count": vrl_counts, "volume_photons": photon_counts}
-    references = tuple(replace(r, count=r.count_factor * max(swept[r.method.count_param])) for r in base.references)
-    common = dict(references=references, spp_study=None)
+    # One reference shared by the three (same key): the laser's VRL one at 8× the largest VRL count
+    # (the studies follow the methods' error with their count, not their bias).
+    references = tuple(replace(r, count=8 * max(vrl_counts), camera_rays=linear)
+                       for r in base.references if r.method.count_param == "vrl_count")
+    common = dict(references=references, spp_study=None, bias_check=None)
     return (
         Study("vrl_singularities", replace(
             base, name="vrl_singularities",
@@ -179,7 +180,7 @@ def tir_sweep(study, preset):
     """
     points = tuple(study.experiment(tir_scene, layers).points()[0]
                    for tir_scene in study.scenes for layers in study.ior_res)
-    references = {tir_scene.scene: (study.reference_note, reference_point(study, tir_scene))
+    references = {tir_scene.scene: runner.ReferenceJob(reference_point(study, tir_scene), study.reference_note)
                   for tir_scene in study.scenes}
     identity = {"format": store.FORMAT_VERSION, "preset": preset,
                 "experiment": {"name": "tir_lines", **study.to_dict()}}

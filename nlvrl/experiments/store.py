@@ -9,7 +9,8 @@ holds::
     results.jsonl    one JSON row per finished point, appended with flush + fsync
     runs.jsonl       one line per invocation (argv, versions, what was skipped, failed or redone)
     references.json  per reference group (camera-ray model), the provenance of the reference rows are scored against
-    reference/       the reference image(s): STEM.exr, STEM.png, STEM.json (provenance)
+    reference/       the reference image(s): STEM.exr, STEM.png, STEM.json (provenance), copied from
+                     SHIPPED_REFERENCES when one ships for its key; STEM.parts/ while one is rendered
     renders/         STEM.exr and STEM.png of every point (STEM = Point.stem)
     charts/          written by nlvrl.experiments.charts
     summary.md       written by nlvrl.experiments.charts
@@ -80,6 +81,10 @@ REFERENCES_FILE = "references.json"
 LOCK_FILE = ".lock"
 SET_ASIDE_FILE = "results.other.jsonl"
 FORMAT_VERSION = 1
+#: References that ship with the package (STEM.exr, STEM.png, STEM.json: the provenance), written by
+#: ``python -m nlvrl.experiments SCENE --rebuild-reference``; a run whose reference point has the key
+#: of one of them copies it instead of rendering its own.
+SHIPPED_REFERENCES = pathlib.Path(__file__).with_name("references")
 # The files of a render or a reference, by the field that names them.
 IMAGE_FILES = ("exr", "png")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -522,20 +527,26 @@ def write_json_atomic(path, value):
 
 # ------------------------------------------------------------- references
 
-def reference_paths(folder, point):
-    """``{exr, png, json}`` paths of ``point``'s reference in ``folder`` (an :class:`OutputFolder`)."""
-    stem = folder.reference_stem(point)
+def reference_paths(directory, point):
+    """``{exr, png, json}`` paths of ``point``'s reference in the folder ``directory``."""
+    stem = pathlib.Path(directory) / point.stem
     return {name: pathlib.Path(f"{stem}.{name}") for name in (*IMAGE_FILES, "json")}
 
 
 def cached_reference(folder, point):
-    """``(provenance, problem)`` of ``point``'s reference cached in ``folder``.
+    """``(provenance, problem)`` of ``point``'s reference cached in ``folder`` (an
+    :class:`OutputFolder`): :func:`reference_in` its reference folder."""
+    return reference_in(folder.reference_dir, point)
+
+
+def reference_in(directory, point):
+    """``(provenance, problem)`` of ``point``'s reference in the folder ``directory``.
 
     ``(provenance, None)`` when it is there and whole (:func:`files_damage`
     against its provenance), ``(None, None)`` when none was made, ``(None,
     what is wrong)`` when it is damaged: then it must be rendered again.
     """
-    paths = reference_paths(folder, point)
+    paths = reference_paths(directory, point)
     if not any(path.exists() for path in paths.values()):
         return None, None
     if not paths["json"].is_file():
@@ -577,13 +588,39 @@ def load_references(folder):
     return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
 
 
+def shipped_references(experiment, preset, directory=None):
+    """``{stem: provenance}`` of the references in ``directory`` (default
+    :data:`SHIPPED_REFERENCES`) built for ``experiment`` (its name) at ``preset``."""
+    directory = pathlib.Path(directory or SHIPPED_REFERENCES)
+    found = {}
+    for path in sorted(directory.glob("*.json")):
+        try:
+            provenance = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            continue
+        if isinstance(provenance, dict) and (provenance.get("experiment"),
+                                             (provenance.get("built_by") or {}).get("preset")) == (experiment, preset):
+            found[path.stem] = provenance
+    return found
+
+
 def describe_reference(provenance):
-    """One line: which reference, how it was made."""
-    count = f", {provenance['count_param']}={provenance['count']}" if provenance.get("count") else ""
-    noise = (f", its own noise {provenance['noise_rmse']:.3g} RMSE (two halves)"
+    """One line: which reference, how it was made, where it comes from."""
+    count = f", {provenance['count_param']}={provenance['count']:,}" if provenance.get("count") else ""
+    parts = provenance.get("parts", 2)
+    each = f"{parts} independent renders" if parts > 2 else "two halves"
+    noise = (f", its own noise {provenance['noise_rmse']:.3g} RMSE ({each})"
              if provenance.get("noise_rmse") is not None else "")
+    emissions = provenance.get("total_emissions")
+    emitted = f", {emissions:,} emissions in all" if emissions else ""
     model = provenance.get("scene_overrides", {}).get("medium", {}).get("radiance", "plain (made before the models)")
-    return (f"{provenance['label']} ({provenance['plugin']}{count}, {provenance['spp']} spp, seed "
-            f"{provenance['seed']}, camera rays {provenance['camera_rays']}, radiance model {model}), rendered in "
-            f"{provenance['wall_s']:.1f} s at {provenance['finished_at']}{noise}"
+    built = provenance.get("built_by") or {}
+    source = (f"shipped with the package (nlvrl/experiments/references/{pathlib.Path(provenance['exr']).name}, "
+              f"built by `{built.get('command')}` at commit {str(built.get('commit'))[:10]}"
+              + (" with uncommitted changes" if built.get("dirty") else "") + ")"
+              if provenance.get("shipped") else "rendered for this run")
+    return (f"{provenance['label']} ({provenance['plugin']}{count}{' each' if parts > 2 else ''}, "
+            f"{provenance['spp']} spp, seed {provenance['seed']}, camera rays {provenance['camera_rays']}, "
+            f"radiance model {model}), {source}, rendered in {provenance['wall_s']:.1f} s at "
+            f"{provenance['finished_at']}{emitted}{noise}"
             + (f" — {provenance['note']}" if provenance.get("note") else ""))
