@@ -58,7 +58,8 @@ agree within 1e-2 relative (d², the straight weight, is further off in most of 
 **Miss rate** (:func:`~nlvrl.media.point_connections.miss_rate`): points reached from A by
 rays in uniform directions, solved for; printed, and held below 5% (smooth) and 6%
 (layered, where roots next to the jumps at the box's side walls are lost; ``docs/design.md``
-§15).
+§15), and below 2% in the layered field at ``connection_scan`` 1024, which separates more of
+them.
 """
 import dataclasses
 import math
@@ -335,12 +336,16 @@ def test_layered_matches_brute_force_scan():
 
 def test_layered_miss_rate():
     scene = layered_scene()
-    connections = PointConnections(scene, scene_medium(scene))
     rng = np.random.default_rng(2)
-    rate = miss_rate(connections, points(rng.uniform(-0.9, 0.9, (3, 8))), True, 32, seed=1)
-    print(f"layered miss rate: {rate}")
-    assert rate["pairs"] >= 200
+    starts = points(rng.uniform(-0.9, 0.9, (3, 8)))
+    rate = miss_rate(PointConnections(scene, scene_medium(scene)), starts, True, 32, seed=1)
+    # The misses are roots that no scan angle separates from a jump: a denser scan finds them.
+    dense = miss_rate(PointConnections(scene, scene_medium(scene), {"connection_scan": SCAN}), starts, True, 32,
+                      seed=1)
+    print(f"layered miss rate: {rate}; at connection_scan {SCAN}: {dense}")
+    assert rate["pairs"] >= 200 and dense["pairs"] == rate["pairs"]
     assert rate["miss_rate"] < 0.06
+    assert dense["miss_rate"] < 0.02
 
 
 # ---------------------------------------------------------------------------

@@ -258,6 +258,9 @@ class PointConnections:
         self.diagonal = float(dr.norm(box.max - box.min))
         self._tolerance = dr.opaque(mi.Float, self.tolerance * self.diagonal)
         self._arc_margin = dr.opaque(mi.Float, ARC_DIAGONALS * self.diagonal)
+        self._polish_miss = dr.opaque(mi.Float, POLISH_DIAGONALS * self.diagonal)
+        self._gradient_spacing = dr.opaque(mi.Float, GRADIENT_SPACING * self.diagonal)
+        self._on_axis = dr.opaque(mi.Float, 1e-7 * self.diagonal)
         self._sigma_t = float(medium.sigma_t) if medium is not None else 0.0
         self._rescales = radiance.rescales(medium)
         self._sampler = mi.load_dict({"type": "independent"})
@@ -438,7 +441,7 @@ class PointConnections:
         rho = dr.norm(across)
         # B on the axis through A: any plane through the axis holds the vertical rays.
         fallback = _frame(axis)[0]
-        side = dr.select(rho > 1e-7 * self.diagonal, across / dr.maximum(rho, 1e-30), fallback)
+        side = dr.select(rho > self._on_axis, across / dr.maximum(rho, 1e-30), fallback)
         normal = dr.cross(axis, side)
         theta_straight = dr.atan2(rho, height)
 
@@ -503,7 +506,7 @@ class PointConnections:
         # A ray that crosses a side of the medium's box leaves its plane there (the marcher
         # spawns it off the surface along the normal, ~1e-4 of the scene's extent): a few
         # Newton steps on both angles take it the rest of the way.
-        polish = (best_distance > self._tolerance) & (best_distance < POLISH_DIAGONALS * self.diagonal)
+        polish = (best_distance > self._tolerance) & (best_distance < self._polish_miss)
         polished = bool(dr.any(polish)[0])
         if polished:
             direction = self._solve(A_b, B_b, inside_b, polish, direction)
@@ -522,7 +525,7 @@ class PointConnections:
         each root that the field bends little out of it."""
         scan = self.scan
         straight = dr.normalize(B - A)
-        uphill = _uphill(self.medium.field, A, straight, GRADIENT_SPACING * self.diagonal)
+        uphill = _uphill(self.medium.field, A, straight, self._gradient_spacing)
         normal = dr.cross(straight, uphill)
         spacing = 2.0 * math.pi / scan
         lanes = dr.arange(mi.UInt32, pairs * scan)
@@ -650,14 +653,14 @@ def miss_rate(connections, A, inside, samples, seed=0):
     sampler = mi.load_dict({"type": "independent"})
     sampler.seed(seed, starts * samples)
     direction = mi.warp.square_to_uniform_sphere(sampler.next_2d())
-    arc = sampler.next_1d() * connections.diagonal
+    arc = sampler.next_1d() * dr.opaque(mi.Float, connections.diagonal)
     origin = _take(A, start)
     inside = dr.gather(mi.Bool, mi.Bool(inside) | dr.zeros(mi.Bool, starts), start)
     target = _point_at(connections, origin, direction, inside, arc)
     made = dr.isfinite(target.x)
     found = connections.connect(origin, target, inside, made)
     sampled = _take(direction, found.pair)
-    spread = DUPLICATE_SPREAD * connections.tolerance * connections.diagonal / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
+    spread = DUPLICATE_SPREAD * connections._tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
     hits = dr.zeros(mi.UInt32, starts * samples)
     dr.scatter_add(hits, mi.UInt32(1), found.pair, found.found & (dr.norm(found.direction - sampled) < spread))
     hit = hits > 0
