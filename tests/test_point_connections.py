@@ -95,11 +95,14 @@ def cube_scene(**field):
                          "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}})
 
 
+@pytest.fixture(scope="module")
 def linear_scene():
+    """One scene per field for the file: its kernels compile once (docs/design.md §12)."""
     return cube_scene(ior_type="smooth", ior_n0=math.sqrt(N2_BOTTOM), ior_gradient_n2=GRADIENT.tolist(),
                       ior_step=0.001 * DIAGONAL * 1.01)
 
 
+@pytest.fixture(scope="module")
 def layered_scene():
     return cube_scene(ior_type="layered", ior_axis="z", ior_values=mi.TensorXf(LAYER_INDEX.astype(np.float32)))
 
@@ -188,8 +191,8 @@ def closed_form_jacobian(A, tau, v):
     return n_a2 * tau * tau * abs(v / math.sqrt(n_a2) @ arrival)
 
 
-def test_linear_n2_every_parabola_found():
-    scene = linear_scene()
+def test_linear_n2_every_parabola_found(linear_scene):
+    scene = linear_scene
     connections = PointConnections(scene, scene_medium(scene))
     rng = np.random.default_rng(5)
     As, Bs, truth = [], [], []
@@ -231,8 +234,8 @@ def test_linear_n2_every_parabola_found():
     assert np.mean(straight_errors > 1e-3) > 0.9
 
 
-def test_smooth_miss_rate():
-    scene = linear_scene()
+def test_smooth_miss_rate(linear_scene):
+    scene = linear_scene
     connections = PointConnections(scene, scene_medium(scene))
     rng = np.random.default_rng(8)
     rate = miss_rate(connections, points(rng.uniform(-0.9, 0.9, (3, 8))), True, 16, seed=3)
@@ -290,8 +293,8 @@ def brute_force_misses(scene, A, B, theta):
     return f.reshape(pairs, count), side, rho
 
 
-def test_layered_matches_brute_force_scan():
-    scene = layered_scene()
+def test_layered_matches_brute_force_scan(layered_scene):
+    scene = layered_scene
     connections = PointConnections(scene, scene_medium(scene), {"connection_scan": SCAN})
     rng = np.random.default_rng(1)
     pairs = 16
@@ -334,8 +337,8 @@ def test_layered_matches_brute_force_scan():
     assert np.mean(np.abs(fit[:, 2] / fit[:, 1] - 1.0) > 1e-2) > 0.7
 
 
-def test_layered_miss_rate():
-    scene = layered_scene()
+def test_layered_miss_rate(layered_scene):
+    scene = layered_scene
     rng = np.random.default_rng(2)
     starts = points(rng.uniform(-0.9, 0.9, (3, 8)))
     rate = miss_rate(PointConnections(scene, scene_medium(scene)), starts, True, 32, seed=1)
