@@ -33,10 +33,11 @@ Photon methods in the furnace
 - **Maps left out.** There is no diffuse surface that reflects anything (the
   emitting walls are black), so the surface maps are left out:
   ``caustic_photons`` and ``global_photons`` are 0.
-- **Photon path length.** ``max_depth`` is 256. Nothing is absorbed, and
-  light above the critical angle is trapped by total internal reflection in
-  the high index of the middle. So photon paths are long: at the default 32
-  the VPM image was 2.6% dark.
+- **Photon path length.** The defaults: paths end by Russian roulette
+  (from the 32nd vertex), not at a cap. Nothing is absorbed, and light above the
+  critical angle is trapped by total internal reflection in the high index of
+  the middle. So photon paths are long: at a cap of 32 vertices the VPM image
+  was 2.6% dark.
 - **Radius.** ``volume_radius`` is 0.03 of the scene diagonal. Near a mirror
   the beam estimate's cylinder reaches past it, where there are no photons:
   a bias below this file's resolution.
@@ -51,16 +52,19 @@ import nlvrl  # noqa: F401  (variant and LLVM set-up before mitsuba)
 import mitsuba as mi
 
 from nlvrl import scenes
+from nlvrl.integrators.photons import DEPTH_CAP, trace_vertices
 from nlvrl.media.nonlinear import NonlinearMedium, scene_medium
 
 LE = 1.5              # the walls' radiance: not 1, so that a lost normalisation shows
 SIGNIFICANCE = 0.01   # family-wise, over the mean tests below
+Z_MAX = 4.0           # the flux balance's z-tests (two-sided p ≈ 6e-5 each)
 FIELDS = scenes.FURNACE_FIELDS
 MODELS = ("basic", "plain")
 # volpath under both models, VPM and VRL under basic; in this furnace and in
-# tests/test_furnace_in_vacuum.py, which shares the family-wise level
-MEAN_TESTS = 2 * len(FIELDS) * (len(MODELS) + 2)
-PHOTONS = dict(caustic_photons=0, global_photons=0, volume_photons=30_000, volume_radius=0.03, max_depth=256)
+# tests/test_furnace_in_vacuum.py, which shares the family-wise level; and the
+# TIR trap's two (VPM, the light tracer)
+MEAN_TESTS = 2 * len(FIELDS) * (len(MODELS) + 2) + 2
+PHOTONS = dict(caustic_photons=0, global_photons=0, volume_photons=30_000, volume_radius=0.03)
 VPM = dict(type="nlvrl_vpm", **PHOTONS)
 # Furnace paths are long (12 VRLs an emission): 2000 VRLs come from some 170 emissions, and their
 # beams carry single scattering and the light from the mirrors. The mean tests take four times as many.
@@ -193,11 +197,12 @@ PHOTON_METHODS = {"nlvrl_vpm": (VPM, (8, 8)), "nlvrl_vrl": (VRL, (16, 16))}
 @pytest.mark.slow
 @pytest.mark.parametrize("field", FIELDS)
 def test_vpm_image_mean_is_exact(field):
-    """K = 10 renders, 30k volume photons, 8×8 at 4 spp, under ``basic``: standard error ~1% of
+    """K = 10 renders, 30k volume photons, 8×8 at 1 spp, under ``basic``: standard error ~1% of
     the answer, so the test resolves a bias of ~4%. (With K = 6 the estimated standard error
-    came out at 0.6–1.55%, at the bound's edge.)"""
+    came out at 0.6–1.55%, at the bound's edge.) The photon map makes the spread: in the
+    smooth field 10 renders spread by 2.8% at 1 spp and at 4 spp, which took 2.4× the time."""
     scene = furnace(field, "basic")
-    means = [render(scene, VPM, 4, k).mean() for k in range(10)]
+    means = [render(scene, VPM, 1, k).mean() for k in range(10)]
     check_mean(means, exact(scene, "basic"), 0.015, f"nlvrl_vpm, {field}")
     if field != "constant":
         check_wrong_exponent_is_rejected(means, scene, "nlvrl_vpm")
@@ -206,17 +211,17 @@ def test_vpm_image_mean_is_exact(field):
 @pytest.mark.slow
 @pytest.mark.parametrize("field", FIELDS)
 def test_vrl_image_mean_is_exact(field):
-    """K = 10 renders of all components, 8000 VRLs, 4×4 at 4 spp, under ``basic``. One render's
+    """K = 10 renders of all components, 8000 VRLs, 4×4 at 1 spp, under ``basic``. One render's
     mean spreads by ~7% in the grid field (the photon pass: some 1000 emissions; the camera rays
     add little: in the smooth field 10 renders spread by 5.8% at 4×4 and 5.2% at 8×8, at a third
-    of the time), so the standard
+    of the time, and by 4.7% at 1 spp and 4.6% at 4 spp, at half the time), so the standard
     error is ~2% of the answer and the test resolves a bias of ~6%. (The first six seeds alone
     average +5% there; 24 other seeds gave 0.992 ± 0.012 of the answer.) VRL connections are straight.
     In the furnace's equilibrium, where basic radiance is uniform, a straight connection that
     carries basic radiance from the VRL point is exact. One that carried it from the camera
     point measured −3.3% (three fields, 12 renders each)."""
     scene = furnace(field, "basic", resolution=(4, 4))
-    means = [render(scene, VRL_MEANS, 4, k).mean() for k in range(VRL_MEAN_RENDERS)]
+    means = [render(scene, VRL_MEANS, 1, k).mean() for k in range(VRL_MEAN_RENDERS)]
     check_mean(means, exact(scene, "basic"), 0.03, f"nlvrl_vrl, {field}")
     if field != "constant":
         check_wrong_exponent_is_rejected(means, scene, "nlvrl_vrl")
@@ -248,8 +253,9 @@ def test_vrl_noise_with_gradient_matches_constant_index():
     emissions: so built (before photon-path chords) this ratio measured 3.9×.
 
     The chords here are held to the loosest ``vrl_tolerance`` (4 pixels), so that they end at
-    scatterings, surfaces and total internal reflection only; measured 0.84× (12×12 pixels;
-    1.08× at 16×16). Power check: at 0.01 pixel the chords follow the bends at nearly every
+    scatterings, surfaces and total internal reflection only; measured 0.95× with the default
+    roulette, 0.84× analog to 256 vertices (12×12 pixels; 1.08× at 16×16). Roulette from the
+    5th vertex read 1.59×: its weights, not shattering. Power check: at 0.01 pixel the chords follow the bends at nearly every
     face, and the same ratio must exceed the limit (measured 1.96×; 2.7× at 16×16). At the
     default 0.25 pixel it measured 1.7× (16×16): the price of VRLs that keep their light
     within a quarter pixel of the curved path, not a shattering."""
@@ -267,3 +273,118 @@ def test_vrl_noise_with_gradient_matches_constant_index():
     print(summary)
     assert ratios[LOOSEST_VRL_TOLERANCE] <= MAX_NOISE_RATIO, summary
     assert ratios[0.01] > MAX_NOISE_RATIO, summary
+
+
+# ---------------------------------------------------------------------------
+# the TIR trap: light that total internal reflection holds, and Russian roulette
+# ---------------------------------------------------------------------------
+# The furnace with a layered field of index 2.0 in the middle (n_e = 1.1 on the
+# emitting walls, σt and albedo as the shipped one): light above the critical
+# angle at the middle, 84% of the directions there, never reaches a wall
+# until it scatters, and flies between the mirrors (each reflection is a path
+# vertex) meanwhile. The exact answers are the furnace's. Photon paths are
+# long: a cap of 32 vertices loses 10.6% of the flux, the roulette nothing.
+
+TRAP_PEAK_INDEX = 2.0
+TRAP_WALL_FLUX = 2 * math.pi * (2 * 1.001) ** 2   # π Le A / Le: floor and ceiling, 1.001 × the box's side
+TRAP_EMISSIONS = 1 << 17
+TRAP_CAP = 32
+
+
+def tir_trap(model, resolution=(8, 8), ceiling_view=False):
+    centres = (np.arange(64) + 0.5) / 32.0 - 1.0
+    values = scenes.FURNACE_WALL_INDEX + (TRAP_PEAK_INDEX - scenes.FURNACE_WALL_INDEX) * (1.0 - centres ** 2)
+    values[[0, -1]] = scenes.FURNACE_WALL_INDEX
+    scene = scenes.furnace(field="layered", wall_radiance=LE, resolution=resolution,
+                           medium={"radiance": model, "ior_values": mi.TensorXf(values.astype(np.float32))})
+    if ceiling_view:   # the light tracer's pinhole connections see no mirror (tests/test_lighttrace.py)
+        scene["sensor"]["to_world"] = mi.ScalarTransform4f().look_at(
+            origin=list(scenes.FURNACE_CAMERA), target=[scenes.FURNACE_CAMERA[0], 1.0, scenes.FURNACE_CAMERA[2]],
+            up=[0, 0, -1])
+    return mi.load_dict(scene)
+
+
+def absorbed_flux(**depths):
+    """Per emission: the power the black walls absorb (the path's last vertex), over Le, and
+    whether the path had any vertex (emissions from the walls' 0.1% overhang leave the box)."""
+    scene = tir_trap("plain")
+    absorbed, entered = np.zeros(TRAP_EMISSIONS), np.zeros(TRAP_EMISSIONS, bool)
+    for first, count, rows in trace_vertices(scene, lambda v: ([v.power[0], mi.Float(v.surface)], v.scatter | v.surface),
+                                             2, TRAP_EMISSIONS, seed=11, **depths):
+        lanes = rows[:, -1].astype(np.int64)
+        absorbed[first:first + count] = np.bincount(lanes, weights=rows[:, 0] * rows[:, 1], minlength=count) / LE
+        entered[first:first + count] = np.bincount(lanes, minlength=count) > 0
+    return absorbed, entered
+
+
+def test_the_tir_trap_keeps_light_in_the_middle():
+    """The precondition: 84% of the directions at the middle, those with n sinθ > n_e (θ from
+    the layer axis), cannot reach the walls."""
+    medium = scene_medium(tir_trap("basic"))
+    middle = float(medium.field.index_at(mi.Point3f(0.0, 1.0 / 64, 0.0))[0])
+    assert middle > 1.99
+    assert math.sqrt(1.0 - (scenes.FURNACE_WALL_INDEX / middle) ** 2) > 0.83
+
+
+def test_the_tir_trap_loses_no_light_with_roulette_and_a_cap_does():
+    """Flux balance: nothing is absorbed in the medium or at the mirrors, so every path that
+    enters ends on a black wall with the emitted power, in expectation. Without roulette
+    (rr_depth at the safety cap) exactly so, path by path. With it (from the default 32nd
+    vertex, and from the first) the absorbed flux over the emitted one is 1 within Z_MAX
+    standard errors (the per-emission spread, 0.5 and 1.3 emitted powers, over 2^17
+    emissions: 0.13% and 0.4%); the same paths without the roulette's division, and a cap of
+    32 vertices, are rejected."""
+    exact, entered = absorbed_flux(rr_depth=DEPTH_CAP)
+    # All but 2 of the 131k that enter: those leave the box through a mirror's edge, a fault of
+    # the marcher's to find, far below this test's resolution.
+    assert np.mean(np.abs(exact[entered] / TRAP_WALL_FLUX - 1.0) > 1e-4) < 1e-4
+    assert np.mean(entered) > 0.99
+
+    def z(absorbed):
+        ratio = absorbed[entered] / TRAP_WALL_FLUX
+        return (ratio.mean() - 1.0) / (ratio.std(ddof=1) / math.sqrt(ratio.size)), ratio.mean()
+
+    for depths in (dict(), dict(rr_depth=1)):
+        absorbed, _ = absorbed_flux(**depths)   # the same emissions enter: they are drawn first
+        score, ratio = z(absorbed)
+        assert abs(score) < Z_MAX, f"{depths or 'the defaults'}: absorbed/emitted {ratio:.4f} (z = {score:.2f})"
+        undivided, ratio = z(np.where(absorbed > 0, TRAP_WALL_FLUX, 0.0))
+        assert undivided < -Z_MAX, f"{depths}: without the division {ratio:.4f} passes (z = {undivided:.2f})"
+    capped, ratio = z(absorbed_flux(max_depth=TRAP_CAP, rr_depth=DEPTH_CAP)[0])
+    print(f"TIR trap, a cap of {TRAP_CAP} vertices: absorbed/emitted {ratio:.4f} (z = {capped:.1f})")
+    assert capped < -Z_MAX and ratio < 0.95
+
+
+# (integrator, resolution, the ceiling view, renders, bound on the standard error). VRL brute
+# force is left out: its photon pass is few emissions here (a render spreads by 13%: 10 renders
+# at 23 s resolved only ~15%); the roulette of its records is tested exactly in
+# tests/test_photons.py, and its image with the defaults in the shipped furnace above.
+TRAP_CASES = {"nlvrl_vpm": ({**VPM, "volume_photons": 100_000}, (4, 4), False, 1, 0.015),
+              "nlvrl_lighttrace": ({"type": "nlvrl_lighttrace", "emissions": 200_000}, (8, 8), True, 1, 0.015)}
+
+
+def trap_means(method, renders, extra=None):
+    props, resolution, ceiling_view, spp, _ = TRAP_CASES[method]
+    scene = tir_trap("basic", resolution, ceiling_view)
+    return scene, [render(scene, {**props, **(extra or {})}, spp, k).mean() for k in range(renders)]
+
+
+def test_vpm_in_the_tir_trap_is_exact_with_the_defaults_and_not_with_a_cap():
+    """K = 6 renders with the defaults, 100k volume photons at 4×4, under ``basic``: a render
+    spreads by 2.2% (the photon map; 4.5% at 30k photons), so the standard error is ~0.9% and
+    the test resolves a bias of ~4% (8 renders read −1.2%, the radius's bias near the mirrors).
+    Three renders with ``max_depth`` 32 read 14% dark and are rejected."""
+    scene, means = trap_means("nlvrl_vpm", 6)
+    check_mean(means, exact(scene, "basic"), TRAP_CASES["nlvrl_vpm"][4], "nlvrl_vpm in the TIR trap")
+    _, capped = trap_means("nlvrl_vpm", 3, {"max_depth": TRAP_CAP})
+    result, _ = t_test(capped, exact(scene, "basic"))
+    assert result.pvalue < SIGNIFICANCE and np.mean(capped) < exact(scene, "basic"), (
+        f"a cap of {TRAP_CAP}: {np.mean(capped) / exact(scene, 'basic'):.4f} of the answer passes (p = {result.pvalue:.3g})")
+
+
+@pytest.mark.slow
+def test_the_light_tracer_in_the_tir_trap_is_exact_with_the_defaults():
+    """Under ``basic``, K = 6 renders of 200k emissions, the ceiling view (no mirror in its
+    connections): standard error ~0.7%, so the test resolves ~3%."""
+    scene, means = trap_means("nlvrl_lighttrace", 6)
+    check_mean(means, exact(scene, "basic"), TRAP_CASES["nlvrl_lighttrace"][4], "nlvrl_lighttrace in the TIR trap")

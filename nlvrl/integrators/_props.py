@@ -9,7 +9,7 @@ import dataclasses
 import drjit as dr
 
 from nlvrl import memory
-from nlvrl.integrators.photons import DEPTH_CAP, PhotonTargets
+from nlvrl.integrators.photons import DEPTH_CAP, RR_DEPTH, PhotonTargets
 from nlvrl.params import read_choice, read_float, read_integer
 
 CAMERA_RAYS = ("curved", "linear")
@@ -105,7 +105,7 @@ class PhotonSettings:
                    components=Components.from_props(props),
                    camera_rays=read_choice(props, "camera_rays", "curved", CAMERA_RAYS),
                    max_depth=read_depth(props, "max_depth", -1),
-                   rr_depth=read_positive_int(props, "rr_depth", 5),
+                   rr_depth=read_positive_int(props, "rr_depth", RR_DEPTH),
                    seed=read_count(props, "seed", 0),
                    memory_limit=memory.read_limit(props))
 

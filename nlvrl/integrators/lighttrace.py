@@ -20,8 +20,8 @@ max_depth    int     -1        most vertices (scatterings and surfaces) of a pho
                                path, -1: 65536 (paths end by absorption, escape,
                                Russian roulette or the marcher's piece bound, so no
                                light is cut)
-rr_depth     int     5         the photon path vertex from which Russian roulette
-                               may end the path, >= 1 (beyond ``max_depth``: off)
+rr_depth     int     32        the photon path vertex from which Russian roulette
+                               may end the path, >= 1 (from ``max_depth`` on: off)
 mirror_      int     2         most reflections in the scene's planar mirrors on a
 bounces                        connection to the camera, in [0, 8]: every vertex also
                                connects to the pinhole's images in each ordered
@@ -116,7 +116,7 @@ from nlvrl._device import medium_pointer, owned
 from nlvrl.integrators._props import Components, read_depth, read_positive_int
 from nlvrl.integrators.camera_path import sensor_of
 from nlvrl.integrators.common import CompileMeter, camera_pass, camera_pass_items, check_scene, count_nonfinite
-from nlvrl.integrators.photons import DEPTH_CAP, DIRECT, VERTEX_BATCH_RECORDS, trace_vertices
+from nlvrl.integrators.photons import DEPTH_CAP, DIRECT, RR_DEPTH, VERTEX_BATCH_RECORDS, trace_vertices
 from nlvrl.media import marcher, mirrors
 from nlvrl.media.connections import first_surface, straight_connection
 from nlvrl.media.marcher import PathsCut
@@ -156,7 +156,7 @@ class LightTracer(mi.SamplingIntegrator):
             raise ValueError("camera_rays: 'curved' needs point-to-point connections through the index field, "
                              "which nlvrl does not have yet; use 'linear' (straight connections to the pinhole)")
         self.max_depth = min(read_depth(props, "max_depth", -1), DEPTH_CAP)
-        self.rr_depth = min(read_positive_int(props, "rr_depth", 5), DEPTH_CAP)
+        self.rr_depth = min(read_positive_int(props, "rr_depth", RR_DEPTH), DEPTH_CAP)
         self.mirror_bounces = read_integer(props, "mirror_bounces", 2, minimum=0)
         if self.mirror_bounces > MAX_MIRROR_BOUNCES:
             raise ValueError(f"mirror_bounces: must be an integer in [0, {MAX_MIRROR_BOUNCES}], "

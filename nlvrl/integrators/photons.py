@@ -42,7 +42,11 @@ Every emission draws its random numbers from its own stream, keyed by
 emissions were batched: with one seed, a map holds the same records whichever
 other maps are traced along (``nlvrl_vpm``'s ``volume`` and ``surface``
 components add up to ``all`` exactly), and in the same order (sorted by
-emission, then by value), so renders are deterministic for a seed.
+emission, then by value), so renders are deterministic for a seed. One
+exception: once the indirect beams are the only open map, the batches that go
+on for them weigh medium scattering by the albedo instead of absorbing paths
+(:func:`_weighs_scattering`), so that map's later emissions depend on when the
+others closed; it stays unbiased and deterministic for a seed and targets.
 
 :func:`trace_vertices` runs the same paths for a fixed number of emissions and
 fills no map: at every medium scattering and non-specular surface vertex it
@@ -83,6 +87,10 @@ DEPTH_CAP = 1 << 16
 #: The most a path survives Russian roulette with, as Mitsuba's volpath: 1 would never end a
 #: path that nothing absorbs.
 RR_MAX_SURVIVAL = 0.95
+#: The default ``rr_depth``: the roulette takes over where the old cap of 32 vertices cut
+#: paths, and shorter paths stay analog. From the 5th vertex it spread the furnace's VRL
+#: images 2.3x as much per pixel (docs/design.md §10), and gained no time on the laser.
+RR_DEPTH = 32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,7 +103,7 @@ class PhotonTargets:
     indirect_beams: int = 0       # VRL records of flights from a surface after a medium scattering, alone
     vrl_tolerance: object = None  # chords.FootprintTolerance (or a callable like it); None: exact pieces
     max_depth: int = DEPTH_CAP    # most vertices (scatterings, surfaces) of a path
-    rr_depth: int = 5             # the vertex from which Russian roulette may end a path
+    rr_depth: int = RR_DEPTH      # the vertex from which Russian roulette may end a path
     seed: int = 0
     max_emissions: int = 1 << 26
     memory_limit: object = None   # bytes (None: nlvrl.memory.limit_bytes)
@@ -229,6 +237,17 @@ class _PassSettings:
     vrl_tolerance: object = None
 
 
+def _weighs_scattering(open_maps):
+    """Whether a batch weighs medium scattering by the albedo instead of absorbing paths by it:
+    where the indirect beams are the only open map. The expected power at every later vertex is
+    the same (unbiased), and each emission gives 1 / albedo times (or more) the flights from a
+    surface after a scattering: the laser's indirect beams took 8.4x fewer emissions and 3.8x
+    less time (docs/design.md §12). The other maps keep analog paths (powers near the emitted
+    power, which the light tree's bounds and the photon density like)."""
+    return bool(open_maps.get("indirect_beams")) and not any(
+        is_open for name, is_open in open_maps.items() if name != "indirect_beams")
+
+
 def _check_depths(max_depth, rr_depth):
     """Both depths count a path's vertices; an rr_depth of max_depth or more turns roulette off."""
     for name, value in (("max_depth", max_depth), ("rr_depth", rr_depth)):
@@ -345,6 +364,9 @@ def trace_photons(scene, targets, progress=None):
     counts = {name: 0 for name in wanted}
     emissions_per_map = {name: 0 for name in wanted}
     emissions, batch_size = 0, 1 << 10
+    # The indirect beams' emissions and records in batches that weigh scattering (their rate
+    # differs from the analog batches').
+    weighted = {"emissions": 0, "records": 0}
     retry_capacity = {}
     start = time.perf_counter()
 
@@ -363,7 +385,8 @@ def trace_photons(scene, targets, progress=None):
         open_maps = {n: counts[n] < wanted[n] for n in wanted}
         # Buffers sized from the store rates seen so far (generous: overflow only costs a
         # retry). Photons are bounded by max_depth per emission (a bound that only a small
-        # cap makes tight: roulette keeps the mean near rr_depth + 1/(1 - RR_MAX_SURVIVAL));
+        # cap makes tight: past rr_depth, roulette ends a path within 1/(1 - RR_MAX_SURVIVAL)
+        # vertices on average);
         # VRLs are not bounded (one per index face crossed without a chord tolerance).
         capacity = {}
         for n in wanted:
@@ -384,6 +407,9 @@ def trace_photons(scene, targets, progress=None):
             continue
         retry_capacity = {}
         emissions += batch_size
+        if _weighs_scattering(open_maps):
+            weighted["emissions"] += batch_size
+            weighted["records"] += len(records["indirect_beams"])
         for name, rows in records.items():
             if open_maps[name]:
                 # Keep the records of the first L emissions that reach the target:
@@ -424,6 +450,15 @@ def trace_photons(scene, targets, progress=None):
         # those maps are closed. Batching does not change a map (one stream per emission).
         emissions_needed = [(wanted[n] - counts[n]) * emissions / counts[n] for n in wanted
                             if open_maps[n] and 0 < counts[n] < wanted[n]]
+        if _weighs_scattering({n: counts[n] < wanted[n] for n in wanted}) and counts["indirect_beams"]:
+            # The next batch weighs scattering: aimed by the weighted batches' rate or, before
+            # the first, a quarter of what the analog rate over the albedo asks (a lower bound
+            # on the rate that later scatterings raise: the laser's is 9x the analog one).
+            remaining = wanted["indirect_beams"] - counts["indirect_beams"]
+            if weighted["records"]:
+                emissions_needed = [remaining * weighted["emissions"] / weighted["records"]]
+            else:
+                emissions_needed = [remaining * emissions * max(medium.albedo, 1e-3) / counts["indirect_beams"] / 4]
         if emissions_needed:
             batch_size = int(np.clip(min(emissions_needed) * 1.1, 1 << 10, 1 << 18))
         else:
@@ -476,6 +511,7 @@ def _trace_batch(scene, medium, targets, open_maps, capacity, batch_size, first_
     lane = mi.Float(dr.arange(mi.UInt32, batch_size))
     vrl_tolerance = targets.vrl_tolerance if targets.vrl_tolerance is not None else _exact_pieces
     traces_chords = any(open_maps[name] for name in CHORD_MAPS)
+    weighs_scattering = _weighs_scattering(open_maps)
     # Opaque: renders with other depths reuse the compiled kernels.
     max_depth = dr.opaque(mi.UInt32, int(targets.max_depth))
     rr_depth = dr.opaque(mi.UInt32, int(targets.rr_depth))
@@ -552,6 +588,9 @@ def _trace_batch(scene, medium, targets, open_maps, capacity, batch_size, first_
                                      scatter)
         phase_dir, _ = hg_sample(g, event.direction, sampler.next_2d(scatter))
         survives_scatter = sampler.next_1d(scatter) < albedo
+        if weighs_scattering:
+            survives_scatter = dr.ones(mi.Bool, dr.width(scatter))
+            path.power = dr.select(scatter, path.power * albedo, path.power)
         path.medium_events = dr.select(scatter, path.medium_events + 1, path.medium_events)
 
         # Surface photons at non-specular surfaces, then BSDF sampling.
@@ -626,7 +665,8 @@ def _trace_batch(scene, medium, targets, open_maps, capacity, batch_size, first_
 VERTEX_BATCH_RECORDS = 1 << 21
 
 
-def trace_vertices(scene, on_vertex, stride, emissions, seed=0, max_depth=DEPTH_CAP, rr_depth=5, progress=None):
+def trace_vertices(scene, on_vertex, stride, emissions, seed=0, max_depth=DEPTH_CAP, rr_depth=RR_DEPTH,
+                   progress=None):
     """Trace exactly ``emissions`` photon paths, those of :func:`trace_photons` for ``seed``,
     and yield, batch by batch, the records their callback computed.
 

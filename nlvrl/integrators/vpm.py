@@ -24,8 +24,9 @@ max_depth         int     -1          most vertices (scatterings, surfaces) of a
                                       path, and most specular bounces of camera paths;
                                       -1: photon paths end by Russian roulette (at most
                                       65536 vertices), camera paths after 32 bounces
-rr_depth          int     5           the photon path vertex from which Russian roulette
-                                      may end the path, >= 1 (beyond ``max_depth``: off)
+rr_depth          int     32          the photon path vertex from which Russian roulette
+                                      may end the path (shorter paths are analog), >= 1
+                                      (from ``max_depth`` on: off)
 chord_tolerance   float   0.25        camera paths inside the medium are gathered along
                                       chords that stay within this fraction of a pixel
                                       footprint of the curved path, in (0, 4]
