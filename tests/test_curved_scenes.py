@@ -38,7 +38,9 @@ def cornell(model):
 
 
 def mirage(model):
-    return mi.load_dict(scenes.mirage(resolution=(16, 8), fog=True, medium={"radiance": model}))
+    """The foggy mirage in 240 layers, not 2400: still a layered gradient that bends every ray,
+    but its photon flights cross a tenth of the index faces (the photon pass dominated this file)."""
+    return mi.load_dict(scenes.mirage(resolution=(16, 8), fog=True, medium={"radiance": model, "ior_res": 240}))
 
 
 #: builder, nlvrl_volpath spp, the estimators' spp, the bound on the standard error of the
