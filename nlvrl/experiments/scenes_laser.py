@@ -77,7 +77,7 @@ FULL = Experiment(
     spp=1,
     spp_study=SppStudy(methods=("vrl_salc1", "vrl_salc10"), count=16_000, spp_values=geometric(1, 128)),
     # VRL brute force against the light tracer: one render's image mean has no error bar.
-    bias_check=BiasCheck("vrl", "linear", seeds=4),
+    bias_check=BiasCheck("vrl", "linear", seeds=8),
 )
 
 # 64², so that the light tracer's reference has its noise below a third of the best method's
