@@ -62,8 +62,8 @@ FIELDS = scenes.FURNACE_FIELDS
 MODELS = ("basic", "plain")
 # volpath under both models, VPM and VRL under basic; in this furnace and in
 # tests/test_furnace_in_vacuum.py, which shares the family-wise level; and the
-# TIR trap's two (VPM, the light tracer)
-MEAN_TESTS = 2 * len(FIELDS) * (len(MODELS) + 2) + 2
+# TIR trap's three (VPM, VRL, the light tracer)
+MEAN_TESTS = 2 * len(FIELDS) * (len(MODELS) + 2) + 3
 PHOTONS = dict(caustic_photons=0, global_photons=0, volume_photons=30_000, volume_radius=0.03)
 VPM = dict(type="nlvrl_vpm", **PHOTONS)
 # Furnace paths are long (12 VRLs an emission): 2000 VRLs come from some 170 emissions, and their
@@ -355,11 +355,9 @@ def test_the_tir_trap_loses_no_light_with_roulette_and_a_cap_does():
     assert capped < -Z_MAX and ratio < 0.95
 
 
-# (integrator, resolution, the ceiling view, renders, bound on the standard error). VRL brute
-# force is left out: its photon pass is few emissions here (a render spreads by 13%: 10 renders
-# at 23 s resolved only ~15%); the roulette of its records is tested exactly in
-# tests/test_photons.py, and its image with the defaults in the shipped furnace above.
+# (integrator, resolution, the ceiling view, spp, bound on the standard error)
 TRAP_CASES = {"nlvrl_vpm": ({**VPM, "volume_photons": 100_000}, (4, 4), False, 1, 0.015),
+              "nlvrl_vrl": (VRL_MEANS, (4, 4), False, 1, 0.03),
               "nlvrl_lighttrace": ({"type": "nlvrl_lighttrace", "emissions": 200_000}, (8, 8), True, 1, 0.015)}
 
 
@@ -380,6 +378,16 @@ def test_vpm_in_the_tir_trap_is_exact_with_the_defaults_and_not_with_a_cap():
     result, _ = t_test(capped, exact(scene, "basic"))
     assert result.pvalue < SIGNIFICANCE and np.mean(capped) < exact(scene, "basic"), (
         f"a cap of {TRAP_CAP}: {np.mean(capped) / exact(scene, 'basic'):.4f} of the answer passes (p = {result.pvalue:.3g})")
+
+
+def test_vrl_in_the_tir_trap_is_exact_with_the_defaults():
+    """K = 10 renders of all components, 8000 VRLs (brute force), 4×4 at 1 spp, under ``basic``:
+    a render spreads by ~8% (the photon pass: few emissions, and the roulette's weights), so
+    the standard error is ~2.5% and the test resolves a bias of ~8% (10 renders read +4.3%).
+    The roulette of its records is tested exactly in tests/test_photons.py; a cap of 32, −7.7%,
+    is not resolved here, only by the VPM test above."""
+    scene, means = trap_means("nlvrl_vrl", VRL_MEAN_RENDERS)
+    check_mean(means, exact(scene, "basic"), TRAP_CASES["nlvrl_vrl"][4], "nlvrl_vrl in the TIR trap")
 
 
 @pytest.mark.slow

@@ -12,6 +12,8 @@ tested under ``basic``, at a volume radius of 0.006 of the (larger) scene
 diagonal: their estimate at a camera ray near the medium's edge reaches past
 it, a bias that grows with the radius (−1.9% at 0.03, −0.8% at 0.012, −0.4% at
 0.006, measured at constant index), held here below the tests' resolution.
+Their photon paths take the defaults: Russian roulette from the 32nd vertex,
+no cap below the safety cap.
 """
 import pytest
 
