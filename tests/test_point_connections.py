@@ -56,10 +56,10 @@ with df/dθ from a linear fit of f over ±10 brute-force samples: the connection
 agree within 1e-2 relative (d², the straight weight, is further off in most of them).
 
 **Miss rate** (:func:`~nlvrl.media.point_connections.miss_rate`): points reached from A by
-rays in uniform directions, solved for; printed, and held below 5% (smooth) and 6%
-(layered, where roots next to the jumps at the box's side walls are lost; ``docs/design.md``
-§15), and below 2% in the layered field at ``connection_scan`` 1024, which separates more of
-them.
+rays in uniform directions, solved for; printed, and held below 5% (smooth) and 2%
+(layered). Power: without the layered scan's refinement beside jumps (the box's side walls
+cut the layers, ``docs/design.md`` §15) roots are lost, and the measure must see at least 4
+more of them.
 """
 import dataclasses
 import math
@@ -71,7 +71,7 @@ import nlvrl  # noqa: F401  (variant and LLVM set-up before mitsuba)
 import drjit as dr
 import mitsuba as mi
 
-from nlvrl.media import marcher
+from nlvrl.media import marcher, point_connections
 from nlvrl.media.nonlinear import scene_medium
 from nlvrl.media.point_connections import PointConnections, miss_rate, read_settings
 
@@ -82,9 +82,6 @@ GRADIENT = np.array([0.0, 0.0, -SLOPE])
 ORIGIN = np.array([-1.0, -1.0, -1.0])
 LAYERS = 40
 EDGES = np.linspace(-1.0, 1.0, LAYERS + 1)
-#: The layered scan's angles: its spacing (π/1023) is below the brute force's closest
-#: pair of roots (5e-3 rad, pair 9); the default 256 misses that pair (the miss rate).
-SCAN = 1024
 LAYER_INDEX = 1.0 + 0.2 * (1.0 - np.exp(-(0.5 * (EDGES[1:] + EDGES[:-1]) + 1.0) / 0.4))
 
 
@@ -295,7 +292,7 @@ def brute_force_misses(scene, A, B, theta):
 
 def test_layered_matches_brute_force_scan(layered_scene):
     scene = layered_scene
-    connections = PointConnections(scene, scene_medium(scene), {"connection_scan": SCAN})
+    connections = PointConnections(scene, scene_medium(scene))
     rng = np.random.default_rng(1)
     pairs = 16
     A = rng.uniform(-0.9, 0.9, (3, pairs))
@@ -337,18 +334,18 @@ def test_layered_matches_brute_force_scan(layered_scene):
     assert np.mean(np.abs(fit[:, 2] / fit[:, 1] - 1.0) > 1e-2) > 0.7
 
 
-def test_layered_miss_rate(layered_scene):
+def test_layered_miss_rate(layered_scene, monkeypatch):
     scene = layered_scene
     rng = np.random.default_rng(2)
     starts = points(rng.uniform(-0.9, 0.9, (3, 8)))
     rate = miss_rate(PointConnections(scene, scene_medium(scene)), starts, True, 32, seed=1)
-    # The misses are roots that no scan angle separates from a jump: a denser scan finds them.
-    dense = miss_rate(PointConnections(scene, scene_medium(scene), {"connection_scan": SCAN}), starts, True, 32,
-                      seed=1)
-    print(f"layered miss rate: {rate}; at connection_scan {SCAN}: {dense}")
-    assert rate["pairs"] >= 200 and dense["pairs"] == rate["pairs"]
-    assert rate["miss_rate"] < 0.06
-    assert dense["miss_rate"] < 0.02
+    # Power: without the scan's refinement beside the jumps, roots are lost, and measured.
+    monkeypatch.setattr(point_connections, "REFINED_INTERVALS", 0)
+    unrefined = miss_rate(PointConnections(scene, scene_medium(scene)), starts, True, 32, seed=1)
+    print(f"layered miss rate: {rate}; without the refinement: {unrefined}")
+    assert rate["pairs"] >= 200 and unrefined["pairs"] == rate["pairs"]
+    assert rate["miss_rate"] < 0.02
+    assert unrefined["missed"] >= rate["missed"] + 4
 
 
 # ---------------------------------------------------------------------------

@@ -41,17 +41,21 @@ Per field type:
   the straight direction, and both sides of every critical angle (n_A sin θ = an index
   value of the field, where a face starts reflecting the ray totally). The signed miss
   (the closest point's offset from B across the ray, in the plane) changes sign at every
-  root between neighbouring angles; each such bracket is refined by the Illinois variant of
+  root between neighbouring angles. Beside a jump of the miss two roots may share an
+  interval whose ends agree in sign, so the :data:`REFINED_INTERVALS` intervals per pair
+  whose change departs most from their neighbours' (relative to their distance from zero)
+  get :data:`REFINED` angles more each. Each bracket is refined by the Illinois variant of
   regula falsi for up to ``connection_iterations`` marches. A bracket around a jump of the
   miss (the ray switching between refracting and reflecting at a face) converges to the
   jump and is dropped: its miss stays above the tolerance. A root whose ray crosses a side
   wall of the medium (normal ⊥ the axis) leaves the plane by the marcher's spawn offset
   there (~1e-4 of the scene's extent); those within :data:`POLISH_DIAGONALS` are polished
-  by the Newton steps below. Missed: two roots closer than the scan's spacing (near a fold
-  caustic, where J → 0), and roots next to a jump that no scan angle separates from it. A
-  side wall that cuts the layers makes such jumps: the boundary does not refract, so a ray
-  that enters or leaves through the wall just above a face and one just below it differ by
-  that face's refraction (``docs/design.md`` §15 measures the share).
+  by the Newton steps below. Missed: two roots closer than the (refined) scan's spacing
+  (near a fold caustic, where J → 0), and roots next to a jump that no scan angle
+  separates from it. A side wall that cuts the layers makes such jumps: the boundary does
+  not refract, so a ray that enters or leaves through the wall just above a face and one
+  just below it differ by that face's refraction (``docs/design.md`` §15 measures the
+  share).
 - **Smooth and grid**: Newton on the two launch angles. Its starts: a scan of
   ``connection_scan`` angles over the circle in the plane through A, B and ∇n²(A) (for a
   linear n² every connection lies in it: a parabola), each sign change of the in-plane miss
@@ -114,6 +118,9 @@ TOLERANCE = (1e-5, 0.0, 1e-2)
 ITERATIONS = (24, 1, 200)
 STARTS = (8, 1, 64)
 SCAN = (256, 8, 8192)
+#: The layered scan is refined in this many intervals per pair, by this many angles each.
+REFINED_INTERVALS = 8
+REFINED = 31
 #: Regula falsi stops where the in-plane miss is below this many tolerances.
 SETTLED = 0.1
 #: A layered root whose ray misses B by less than this many diagonals after regula falsi
@@ -430,6 +437,40 @@ class PointConnections:
         return (owned(mi.Float, angles.astype(np.float32).ravel()), owned(mi.UInt32, valid.ravel().astype(np.uint32)) > 0,
                 angles.shape[1])
 
+    def _refine_scan(self, theta, f, distance, scan, pairs, scan_misses):
+        """The scan with :data:`REFINED` more angles in each of the :data:`REFINED_INTERVALS`
+        intervals per pair where a root may hide beside a jump: those whose change of the miss
+        departs from its neighbours' (a jump, or a fold) by more than the interval's distance
+        from zero. (θ, f, distance, angles per pair), sorted by θ per pair."""
+        th, fs, ds = (np.asarray(v.numpy(), np.float64).reshape(pairs, scan) for v in (theta, f, distance))
+        change = np.diff(fs, axis=1)
+        neighbours = np.full_like(change, np.nan)
+        neighbours[:, 1:-1] = 0.5 * (change[:, :-2] + change[:, 2:])
+        departure = np.abs(change - neighbours)
+        nearest_zero = np.minimum(np.abs(fs[:, :-1]), np.abs(fs[:, 1:]))
+        score = np.nan_to_num(departure / np.maximum(nearest_zero, 1e-30), nan=0.0)
+        count = min(REFINED_INTERVALS, scan - 1)
+        if count == 0:
+            return theta, f, distance, scan
+        chosen = np.argpartition(-score, count - 1, axis=1)[:, :count]
+        rows = np.arange(pairs)[:, None]
+        fraction = np.arange(1, REFINED + 1) / (REFINED + 1.0)
+        lo, hi = th[rows, chosen], th[rows, chosen + 1]
+        extra = (lo[:, :, None] + (hi - lo)[:, :, None] * fraction).reshape(pairs, -1)
+        wanted = np.repeat(score[rows, chosen] > 1.0, REFINED, axis=1)
+        extra_theta = owned(mi.Float, extra.astype(np.float32).ravel())
+        extra_valid = owned(mi.UInt32, wanted.ravel().astype(np.uint32)) > 0
+        f_extra, d_extra = scan_misses(extra_theta, extra_valid, extra.shape[1])
+        # Angles not shot sort last, past every bracket.
+        th = np.concatenate([th, np.where(wanted, extra, np.inf)], axis=1)
+        fs = np.concatenate([fs, np.asarray(f_extra.numpy(), np.float64).reshape(pairs, -1)], axis=1)
+        ds = np.concatenate([ds, np.asarray(d_extra.numpy(), np.float64).reshape(pairs, -1)], axis=1)
+        order = np.argsort(th, axis=1, kind="stable")
+        th, fs, ds = (np.take_along_axis(v, order, axis=1) for v in (th, fs, ds))
+        th = np.minimum(th, np.pi)
+        return (owned(mi.Float, th.astype(np.float32).ravel()), owned(mi.Float, fs.astype(np.float32).ravel()),
+                owned(mi.Float, ds.astype(np.float32).ravel()), th.shape[1])
+
     def _layered(self, A, B, inside, active, pairs):
         """Scan the launch angle in the plane through A, B and the layer axis; refine every
         sign change of the signed miss (module docstring)."""
@@ -448,15 +489,20 @@ class PointConnections:
         def launch(theta, lanes_axis, lanes_side):
             return dr.cos(theta) * lanes_axis + dr.sin(theta) * lanes_side
 
+        def scan_misses(theta, valid, per_pair):
+            pair = dr.arange(mi.UInt32, pairs * per_pair) // per_pair
+            lane_axis = dr.zeros(mi.Vector3f, pairs * per_pair) + axis
+            shooting = valid & _take(active, pair)
+            shot = self._shoot(_take(A, pair), launch(theta, lane_axis, _take(side, pair)), _take(B, pair),
+                               _take(inside, pair), shooting)
+            f = dr.select(shooting, _signed_miss(shot, _take(normal, pair), _take(B, pair)), dr.nan)
+            distance = dr.select(shooting, shot.distance, dr.inf)
+            dr.eval(f, distance)
+            return f, distance
+
         theta, valid, scan = self._scan_angles(theta_straight, A, inside, pairs)
-        pair = dr.arange(mi.UInt32, pairs * scan) // scan
-        lane_axis = dr.zeros(mi.Vector3f, pairs * scan) + axis
-        shooting = valid & _take(active, pair)
-        shot = self._shoot(_take(A, pair), launch(theta, lane_axis, _take(side, pair)), _take(B, pair),
-                           _take(inside, pair), shooting)
-        f = dr.select(shooting, _signed_miss(shot, _take(normal, pair), _take(B, pair)), dr.nan)
-        distance = dr.select(shooting, shot.distance, dr.inf)
-        dr.eval(theta, f, distance)
+        f, distance = scan_misses(theta, valid, scan)
+        theta, f, distance, scan = self._refine_scan(theta, f, distance, scan, pairs, scan_misses)
 
         # Brackets: neighbouring angles whose misses differ in sign.
         left = dr.arange(mi.UInt32, pairs * scan)
