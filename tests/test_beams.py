@@ -369,14 +369,16 @@ def test_beams_agree_with_photon_points_at_a_small_radius():
 
 
 def test_the_indirect_beam_map_continues_the_vrl_sets_own():
-    """With ``indirect_beams`` the pass goes on for those flights alone: its first records are
-    exactly the VRL set's indirect flights (same emissions, same random streams), and its powers
-    are per emission of its own, longer, run."""
+    """With ``indirect_beams`` the pass goes on for those flights alone: its first records, of the
+    emissions traced while the VRL map was open (analog paths, the same random streams), are
+    exactly the VRL set's indirect flights, and its powers are per emission of its own, longer,
+    run (whose later batches weigh scattering: tests/test_indirect_beams.py)."""
     from nlvrl import scenes
     from nlvrl.integrators.photons import AFTER_MEDIUM, DIRECT, PhotonTargets, trace_photons
     scene = mi.load_dict(scenes.laser(resolution=(8, 8)))
     vrls = trace_photons(scene, PhotonTargets(vrls=3000, seed=5))
-    beams = trace_photons(scene, PhotonTargets(indirect_beams=2000, seed=5))
+    beams = trace_photons(scene, PhotonTargets(vrls=3000, indirect_beams=2000, seed=5))
+    np.testing.assert_array_equal(beams.vrls.origin, vrls.vrls.origin)
     own = vrls.vrls.subset((vrls.vrls.flags & (DIRECT | AFTER_MEDIUM)) == 0)
     extra = beams.indirect_beams
     assert 20 < own.count < 2000 <= extra.count and np.all(extra.flags & (DIRECT | AFTER_MEDIUM) == 0)
@@ -384,7 +386,7 @@ def test_the_indirect_beam_map_continues_the_vrl_sets_own():
     np.testing.assert_array_equal(extra.origin[:n], own.origin)
     np.testing.assert_array_equal(extra.length[:n], own.length)
     ratio = beams.emissions_per_map["indirect_beams"] / vrls.emissions_per_map["vrls"]
-    assert ratio > 3
+    assert ratio > 1.5
     np.testing.assert_allclose(extra.power[:n] * ratio, own.power, rtol=1e-5)
 
 

@@ -101,3 +101,13 @@ def test_a_value_that_sizes_a_kernel_does_compile_again():
     render(props, RESOLUTION, 0)
     compiled = render({**props, "max_cut": 100 + random.randrange(1, 500)}, RESOLUTION, 0)
     assert any(ops > SENSOR_KERNEL_OPS for ops, _ in compiled), compiled
+
+
+def test_other_depths_compile_no_kernel():
+    """``max_depth`` bounds the camera paths' specular bounces (and the photon paths), and
+    ``rr_depth`` starts the photon pass's roulette: both reach the kernels opaque."""
+    props = CASES["vpm"][0]
+    render({**props, "max_depth": 40}, RESOLUTION, 0)
+    depths = {"max_depth": 41 + random.randrange(1, 100), "rr_depth": 2 + random.randrange(1, 30)}
+    compiled = render({**props, **depths}, RESOLUTION, 0)
+    assert compiled == [], f"{depths}: {compiled}"

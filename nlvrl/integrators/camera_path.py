@@ -141,6 +141,8 @@ def gather_camera_path(scene, medium, ray, inside, sampler, tolerance, surface_e
     active = mi.Bool(active) & dr.full(mi.Bool, True, width)
     index_weight = camera_weight(medium)
     medium_ptr = medium_pointer(medium) if medium is not None else None
+    # Opaque: renders with another max_depth reuse the compiled kernels.
+    max_depth = dr.opaque(mi.UInt32, int(max_depth))
 
     def on_event(event, state, sampler):
         # Chords: the weight at a chord's start is the throughput and the index

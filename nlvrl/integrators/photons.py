@@ -238,12 +238,12 @@ class _PassSettings:
 
 
 def _weighs_scattering(open_maps):
-    """Whether a batch weighs medium scattering by the albedo instead of absorbing paths by it:
-    where the indirect beams are the only open map. The expected power at every later vertex is
-    the same (unbiased), and each emission gives 1 / albedo times (or more) the flights from a
-    surface after a scattering: the laser's indirect beams took 8.4x fewer emissions and 3.8x
-    less time (docs/design.md §12). The other maps keep analog paths (powers near the emitted
-    power, which the light tree's bounds and the photon density like)."""
+    """Whether a batch weighs a path's first medium scattering by the albedo instead of ending
+    the path with probability 1 - albedo: where the indirect beams are the only open map. The
+    expected power at every later vertex is the same (unbiased), and each emission gives
+    1 / albedo times the flights from a surface after a scattering (docs/design.md §11). The
+    other maps keep analog paths (powers near the emitted power, which the light tree's bounds
+    and the photon density like)."""
     return bool(open_maps.get("indirect_beams")) and not any(
         is_open for name, is_open in open_maps.items() if name != "indirect_beams")
 
@@ -452,13 +452,12 @@ def trace_photons(scene, targets, progress=None):
                             if open_maps[n] and 0 < counts[n] < wanted[n]]
         if _weighs_scattering({n: counts[n] < wanted[n] for n in wanted}) and counts["indirect_beams"]:
             # The next batch weighs scattering: aimed by the weighted batches' rate or, before
-            # the first, a quarter of what the analog rate over the albedo asks (a lower bound
-            # on the rate that later scatterings raise: the laser's is 9x the analog one).
+            # the first, half of what the analog rate over the albedo asks.
             remaining = wanted["indirect_beams"] - counts["indirect_beams"]
             if weighted["records"]:
                 emissions_needed = [remaining * weighted["emissions"] / weighted["records"]]
             else:
-                emissions_needed = [remaining * emissions * max(medium.albedo, 1e-3) / counts["indirect_beams"] / 4]
+                emissions_needed = [remaining * emissions * max(medium.albedo, 1e-3) / counts["indirect_beams"] / 2]
         if emissions_needed:
             batch_size = int(np.clip(min(emissions_needed) * 1.1, 1 << 10, 1 << 18))
         else:
@@ -589,8 +588,12 @@ def _trace_batch(scene, medium, targets, open_maps, capacity, batch_size, first_
         phase_dir, _ = hg_sample(g, event.direction, sampler.next_2d(scatter))
         survives_scatter = sampler.next_1d(scatter) < albedo
         if weighs_scattering:
-            survives_scatter = dr.ones(mi.Bool, dr.width(scatter))
-            path.power = dr.select(scatter, path.power * albedo, path.power)
+            # The first scattering only: later ones stay analog, so that every flight after it
+            # carries the same power (weighing them all gave powers of albedo^k, and 8000
+            # beams the noise of 4300).
+            first = scatter & (path.medium_events == 0)
+            survives_scatter |= first
+            path.power = dr.select(first, path.power * albedo, path.power)
         path.medium_events = dr.select(scatter, path.medium_events + 1, path.medium_events)
 
         # Surface photons at non-specular surfaces, then BSDF sampling.
@@ -721,8 +724,10 @@ EMPTY_MAP_EMISSIONS = 1 << 16
 #: surface is the light itself took 19M emissions and 11 s for the default 100k photons,
 #: against 0.4M for the volume map; with this limit, 5.8M).
 RARE_SURFACE_MAP_EMISSIONS = 16
-#: The most emissions the indirect-beam map may take, as a multiple of the VRL map's.
-INDIRECT_BEAM_EMISSIONS = 64
+#: The most emissions the indirect-beam map may take, as a multiple of the VRL map's. The laser
+#: needs 2.6x with weighted scattering; a medium cube over a diffuse floor took 32x for the
+#: default 8000 (its flights rarely come back from the floor).
+INDIRECT_BEAM_EMISSIONS = 16
 #: The integrator parameter behind each map, for messages.
 MAP_PARAMETERS = {"volume": "volume_photons", "global": "global_photons", "caustic": "caustic_photons",
                   "vrls": "vrl_count", "indirect_beams": "indirect_beam_count"}

@@ -66,10 +66,12 @@ radius                                  after a medium scattering): 0.006 × (80
                                         indirect_beam_count)^(1/5) with a budget, 0.025 ×
                                         (16000 / vrl_count)^(1/5) for the VRL set's own
 indirect_beam_      int     vrl_count   > 0: the photon pass goes on for indirect beams
-count               / 2                 alone until it has this many (more emissions, the
-                                        same random streams; at most 64× the VRLs'
-                                        emissions); 0: only the VRL set's own (few where
-                                        surfaces are rarely met after a scattering)
+count               / 2                 alone until it has this many (more emissions, whose
+                                        scatterings weigh by the albedo instead of
+                                        absorbing; at most 16× the VRLs' emissions, and
+                                        short of the budget the default radius is that of
+                                        the beams found); 0: only the VRL set's own (few
+                                        where surfaces are rarely met after a scattering)
 volume_photons      int     100000      ``photons``: photons for that same light
 global_photons,     int     100000,     surface photon maps for surface light not coming
 caustic_photons             10000       from the medium (VRLs carry the rest)
@@ -78,8 +80,9 @@ surface_radius              0.01
 radius_units        string  relative    as ``nlvrl_vpm``
 max_depth           int     -1          as ``nlvrl_vpm``: photon path vertices, camera
                                         specular bounces (-1: roulette, and 32 bounces)
-rr_depth            int     5           as ``nlvrl_vpm``: the photon path vertex from which
-                                        Russian roulette may end the path
+rr_depth            int     32          as ``nlvrl_vpm``: the photon path vertex from which
+                                        Russian roulette may end the path (from
+                                        ``max_depth`` on: off)
 seed                int     0           seed of the photon pass and the light tree
 memory_limit        float   (free       bytes the render may take (:mod:`nlvrl.memory`:
                             memory)     film, camera samples, photon and VRL records,
@@ -277,6 +280,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
                     else (VRL_SET_INDIRECT_BEAM_RADIUS, self.vrl_count))
         defaults = {"beam_radius": default_beam_radius(DIRECT_BEAM_RADIUS, self.vrl_count),
                     "indirect_beam_radius": default_beam_radius(*indirect)}
+        self._radii_given = {key for key in defaults if props.has_property(key)}
         self.beam_radii = {key: read_radius(props, key, value) for key, value in defaults.items()}
         needs_vrls = self.photons.components.name != "single" or self.single_scattering == "beams"
         if needs_vrls and self.vrl_count == 0:
@@ -346,10 +350,19 @@ class VirtualRayLights(mi.SamplingIntegrator):
                 if key == "indirect_beam_radius" and own_indirect:
                     return photons.indirect_beams
                 return photons.vrls.subset(mask)
-            self._beams = [PhotonBeams(beam_records(key, mask),
-                                       scene_radius(scene, self.beam_radii[key], self.photons.radius_units),
-                                       self.tree_method, self.photons.seed, self._tree_pieces("beam_piece_fraction"))
-                           for key, mask in _flight_classes(photons.vrls.flags, components.name)]
+            def beam_radius(key, records):
+                radius = self.beam_radii[key]
+                if (key == "indirect_beam_radius" and own_indirect and key not in self._radii_given
+                        and records.count < self.indirect_beam_count):
+                    # The pass stopped short of the budget (flights it rarely makes): the
+                    # default radius is that of the beams it has.
+                    radius = default_beam_radius(OWN_INDIRECT_BEAM_RADIUS, records.count)
+                return scene_radius(scene, radius, self.photons.radius_units)
+            self._beams = []
+            for key, mask in _flight_classes(photons.vrls.flags, components.name):
+                records = beam_records(key, mask)
+                self._beams.append(PhotonBeams(records, beam_radius(key, records), self.tree_method,
+                                               self.photons.seed, self._tree_pieces("beam_piece_fraction")))
             self._beam_counters = BeamCounters.zeros()
         vrls = tree = None
         tree_bytes = 0
