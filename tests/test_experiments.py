@@ -524,8 +524,9 @@ def test_a_quick_rebuild_agrees_with_the_shipped_laser_reference():
     quick = dataclasses.replace(scenes_laser.DEFAULT, seed=777)   # seeds the shipped parts did not use
     point = quick.reference_for(dataclasses.replace(candidate, count=emissions), "linear")
     scene_cache = runner.SceneCache()
-    quick_parts = np.array([runner.region_means(runner.render_point(part, scene_cache).image)
-                            for part in runner.reference_parts(point, 8)])
+    with runner.Interrupt():   # a stop request left by an earlier test does not carry over
+        quick_parts = np.array([runner.region_means(runner.render_point(part, scene_cache).image)
+                                for part in runner.reference_parts(point, 8)])
     t, threshold = pooled_region_test(shipped_parts, candidate.count, quick_parts, emissions)
     assert np.all(np.abs(t) < threshold), (t, threshold)
     # Power: a copy 5% brighter (a wrong weight, a lost factor) is rejected.
