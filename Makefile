@@ -4,6 +4,7 @@ PY := $(VENV)/bin/python
 
 .PHONY: setup run test bench
 setup:
+	@echo "setup: libLLVM, $(VENV) and the package (about a minute on a fresh clone, at once after)"
 	@./scripts/setup.sh
 
 run: setup

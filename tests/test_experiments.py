@@ -224,6 +224,8 @@ def test_unknown_names_list_the_known_ones(tmp_path, capsys):
     assert "nope" in err and "slc_leaves" in err
     err = usage_error(capsys, ["all", "--quick", "--out", str(out), "--methods", "nope"])
     assert "nope" in err and "vpm" in err
+    err = usage_error(capsys, ["stability", "--quick", "--rebuild-reference"])
+    assert "--rebuild-reference applies to one experiment" in err
 
 
 def test_help_explains_every_option(capsys):
@@ -231,7 +233,8 @@ def test_help_explains_every_option(capsys):
         main(["--help"])
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
-    for option in ("--out", "--quick", "--full", "--resume", "--overwrite", "--methods", "--seed", "--studies",
+    for option in ("--out", "--quick", "--full", "--resume", "--overwrite", "--rebuild-reference", "--methods",
+                   "--seed", "--studies",
                    "--radiance", "laser", "mirage", "cornell", "all", "stability"):
         assert option in text
 
