@@ -234,8 +234,7 @@ def test_help_explains_every_option(capsys):
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
     for option in ("--out", "--quick", "--full", "--resume", "--overwrite", "--rebuild-reference", "--methods",
-                   "--seed", "--studies",
-                   "--radiance", "laser", "mirage", "cornell", "all", "stability"):
+                   "--seed", "--studies", "--radiance", "laser", "mirage", "cornell", "all", "stability"):
         assert option in text
 
 
