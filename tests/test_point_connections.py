@@ -57,9 +57,9 @@ agree within 1e-2 relative (d², the straight weight, is further off in most of 
 
 **Miss rate** (:func:`~nlvrl.media.point_connections.miss_rate`): points reached from A by
 rays in uniform directions, solved for; printed, and held below 5% (smooth) and 2%
-(layered). Power: without the layered scan's refinement beside jumps (the box's side walls
-cut the layers, ``docs/design.md`` §15) roots are lost, and the measure must see at least 4
-more of them.
+(layered). Power: a coarse layered scan (256 angles) without its refinement beside jumps
+(the box's side walls cut the layers, ``docs/design.md`` §15) loses roots, and the measure
+must see at least 4 more of them.
 """
 import dataclasses
 import math
@@ -339,10 +339,12 @@ def test_layered_miss_rate(layered_scene, monkeypatch):
     rng = np.random.default_rng(2)
     starts = points(rng.uniform(-0.9, 0.9, (3, 8)))
     rate = miss_rate(PointConnections(scene, scene_medium(scene)), starts, True, 32, seed=1)
-    # Power: without the scan's refinement beside the jumps, roots are lost, and measured.
+    # Power: a coarse scan (256 angles) without the refinement beside jumps loses roots, and
+    # the measure must see them.
     monkeypatch.setattr(point_connections, "REFINED_INTERVALS", 0)
-    unrefined = miss_rate(PointConnections(scene, scene_medium(scene)), starts, True, 32, seed=1)
-    print(f"layered miss rate: {rate}; without the refinement: {unrefined}")
+    unrefined = miss_rate(PointConnections(scene, scene_medium(scene), {"connection_scan": 256}), starts, True,
+                          32, seed=1)
+    print(f"layered miss rate: {rate}; 256 angles without the refinement: {unrefined}")
     assert rate["pairs"] >= 200 and unrefined["pairs"] == rate["pairs"]
     assert rate["miss_rate"] < 0.02
     assert unrefined["missed"] >= rate["missed"] + 4
@@ -377,6 +379,6 @@ def test_bad_settings_refused_by_name(key, value, allowed):
 
 
 def test_settings_in_range_accepted():
-    assert read_settings({}) == (1e-5, 24, 8, 256)
+    assert read_settings({}) == (1e-5, 24, 8, 1024)
     assert read_settings({"connection_tolerance": 0.01, "connection_iterations": 200, "connection_starts": 1,
                           "connection_scan": 8}) == (0.01, 200, 1, 8)

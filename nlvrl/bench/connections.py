@@ -14,7 +14,9 @@ Figures (each with its baseline measured in the same run):
   corners, Newton through the differentiated march).
 
 ``extra`` holds the solver's record (candidates, connections, unconverged), the
-default settings and the compile time.
+default settings, the compile time, and the share of connections the solver misses from
+that camera (:func:`~nlvrl.media.point_connections.miss_rate` with rays aimed at points
+uniform in the medium's box, ``MISS_SAMPLES`` of them).
 """
 import dataclasses
 import gc
@@ -28,11 +30,12 @@ from nlvrl._device import owned
 from nlvrl.bench import Figure, benchmark, time_call
 from nlvrl.media import marcher
 from nlvrl.media.nonlinear import scene_medium
-from nlvrl.media.point_connections import PointConnections
+from nlvrl.media.point_connections import PointConnections, miss_rate
 
 PAIRS = 4096   # connect() pays a fixed cost per call (its loops trace the march anew): amortised here
 RAYS = 1 << 15
 REPEATS = 3
+MISS_SAMPLES = 2048
 
 
 @dataclasses.dataclass
@@ -87,13 +90,14 @@ def _rates(field):
 
     march_timing = time_call(march, repeats=REPEATS)
     pieces = int(dr.sum(result["pieces"])[0]) / RAYS
-    return connect_timing, record, march_timing, pieces, connections
+    missed = miss_rate(connections, mi.Point3f(*camera), False, MISS_SAMPLES, seed=3, toward=scenes.FURNACE_BOX)
+    return connect_timing, record, march_timing, pieces, connections, missed
 
 
 @benchmark("connections")
 def connection_benchmarks():
     for field in ("layered", "smooth"):
-        connect_timing, record, march_timing, pieces, connections = _rates(field)
+        connect_timing, record, march_timing, pieces, connections, missed = _rates(field)
         rate = PAIRS / connect_timing.median_s
         rays = RAYS / march_timing.median_s
         yield Figure(f"connections.{field}", rate, "pairs/s",
@@ -104,4 +108,5 @@ def connection_benchmarks():
                       "settings": {"connection_tolerance": connections.tolerance,
                                    "connection_iterations": connections.iterations,
                                    "connection_starts": connections.starts, "connection_scan": connections.scan},
-                      "compile_s": connect_timing.compile_s, "rays": RAYS})
+                      "miss_rate": missed["miss_rate"], "miss_standard_error": missed["standard_error"],
+                      "miss_pairs": missed["pairs"], "compile_s": connect_timing.compile_s, "rays": RAYS})

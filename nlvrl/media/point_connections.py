@@ -57,7 +57,7 @@ Per field type:
   just below it differ by that face's refraction (``docs/design.md`` §15 measures the
   share).
 - **Smooth and grid**: Newton on the two launch angles. Its starts: a scan of
-  ``connection_scan`` angles over the circle in the plane through A, B and ∇n²(A) (for a
+  :data:`PLANE_SCAN` angles over the circle in the plane through A, B and ∇n²(A) (for a
   linear n² every connection lies in it: a parabola), each sign change of the in-plane miss
   giving one start at its secant root; and ``connection_starts`` more around the straight
   direction (itself, then a Fibonacci spiral over the sphere). Each iteration marches once
@@ -86,9 +86,8 @@ connection_iterations    int    24       refinement marches of a bracket (layere
 connection_starts        int    8        Newton starts per pair around the straight
                                          direction (smooth, grid), besides the plane
                                          scan's, in [1, 64]
-connection_scan          int    256      launch angles scanned per pair: over [0, π] in
-                                         the layer plane (layered), over the circle in
-                                         the plane of ∇n² (smooth, grid), in [8, 8192]
+connection_scan          int    1024     launch angles scanned per pair over [0, π] in
+                                         the layer plane (layered), in [8, 8192]
 =======================  =====  =======  ================================================
 
 Example::
@@ -117,7 +116,9 @@ CRITICAL_SIDE = 1e-6
 TOLERANCE = (1e-5, 0.0, 1e-2)
 ITERATIONS = (24, 1, 200)
 STARTS = (8, 1, 64)
-SCAN = (256, 8, 8192)
+SCAN = (1024, 8, 8192)
+#: Launch angles of the plane scan that seeds Newton (smooth, grid fields).
+PLANE_SCAN = 128
 #: The layered scan is refined in this many intervals per pair, by this many angles each.
 REFINED_INTERVALS = 8
 REFINED = 31
@@ -569,7 +570,7 @@ class PointConnections:
         sign change of the signed miss between neighbours. For a linear n² every ray from A
         to B lies in that plane (a parabola in it); elsewhere the plane holds a start near
         each root that the field bends little out of it."""
-        scan = self.scan
+        scan = PLANE_SCAN
         straight = dr.normalize(B - A)
         uphill = _uphill(self.medium.field, A, straight, self._gradient_spacing)
         normal = dr.cross(straight, uphill)
@@ -669,13 +670,14 @@ class PointConnections:
         found.count = count
 
 
-def miss_rate(connections, A, inside, samples, seed=0):
+def miss_rate(connections, A, inside, samples, seed=0, toward=None):
     """The share of connections the solver misses, measured on points known to be reached:
-    rays leave each A in uniform directions, B is the marched ray's point at a uniform arc
-    length in (0, one scene diagonal) (rays that end before it, at a surface or by escaping,
-    make no pair), and a pair is missed when no connection found leaves A within
-    :data:`DUPLICATE_SPREAD` tolerances / √J of the ray's direction. It is the missed share
-    of the measure dΩ(A) ds over the rays' first diagonal.
+    rays leave each A in uniform directions (or, with ``toward``, aimed at points uniform in
+    that box), B is the marched ray's point at a uniform arc length in (0, one scene
+    diagonal) (rays that end before it, at a surface or by escaping, make no pair), and a
+    pair is missed when no connection found leaves A within :data:`DUPLICATE_SPREAD`
+    tolerances / √J of the ray's direction. It is the missed share of the measure dΩ(A) ds
+    (weighted by the aiming density with ``toward``) over the rays' first diagonal.
 
     Parameters
     ----------
@@ -688,6 +690,8 @@ def miss_rate(connections, A, inside, samples, seed=0):
         Rays per start point, >= 1.
     seed : int
         The directions' and arc lengths' random stream.
+    toward : pair of 3-sequences, optional
+        A box (min, max) to aim the rays at: a camera outside the medium toward it.
 
     Returns a dict: ``pairs`` (rays that made a point B), ``missed``, ``miss_rate`` and its
     binomial ``standard_error``.
@@ -698,9 +702,14 @@ def miss_rate(connections, A, inside, samples, seed=0):
     start = dr.arange(mi.UInt32, starts * samples) // samples
     sampler = mi.load_dict({"type": "independent"})
     sampler.seed(seed, starts * samples)
-    direction = mi.warp.square_to_uniform_sphere(sampler.next_2d())
-    arc = sampler.next_1d() * dr.opaque(mi.Float, connections.diagonal)
     origin = _take(A, start)
+    if toward is None:
+        direction = mi.warp.square_to_uniform_sphere(sampler.next_2d())
+    else:
+        low, high = (mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in corner)) for corner in toward)
+        aim = low + (high - low) * mi.Vector3f(sampler.next_1d(), sampler.next_1d(), sampler.next_1d())
+        direction = dr.normalize(aim - origin)
+    arc = sampler.next_1d() * dr.opaque(mi.Float, connections.diagonal)
     inside = dr.gather(mi.Bool, mi.Bool(inside) | dr.zeros(mi.Bool, starts), start)
     target = _point_at(connections, origin, direction, inside, arc)
     made = dr.isfinite(target.x)
