@@ -435,7 +435,8 @@ class PointConnections:
         angles = angles[:, used]
         valid = np.isfinite(angles)
         angles = np.where(valid, np.clip(angles, 0.0, np.pi), np.pi)
-        return (owned(mi.Float, angles.astype(np.float32).ravel()), owned(mi.UInt32, valid.ravel().astype(np.uint32)) > 0,
+        return (owned(mi.Float, angles.astype(np.float32).ravel()),
+                owned(mi.UInt32, valid.ravel().astype(np.uint32)) > 0,
                 angles.shape[1])
 
     def _refine_scan(self, theta, f, distance, scan, pairs, scan_misses):
@@ -600,7 +601,8 @@ class PointConnections:
         pair_p, direction_p = self._plane_starts(A, B, inside, active, pairs)
         fixed = dr.arange(mi.UInt32, pairs * self.starts)
         pair_f = fixed // self.starts
-        direction_f = _starts(dr.normalize(_take(B, pair_f) - _take(A, pair_f)), self.starts, fixed - pair_f * self.starts)
+        direction_f = _starts(dr.normalize(_take(B, pair_f) - _take(A, pair_f)), self.starts,
+                              fixed - pair_f * self.starts)
         # Lanes sorted by pair (the duplicates' test compares neighbours of one pair).
         pair_np = np.concatenate([pair_f.numpy(), pair_p.numpy()]).astype(np.uint32)
         order = owned(mi.UInt32, np.argsort(pair_np, kind="stable").astype(np.uint32))
