@@ -280,7 +280,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
                     else (VRL_SET_INDIRECT_BEAM_RADIUS, self.vrl_count))
         defaults = {"beam_radius": default_beam_radius(DIRECT_BEAM_RADIUS, self.vrl_count),
                     "indirect_beam_radius": default_beam_radius(*indirect)}
-        self._radii_given = {key for key in defaults if props.has_property(key)}
+        self._radii_given = {key for key in defaults if key in props}
         self.beam_radii = {key: read_radius(props, key, value) for key, value in defaults.items()}
         needs_vrls = self.photons.components.name != "single" or self.single_scattering == "beams"
         if needs_vrls and self.vrl_count == 0:
