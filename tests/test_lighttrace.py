@@ -432,6 +432,7 @@ def first_surfaces(scene, bounces=4, grid=24):
     paths = [[] for _ in range(grid * grid)]
     open_lanes = np.ones(grid * grid, bool)
     for _ in range(bounces):
+        dr.eval(ray)   # every bounce then traces the same kernel (cached after the first)
         si = scene.ray_intersect(ray)
         while True:   # through null surfaces
             null = si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
