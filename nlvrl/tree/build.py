@@ -279,34 +279,34 @@ def _ploc_hierarchy(lo, hi, intensity, radius=8):
     weight = intensity @ LUMINANCE
     order, _ = _morton_order(0.5 * (lo + hi), 21)
     cap = 2 * n - 1
-    node_lo = np.empty((cap, 3)); node_hi = np.empty((cap, 3)); node_w = np.empty(cap)
-    node_lo[:n], node_hi[:n], node_w[:n] = lo, hi, weight
     left = np.full(cap, -1, np.int64); right = np.full(cap, -1, np.int64)
     clusters = order.astype(np.int64)     # live cluster node ids in Morton order
+    # The live clusters' boxes and weights, kept in their Morton order (no gathers per round).
+    c_lo, c_hi, c_w = lo[clusters], hi[clusters], weight[clusters]
     count = n
     while clusters.size > 1:
         m = clusters.size
         r = min(radius, m - 1)
-        c_lo, c_hi, c_w = node_lo[clusters], node_hi[clusters], node_w[clusters]
-        # cost[k, i]: merging cluster i with cluster i+k+1 (inf past the end).
-        cost = np.full((r, m), np.inf)
+        # both[i, k] for k < r: merging cluster i with cluster i+k+1; both[i, r+k]: with
+        # cluster i−k−1 (the same costs, shifted); inf past either end. Rows per cluster keep
+        # the reductions below contiguous.
+        both = np.full((m, 2 * r), np.inf)
         for k in range(1, r + 1):
             ext = np.maximum(c_hi[k:], c_hi[:-k]) - np.minimum(c_lo[k:], c_lo[:-k])
-            cost[k - 1, :m - k] = (c_w[k:] + c_w[:-k]) * np.einsum("ij,ij->i", ext, ext)
-        # Best partner over the window on both sides; left-side costs are shifted right-side ones.
-        both = np.full((2 * r, m), np.inf)
-        both[:r] = cost
-        for k in range(1, r + 1):
-            both[r + k - 1, k:] = cost[k - 1, :m - k]
+            cost = (c_w[k:] + c_w[:-k]) * np.einsum("ij,ij->i", ext, ext)
+            both[:m - k, k - 1] = cost
+            both[k:, r + k - 1] = cost
+        best = np.argmin(both, axis=1)
         # Ties (identical or zero-power clusters) are broken by a hash of the pair, so that
         # mutually-best pairs stay plentiful instead of forming chains that merge one per round.
-        tie = np.full((2 * r, m), np.inf)
-        for k in range(1, r + 1):
-            h = _pair_hash(clusters[:m - k], clusters[k:])
-            tie[k - 1, :m - k] = h
-            tie[r + k - 1, k:] = h
-        lowest = both == both.min(axis=0)
-        best = np.argmin(np.where(lowest, tie, np.inf), axis=0)
+        lowest = both == both[np.arange(m), best][:, None]
+        tied = np.flatnonzero(lowest.sum(axis=1) > 1)
+        if tied.size:
+            columns = np.arange(2 * r)
+            offsets = np.where(columns < r, columns + 1, r - 1 - columns)
+            partners = np.clip(tied[:, None] + offsets, 0, m - 1)
+            tie = _pair_hash(clusters[tied][:, None], clusters[partners])
+            best[tied] = np.argmin(np.where(lowest[tied], tie, np.inf), axis=1)
         offset = np.where(best < r, best + 1, -(best - r + 1))
         partner = np.arange(m) + offset
         mutual = partner[partner] == np.arange(m)
@@ -315,16 +315,16 @@ def _ploc_hierarchy(lo, hi, intensity, radius=8):
         b = partner[a]
         new = np.arange(count, count + a.size)
         left[new], right[new] = clusters[a], clusters[b]
-        node_lo[new] = np.minimum(node_lo[clusters[a]], node_lo[clusters[b]])
-        node_hi[new] = np.maximum(node_hi[clusters[a]], node_hi[clusters[b]])
-        node_w[new] = node_w[clusters[a]] + node_w[clusters[b]]
+        merged_lo, merged_hi = np.minimum(c_lo[a], c_lo[b]), np.maximum(c_hi[a], c_hi[b])
+        merged_w = c_w[a] + c_w[b]
         count += a.size
         # The merged cluster takes the place of its first member; the second leaves.
         clusters = clusters.copy()
         clusters[a] = new
+        c_lo[a], c_hi[a], c_w[a] = merged_lo, merged_hi, merged_w
         keep = np.ones(m, bool)
         keep[b] = False
-        clusters = clusters[keep]
+        clusters, c_lo, c_hi, c_w = clusters[keep], c_lo[keep], c_hi[keep], c_w[keep]
     # Renumber: internal nodes in reverse creation order (root first), leaves after.
     internal = np.arange(count - 1, n - 1, -1)
     new_id = np.empty(cap, np.int64)
