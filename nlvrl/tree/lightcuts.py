@@ -131,9 +131,10 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         estimate = dr.select(leaf, rep_value, dr.minimum(rep_value * ratio, bound))
         return luminance(bound), estimate, leaf
 
-    # Phase 1: the cut is the root, estimated by its representative. The cut's nodes live in
-    # slots that never move; the heap orders (key, slot) pairs of the cut's internal nodes
-    # only (leaves are never split), so sifting moves one word and skips the leaves.
+    # Phase 1: the cut is the root, estimated by its representative. The cut's internal nodes
+    # live in slots that never move; the heap orders their (key, slot) pairs. Leaves are never
+    # split: their estimates go straight into ``leaf_sum`` and take no slot, so a split writes
+    # a slot per internal child only, and sifting moves one word.
     root = dr.zeros(mi.UInt32, width)
     heap = local_heap.allocate(max_cut)
     slots = dr.alloc_local(CutSlot, int(max_cut))
@@ -143,6 +144,7 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     heap[root] = local_heap.entry(key, root)
     slots[root] = CutSlot(root, estimate, value)
     heap_size = dr.select(leaf, 0, dr.full(mi.UInt32, 1, width))
+    leaf_sum = dr.select(leaf, estimate, dr.zeros(mi.Color3f, width))
     cut_size = dr.full(mi.UInt32, 1, width)
     evaluations = dr.full(mi.UInt32, 1, width)
 
@@ -150,7 +152,7 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         return active & (heap_size > 0) & (top_key > error_threshold * luminance(total)) & (cut_size < max_cut)
 
     # Phase 2: split the node of largest bound until all bounds are small.
-    def body(heap, slots, heap_size, cut_size, total, evaluations, split):
+    def body(heap, slots, heap_size, cut_size, total, leaf_sum, evaluations, split):
         top = heap.read(root, split)
         top_slot = local_heap.item_of(top)
         parent = slots.read(top_slot, split)
@@ -163,8 +165,9 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         key_a, estimate_a, leaf_a = describe(view_a, value_a, split)
         key_b, estimate_b, leaf_b = describe(view_b, value_b, split)
         total = dr.select(split, total + estimate_a + estimate_b - parent.estimate, total)
-        slots.write(CutSlot(a, estimate_a, value_a), top_slot, split)   # a takes its parent's slot
-        slots.write(CutSlot(b, estimate_b, value_b), cut_size, split)   # b a new one
+        leaf_sum += dr.select(split & leaf_a, estimate_a, 0) + dr.select(split & leaf_b, estimate_b, 0)
+        slots.write(CutSlot(a, estimate_a, value_a), top_slot, split & ~leaf_a)   # a takes its parent's slot
+        slots.write(CutSlot(b, estimate_b, value_b), cut_size, split & ~leaf_b)   # b a new one
         # The larger internal child replaces the top (it sinks less far), the other is
         # pushed (it rises less far); with no internal child the top is popped.
         a_first = ~leaf_a & (leaf_b | (key_a >= key_b))
@@ -180,20 +183,24 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         cut_size = dr.select(split, cut_size + 1, cut_size)
         evaluations = dr.select(split, evaluations + 1, evaluations)
         split = wants_split(local_heap.key_of(heap.read(root, split)), total, heap_size, cut_size) & split
-        return heap, slots, heap_size, cut_size, total, evaluations, split
+        return heap, slots, heap_size, cut_size, total, leaf_sum, evaluations, split
 
-    heap, slots, heap_size, cut_size, _, evaluations, _ = dr.while_loop(
-        (heap, slots, heap_size, cut_size, estimate, evaluations, wants_split(key, estimate, heap_size, cut_size)),
-        lambda heap, slots, heap_size, cut_size, total, evaluations, split: split, body,
-        labels=("heap", "slots", "heap_size", "cut_size", "total", "evaluations", "split"), mode=mode)
+    heap, slots, heap_size, cut_size, _, leaf_sum, evaluations, _ = dr.while_loop(
+        (heap, slots, heap_size, cut_size, estimate, leaf_sum, evaluations,
+         wants_split(key, estimate, heap_size, cut_size)),
+        lambda heap, slots, heap_size, cut_size, total, leaf_sum, evaluations, split: split, body,
+        labels=("heap", "slots", "heap_size", "cut_size", "total", "leaf_sum", "evaluations", "split"), mode=mode)
 
-    # Phase 3: sum the cut afresh (the running total only steered the loop).
-    def add(slots, slot, estimate):
-        estimate += slots.read(dr.minimum(slot, max_cut - 1), slot < cut_size).estimate
-        return slots, slot + 1, estimate
+    # Phase 3: sum the cut afresh (the running total only steered the loop): the leaves, and
+    # the internal nodes left in the heap.
+    def add(heap, slots, index, estimate):
+        more = index < heap_size
+        slot = local_heap.item_of(heap.read(dr.minimum(index, max_cut - 1), more))
+        estimate += slots.read(slot, more).estimate
+        return heap, slots, index + 1, estimate
 
-    _, _, estimate = dr.while_loop((slots, dr.zeros(mi.UInt32, width), dr.zeros(mi.Color3f, width)),
-                                   lambda slots, slot, estimate: slot < cut_size, add, mode=mode)
+    _, _, _, estimate = dr.while_loop((heap, slots, dr.zeros(mi.UInt32, width), leaf_sum),
+                                      lambda heap, slots, index, estimate: index < heap_size, add, mode=mode)
     return LightcutResult(dr.select(active, estimate, 0), dr.select(active, cut_size, 0),
                           dr.select(active, evaluations, 0))
 
