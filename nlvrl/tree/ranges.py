@@ -136,7 +136,11 @@ def segment_range_sum(tree, origin, direction, length, radius, leaf_estimate, ac
         meets = walk.alive & segment_meets_box(origin, direction, length, bmin - grow, bmax + grow, walk.alive)
         is_leaf = leaf_vrl > 0
         at_leaf = meets & is_leaf
-        walk.total += leaf_estimate(leaf_vrl - 1, at_leaf)
+        # A branch, not a masked sum: on the LLVM backend a packet whose lanes all pass
+        # no leaf skips the estimate (most steps test boxes only).
+        walk.total = dr.if_stmt((walk.total, leaf_vrl, at_leaf), at_leaf,
+                                lambda total, leaf_vrl, at_leaf: total + leaf_estimate(leaf_vrl - 1, at_leaf),
+                                lambda total, leaf_vrl, at_leaf: total, mode=mode)
         walk.entered += mi.UInt32(meets)
         walk.leaves += mi.UInt32(at_leaf)
         walk.node = dr.select(meets & ~is_leaf, walk.node + 1, skip)
