@@ -103,10 +103,10 @@ def render(scene, props, spp, seed):
     return image
 
 
-def t_test(means, expected):
+def t_test(means, expected, alternative="two-sided"):
     means = np.asarray(means, np.float64)
     error = means.std(ddof=1) / math.sqrt(len(means))
-    return stats.ttest_1samp(means, expected), error
+    return stats.ttest_1samp(means, expected, alternative=alternative), error
 
 
 def check_mean(means, expected, max_relative_error, label):
@@ -371,12 +371,13 @@ def test_vpm_in_the_tir_trap_is_exact_with_the_defaults_and_not_with_a_cap():
     """K = 6 renders with the defaults, 100k volume photons at 4×4, under ``basic``: a render
     spreads by 2.2% (the photon map; 4.5% at 30k photons), so the standard error is ~0.9% and
     the test resolves a bias of ~4% (8 renders read −1.2%, the radius's bias near the mirrors).
-    Three renders with ``max_depth`` 32 read 14% dark and are rejected."""
+    Four renders with ``max_depth`` 32 read 14% dark and are rejected by a one-sided test (a cap
+    only loses light; with three renders, t ≈ −10 on 2 degrees of freedom sat at p ≈ 0.01)."""
     scene, means = trap_means("nlvrl_vpm", 6)
     check_mean(means, exact(scene, "basic"), TRAP_CASES["nlvrl_vpm"][4], "nlvrl_vpm in the TIR trap")
-    _, capped = trap_means("nlvrl_vpm", 3, {"max_depth": TRAP_CAP})
-    result, _ = t_test(capped, exact(scene, "basic"))
-    assert result.pvalue < SIGNIFICANCE and np.mean(capped) < exact(scene, "basic"), (
+    _, capped = trap_means("nlvrl_vpm", 4, {"max_depth": TRAP_CAP})
+    result, _ = t_test(capped, exact(scene, "basic"), alternative="less")
+    assert result.pvalue < SIGNIFICANCE, (
         f"a cap of {TRAP_CAP}: {np.mean(capped) / exact(scene, 'basic'):.4f} of the answer passes (p = {result.pvalue:.3g})")
 
 
