@@ -268,6 +268,23 @@ def test_fake_sweep_reads_records_and_scores_per_camera_ray_model(fake_quick, fa
         assert (fake_quick / "charts" / name).is_file()
 
 
+def test_log_log_slope_recovers_a_power_law():
+    counts = [1000, 2000, 4000, 8000]
+    assert charts.log_log_slope(counts, [3.0 * c ** 0.5 for c in counts]) == pytest.approx(0.5)
+    assert charts.log_log_slope(counts, [7.0 / c for c in counts]) == pytest.approx(-1.0)
+    assert charts.log_log_slope([1000, 1000], [1.0, 2.0]) is None        # one count
+    assert charts.log_log_slope(counts, [1.0, 0.0, 1.0, 1.0]) is None    # no logarithm of 0
+
+
+def test_summary_gives_each_count_sweeps_slopes(fake_quick):
+    """The fake LC's noise halves at 4× the count: its RMSE slope is near −0.5, and the summary says so."""
+    lines = charts.scaling_lines(charts.load_results(fake_quick).sweep_rows())
+    row = next(line for line in lines if line.startswith("| Fake LC (curved) |"))
+    rmse_slope = float(row.strip("| ").split("|")[-1])
+    assert -0.8 < rmse_slope < -0.25, row
+    assert "## Scaling with the count" in (fake_quick / "summary.md").read_text()
+
+
 def test_interrupted_run_resumes_without_repeating_points(fake_file, tmp_path, monkeypatch):
     out = tmp_path / "run"
     # Renders: the curved and linear references (two independent halves each), the first

@@ -460,6 +460,35 @@ def bias_lines(results):
     return lines
 
 
+def log_log_slope(xs, ys):
+    """Least-squares slope of log y against log x, or None with fewer than two distinct
+    positive x (or a non-positive, non-finite y)."""
+    xs, ys = np.asarray(xs, np.float64), np.asarray(ys, np.float64)
+    if len(set(xs.tolist())) < 2 or not (np.all(xs > 0) and np.all(ys > 0) and np.all(np.isfinite(ys))):
+        return None
+    return float(np.polyfit(np.log(xs), np.log(ys), 1)[0])
+
+
+def scaling_lines(rows):
+    """The count sweeps' log–log slopes: render time (the camera pass), total time and RMSE
+    against the count, per series. Brute force's render time grows like the count (slope ≈ 1)
+    and a light tree's should grow far slower; an RMSE slope above 0 is an error that rises
+    with the count."""
+    series = {name: group for name, group in _series([r for r in rows if r["count_param"]], "count").items()
+              if len({r["count"] for r in group}) > 1}
+    if not series:
+        return []
+    lines = ["", "## Scaling with the count", "",
+             "Log–log slopes over each count sweep (least squares; 1 is linear growth, 0 none).", "",
+             "| series | counts | render time | total time | RMSE |", "|---|---|---|---|---|"]
+    for name, group in series.items():
+        counts = [r["count"] for r in group]
+        slopes = [log_log_slope(counts, [r.get(key) for r in group]) for key in ("render_s", "total_s", "rmse")]
+        lines.append(f"| {name} | {_fmt(min(counts))}–{_fmt(max(counts))} | "
+                     + " | ".join("—" if slope is None else f"{slope:+.2f}" for slope in slopes) + " |")
+    return lines
+
+
 def summary_markdown(results):
     """The whole summary.md text."""
     experiment = results.experiment
@@ -502,6 +531,7 @@ def summary_markdown(results):
                      else "include JIT compilation (no warm-up in this preset)") + compiles_note(rows) + ".",
                   "", table, "",
                   f"Finding: {finding(target, chosen)}"]
+    lines += scaling_lines(sweep)
     if sweep:
         lines += ["", "## All points", "",
                   "| method | count | spp | total (s) | RMSE | relative MSE | mean relative bias |",
