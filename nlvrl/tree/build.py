@@ -319,8 +319,7 @@ def _ploc_hierarchy(lo, hi, intensity, radius=8):
         merged_w = c_w[a] + c_w[b]
         count += a.size
         # The merged cluster takes the place of its first member; the second leaves.
-        clusters = clusters.copy()
-        clusters[a] = new
+        clusters[a] = new     # clusters is this function's own array (astype, then masks copy)
         c_lo[a], c_hi[a], c_w[a] = merged_lo, merged_hi, merged_w
         keep = np.ones(m, bool)
         keep[b] = False
