@@ -4,17 +4,17 @@ A unit cube of fog (σt 0.8, albedo 0.8, constant index 1.2) over a diffuse floo
 area light above it, seen from outside; none of the shipped scenes looks like it. 128², 1 spp,
 multiple scattering, 16k VRLs, linear camera rays (the index is constant, so curved ones
 would trace the same lines). Each configuration renders once untimed (compiling its
-kernels), then is timed as the median of three renders with other seeds. Figures: the
-camera pass (``render_s``) of deterministic and stochastic lightcuts against brute force,
-and the whole render call's wall time against brute force's.
+kernels; its excess over the median is ``compile_s``), then is timed as the median of three
+renders with other seeds. Figures: the camera pass (``render_s``) of deterministic and
+stochastic lightcuts against brute force, and the whole render call's wall time against
+brute force's.
 """
 import statistics
-import time
 
 import drjit as dr
 import mitsuba as mi
 
-from nlvrl.bench import Figure, benchmark
+from nlvrl.bench import Figure, benchmark, time_call
 
 RESOLUTION = 128
 VRL_COUNT = 16_000
@@ -46,27 +46,31 @@ def user_scene():
 
 
 def _timed(scene, props):
-    """(median wall seconds of the render call, median camera-pass seconds, last record)."""
+    """(:class:`~nlvrl.bench.Timing` of the render call, median camera-pass seconds, last record),
+    each call at a new seed."""
     integrator = mi.load_dict(props)
-    walls, renders = [], []
-    for seed in range(REPEATS + 1):
-        start = time.perf_counter()
-        dr.eval(mi.render(scene, integrator=integrator, spp=1, seed=seed))
-        dr.sync_thread()
-        if seed:   # seed 0 compiles
-            walls.append(time.perf_counter() - start)
-            renders.append(integrator.record["render_s"])
-    return statistics.median(walls), statistics.median(renders), dict(integrator.record)
+    seeds = iter(range(REPEATS + 1))
+    renders = []
+
+    def render():
+        dr.eval(mi.render(scene, integrator=integrator, spp=1, seed=next(seeds)))
+        renders.append(integrator.record["render_s"])
+
+    timing = time_call(render, repeats=REPEATS)
+    return timing, statistics.median(renders[1:]), dict(integrator.record)
 
 
 @benchmark("user_scene")
 def user_scene_lightcuts():
     scene = mi.load_dict(user_scene())
     results = {label: _timed(scene, {**VRL, **settings}) for label, settings in MODES}
-    brute_wall, brute_render, brute_record = results["brute force"]
+    brute_timing, brute_render, brute_record = results["brute force"]
+    brute_wall = brute_timing.median_s
     for label, _ in MODES[1:]:
-        wall, render, record = results[label]
-        extra = dict(wall_s=wall, brute_force_wall_s=brute_wall, wall_speed_up=brute_wall / wall,
+        timing, render, record = results[label]
+        wall = timing.median_s
+        extra = dict(wall_s=wall, compile_s=timing.compile_s, brute_force_wall_s=brute_wall,
+                     wall_speed_up=brute_wall / wall,
                      render_speed_up=brute_render / render, trace_s=record["trace_s"], build_s=record["build_s"],
                      pair_evaluations=record["pair_evaluations"],
                      brute_force_pair_evaluations=brute_record["pair_evaluations"],
