@@ -60,6 +60,7 @@ class Piece:
     next_cell: mi.Vector3i       # cell after that change
     total_internal_reflection: mi.Bool
     ior: mi.Float                # refractive index along the piece
+    face_axis: mi.Int32          # the axis normal to the planar face that ends the piece; -1: none
 
 
 class IndexField:
@@ -87,7 +88,7 @@ class ConstantField(IndexField):
     def piece(self, p, d, cell):
         width = dr.width(p)
         return Piece(d, dr.full(mi.Float, dr.inf, width), d, cell, dr.zeros(mi.Bool, width),
-                     dr.full(mi.Float, self.ior, width))
+                     dr.full(mi.Float, self.ior, width), dr.full(mi.Int32, -1, width))
 
     def index_at(self, p):
         return dr.full(mi.Float, self.ior, dr.width(p))
@@ -203,7 +204,8 @@ class LayeredField(IndexField):
         tir &= has_face
         next_cell = mi.Vector3i(cell)
         next_cell[axis] = dr.select(tir, k, beyond)
-        return Piece(d, length, dr.select(has_face, new_d, d), next_cell, tir, n1)
+        return Piece(d, length, dr.select(has_face, new_d, d), next_cell, tir, n1,
+                     dr.full(mi.Int32, axis, dr.width(d)))
 
 
 class GridField(IndexField):
@@ -323,7 +325,7 @@ class GridField(IndexField):
         for a in range(3):
             crossed = has_face & ~tir & (face_axis == a)
             next_cell[a] = dr.select(crossed, cur[a] + step[a], cur[a])
-        return Piece(d, t_face, new_d, next_cell, tir, n_here)
+        return Piece(d, t_face, new_d, next_cell, tir, n_here, face_axis)
 
 
 class SmoothField(IndexField):
@@ -407,7 +409,9 @@ class SmoothField(IndexField):
         chord = x1 - p
         length = dr.norm(chord)
         direction = dr.select(length > 0, chord / length, d)
-        return Piece(direction, length, dr.normalize(v1), cell, dr.zeros(mi.Bool, dr.width(p)), n)
+        # The chord ends at no planar face: the direction turns by the step.
+        return Piece(direction, length, dr.normalize(v1), cell, dr.zeros(mi.Bool, dr.width(p)), n,
+                     dr.full(mi.Int32, -1, dr.width(p)))
 
 
 def gladstone_dale_index(temperature, pressure, gladstone_dale_constant=2.26e-4, gas_constant=287.05):

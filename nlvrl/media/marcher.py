@@ -82,6 +82,8 @@ class MarchEvent:
     depth: mi.UInt32            # SCATTER and SURFACE events before this piece
     ior: mi.Float               # refractive index along the piece (1 outside)
     reflects: mi.Bool           # FACE only: the path turns back by total internal reflection
+    face_axis: mi.Int32         # FACE only: the axis normal to the face (its plane), -1 where the
+                                # piece ends at no planar face (a step of the ray equation)
 
 
 @dataclasses.dataclass
@@ -201,12 +203,14 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
             t_field = dr.select(s.inside, piece.length, dr.inf)
             ior = dr.select(s.inside, piece.ior, 1.0)
             reflects = s.inside & piece.total_internal_reflection
+            face_axis = piece.face_axis
         else:
             piece = None
             piece_dir, t_field = s.d, dr.full(mi.Float, dr.inf, lanes)
             # One piece per surface here: the index lookup costs little.
             ior = dr.select(s.inside, field.index_at(s.p), 1.0) if field is not None else dr.ones(mi.Float, lanes)
             reflects = dr.zeros(mi.Bool, lanes)
+            face_axis = dr.full(mi.Int32, -1, lanes)
 
         # Free flight along the piece.
         if scatter_here:
@@ -238,7 +242,8 @@ def march(scene, medium, origin, direction, inside, sampler, on_event, user_stat
         event = MarchEvent(kind=kind, origin=mi.Point3f(s.p), direction=mi.Vector3f(piece_dir), length=length,
                            inside=mi.Bool(s.inside), optical_depth=mi.Float(s.optical_depth),
                            optical_depth_end=optical_depth_end, si=si, depth=mi.UInt32(s.depth), ior=ior,
-                           reflects=mi.Bool(reflects & (kind == FACE)))
+                           reflects=mi.Bool(reflects & (kind == FACE)),
+                           face_axis=dr.select(kind == FACE, face_axis, -1))
         if hold_faces:
             def report(event, user_state, sampler):
                 user_state, next_d, keep = on_event(event, user_state, sampler)

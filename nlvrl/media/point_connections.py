@@ -104,9 +104,9 @@ import mitsuba as mi
 import numpy as np
 
 from nlvrl._device import owned
-from nlvrl.media import marcher, radiance
+from nlvrl.media import marcher, mirrors, radiance
 from nlvrl.media.connections import straight_connection
-from nlvrl.media.fields import LayeredField
+from nlvrl.media.fields import GridField, LayeredField
 from nlvrl.params import read_float, read_integer
 
 #: The critical angles' samples lie this many radians either side (float32 launch angles
@@ -157,6 +157,7 @@ class Connections:
     transmittance: mi.Float    # exp(−optical_depth)
     index_factor: mi.Float     # the radiance model's 1/ñ²(B) (1 at constant index)
     jacobian: mi.Float         # dA⊥(B)/dΩ(A): replaces d²
+    throughput: mi.Spectrum    # the planar mirrors' reflectances on the way (1 without)
     count: mi.UInt32           # per pair: connections found
     unconverged: mi.UInt32     # per pair: brackets or starts that ended above the tolerance
 
@@ -171,6 +172,81 @@ class _Closest:
     optical_depth: mi.Float    # σt × medium length from A to it
     inside: mi.Bool            # whether it lies in the medium
     travelled: mi.Float        # arc length of the pieces marched so far
+    throughput: mi.Spectrum    # the reflectances of the mirrors reflected in before it
+    reflected: mi.Spectrum     # the same for the pieces marched so far
+
+
+def _axis_vector(axis):
+    """The unit vector of coordinate ``axis`` (0, 1, 2) per lane; 0 where it is -1."""
+    return mi.Vector3f(*(dr.select(axis == a, 1.0, 0.0) for a in range(3)))
+
+
+@dataclasses.dataclass
+class _RayTangents:
+    """Derivatives of a marched ray for two perturbations of its launch direction, carried
+    from piece to piece (the shot's second user state): where every piece ends at a plane (an
+    index face normal to an axis, a flat surface), the end point's derivative is the plane's
+    intersection's, and the next direction's is Snell's law's at that face (or the
+    reflection's) differentiated. A piece is closed when the next event arrives, which
+    brings the next piece's index and direction."""
+    origin_1: mi.Vector3f      # ∂(piece origin)/∂t₁
+    direction_1: mi.Vector3f   # ∂(piece direction)/∂t₁
+    origin_2: mi.Vector3f
+    direction_2: mi.Vector3f
+    nearest_1: mi.Vector3f     # ∂(closest point)/∂t₁, across the ray
+    nearest_2: mi.Vector3f
+    started: mi.Bool           # a piece has been opened
+    direction: mi.Vector3f     # the open piece's direction, length, index
+    length: mi.Float
+    ior: mi.Float
+    normal: mi.Vector3f        # the plane that ends it
+    turns: mi.Bool             # it ends in a reflection (total, or at a mirror)
+    refracts: mi.Bool          # it ends at an index face that refracts
+
+    @staticmethod
+    def start(tangent_1, tangent_2):
+        width = dr.width(tangent_1)
+        zero = dr.zeros(mi.Vector3f, width)
+        return _RayTangents(origin_1=dr.zeros(mi.Vector3f, width), direction_1=mi.Vector3f(tangent_1),
+                            origin_2=dr.zeros(mi.Vector3f, width), direction_2=mi.Vector3f(tangent_2),
+                            nearest_1=zero, nearest_2=dr.zeros(mi.Vector3f, width),
+                            started=dr.zeros(mi.Bool, width), direction=dr.zeros(mi.Vector3f, width),
+                            length=dr.zeros(mi.Float, width), ior=dr.ones(mi.Float, width),
+                            normal=dr.zeros(mi.Vector3f, width), turns=dr.zeros(mi.Bool, width),
+                            refracts=dr.zeros(mi.Bool, width))
+
+    def open(self, event, length, mirror):
+        """Remember the piece of ``event`` (its plane: the face's axis, or the surface's normal)."""
+        face = event.kind == marcher.FACE
+        self.started = mi.Bool(True) | self.started
+        self.direction, self.length, self.ior = mi.Vector3f(event.direction), mi.Float(length), mi.Float(event.ior)
+        self.normal = dr.select(face, _axis_vector(event.face_axis), mi.Vector3f(event.si.n))
+        self.turns = (face & event.reflects) | mirror
+        self.refracts = face & ~event.reflects
+
+    def close_previous(self, event):
+        """The derivatives at the start of ``event``'s piece, from the open one's."""
+        d, n = self.direction, self.normal
+        d_n = dr.dot(d, n)
+        eta = self.ior / event.ior
+        out = event.direction
+        for k in (1, 2):
+            origin, direction = getattr(self, f"origin_{k}"), getattr(self, f"direction_{k}")
+            end = dr.fma(direction, self.length, origin)
+            end = dr.fma(d, -dr.dot(end, n) / dr.select(d_n != 0, d_n, 1.0), end)
+            reflected = direction - 2.0 * dr.dot(direction, n) * n
+            # Snell at a face normal to n: the tangential part scales by η, the normal part
+            # follows from n₂² out_n² = n₂² − n₁² (1 − d_n²).
+            normal_part = eta * eta * d_n * dr.dot(direction, n) / dr.select(dr.dot(out, n) != 0, dr.dot(out, n), 1.0)
+            refracted = eta * (direction - dr.dot(direction, n) * n) + normal_part * n
+            bent = dr.select(self.turns, reflected, dr.select(self.refracts, refracted, direction))
+            setattr(self, f"origin_{k}", dr.select(self.started, end, origin))
+            setattr(self, f"direction_{k}", dr.select(self.started, bent, direction))
+
+    def keep_nearest(self, nearer, t):
+        """The closest point's derivatives where the point moved to this piece (at ``t``)."""
+        self.nearest_1 = dr.select(nearer, dr.fma(self.direction_1, t, self.origin_1), self.nearest_1)
+        self.nearest_2 = dr.select(nearer, dr.fma(self.direction_2, t, self.origin_2), self.nearest_2)
 
 
 def read_settings(props):
@@ -197,6 +273,17 @@ def _take(value, index):
     if dr.size_v(type(value)) == 3:
         return type(value)(*(dr.gather(dr.value_t(type(value)), value[a], index) for a in range(3)))
     return dr.gather(type(value), value, index)
+
+
+def mirror_reflection(is_mirror, event, bounces, active):
+    """(reflects, reflectance, next direction) of a marcher ``event``: where it ends on a planar
+    mirror (``is_mirror``: :func:`nlvrl.media.mirrors.on_mirror`) after fewer than ``bounces``
+    reflections, the reflected direction and the mirror's reflectance; elsewhere the piece's
+    direction and 1. Differentiable in the piece (the hit point's derivatives are Mitsuba's)."""
+    si = mi.SurfaceInteraction3f(event.si)
+    reflects = is_mirror(si, mi.Bool(active) & (event.kind == marcher.SURFACE) & (event.depth < bounces))
+    reflectance = dr.select(reflects, mirrors.reflectance(si, event.direction, reflects), 1.0)
+    return reflects, reflectance, dr.select(reflects, si.to_world(mi.reflect(si.wi)), event.direction)
 
 
 def _frame(direction):
@@ -247,18 +334,26 @@ class PointConnections:
     props : mapping, optional
         ``connection_tolerance``, ``connection_iterations``, ``connection_starts``,
         ``connection_scan`` (module docstring's table).
+    mirror_bounces : int
+        Reflections in the scene's planar mirrors (:func:`nlvrl.media.mirrors.planar_mirrors`)
+        a ray may take on its way (0: a mirror ends it, as any surface with a BSDF). Only
+        the Newton solver follows them (:meth:`solve_from`); ``throughput`` holds their
+        reflectances.
 
     After each :meth:`connect`, ``record`` holds ``pairs``, ``candidates`` (lanes
     solved), ``connections`` (found), ``unconverged`` and ``method`` (``straight``,
     ``layered scan`` or ``newton``).
     """
 
-    def __init__(self, scene, medium, props=None):
+    def __init__(self, scene, medium, props=None, mirror_bounces=0):
         self.tolerance, self.iterations, self.starts, self.scan = read_settings(props or {})
         self.scene, self.medium = scene, medium
         field = medium.field if medium is not None else None
         self.straight = field is None or field.is_constant
         self.layered = isinstance(field, LayeredField) and not self.straight
+        self.mirror_bounces = int(mirror_bounces)
+        found = mirrors.planar_mirrors(scene) if self.mirror_bounces else []
+        self._is_mirror = mirrors.on_mirror(found, mirrors.face_labels(found)) if found else None
         if not self.straight and not dr.is_diff_v(mi.Float):
             raise ValueError(f"variant: curved point connections differentiate the march and need an AD "
                              f"variant (llvm_ad_rgb, cuda_ad_rgb), got {mi.variant()}")
@@ -276,23 +371,37 @@ class PointConnections:
 
     # -- one shot: march from A along a direction, keep the point nearest B ------------
 
-    def _shoot(self, origin, direction, target, inside, active):
+    def _shoot(self, origin, direction, target, inside, active, arc_window=None, tangents=None):
         """:class:`_Closest` of the rays from ``origin`` along ``direction``: marched (no
         scattering, every piece) until they pass ``target`` within the tolerance, meet a
-        surface with a BSDF, escape, or run |target − origin| + ARC_DIAGONALS diagonals."""
+        surface with a BSDF, escape, or run |target − origin| + ARC_DIAGONALS diagonals.
+        ``arc_window`` (low, high), per lane: only the arc lengths in it are searched for the
+        point nearest the target, and the march stops at ``high``. ``tangents`` (t₁, t₂),
+        derivatives of the launch direction: returns (state, ∂p/∂t₁, ∂p/∂t₂) too, the closest
+        point's derivatives across the ray carried piece by piece (:class:`_RayTangents`;
+        fields whose faces are planes only)."""
         width = dr.width(direction)
         tolerance, sigma_t = self._tolerance, self._sigma_t
-        max_arc = dr.norm(target - origin) + self._arc_margin
+        if arc_window is None:
+            low_arc, max_arc = mi.Float(0.0), dr.norm(target - origin) + self._arc_margin
+        else:
+            low_arc, max_arc = arc_window
+        is_mirror = self._is_mirror
+        bounces = dr.opaque(mi.UInt32, self.mirror_bounces)
 
-        def on_event(event, s, sampler):
+        def on_event(event, state, sampler):
+            s, ray = state if tangents is not None else (state, None)
             o, d = event.origin, event.direction
+            if ray is not None:
+                ray.close_previous(event)
             finite = dr.isfinite(event.length)
             length = dr.select(finite, event.length, max_arc)
             along = dr.dot(target - o, d)
-            t = dr.clip(along, 0.0, length)
+            first, last = dr.maximum(low_arc - s.travelled, 0.0), dr.minimum(max_arc - s.travelled, length)
+            t = dr.clip(along, first, last)
             point = dr.fma(d, t, o)
             distance = dr.norm(point - target)
-            nearer = distance < s.distance
+            nearer = (distance < s.distance) & (first <= last)
             s.distance = dr.select(nearer, distance, s.distance)
             s.point = dr.select(nearer, point, s.point)
             s.direction = dr.select(nearer, d, s.direction)
@@ -300,27 +409,55 @@ class PointConnections:
             depth = event.optical_depth + dr.select(event.inside, sigma_t * t, 0.0) if sigma_t > 0 else 0.0
             s.optical_depth = dr.select(nearer, depth, s.optical_depth)
             s.inside = dr.select(nearer, event.inside, s.inside)
+            s.throughput = dr.select(nearer, s.reflected, s.throughput)
             s.travelled += dr.select(finite, event.length, 0.0)
             # Stop once B is passed within the tolerance (its projection not beyond the piece).
             passed = (s.distance <= tolerance) & (along < length)
-            going = ((event.kind == marcher.FACE) | (event.kind == marcher.PASS)) & ~passed & (s.travelled < max_arc)
-            return s, d, going
+            going = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
+            reflects = mi.Bool(False)
+            if is_mirror is not None:
+                # A planar mirror reflects the ray (the point nearest B so far is kept).
+                reflects, reflectance, d = mirror_reflection(is_mirror, event, bounces, ~passed)
+                s.reflected *= reflectance
+                going |= reflects
+            if ray is not None:
+                ray.keep_nearest(nearer, t)
+                ray.open(event, length, reflects)
+            going &= ~passed & (s.travelled < max_arc)
+            return (s, ray) if ray is not None else s, d, going
 
         state = _Closest(distance=dr.full(mi.Float, dr.inf, width), point=dr.zeros(mi.Point3f, width),
                          direction=mi.Vector3f(direction), arc=dr.zeros(mi.Float, width),
                          optical_depth=dr.zeros(mi.Float, width), inside=dr.zeros(mi.Bool, width),
-                         travelled=dr.zeros(mi.Float, width))
+                         travelled=dr.zeros(mi.Float, width), throughput=dr.ones(mi.Spectrum, width),
+                         reflected=dr.ones(mi.Spectrum, width))
+        if tangents is not None:
+            state = (state, _RayTangents.start(*tangents))
         self._sampler.seed(0, width)
         state, _ = marcher.march(self.scene, self.medium, origin, direction, inside, self._sampler, on_event, state,
                                  sample_scattering=False, report_faces=True, active=active)
-        return state
+        if tangents is None:
+            return state
+        return state[0], state[1].nearest_1, state[1].nearest_2
 
-    def _shoot_with_tangents(self, origin, direction, target, inside, active):
+    @property
+    def planar_faces(self):
+        """Whether every piece of a ray here ends at a plane (constant, layered or grid index):
+        then :meth:`_shoot` carries the tangents itself, else forward-mode AD does."""
+        field = self.medium.field if self.medium is not None else None
+        return field is None or field.is_constant or isinstance(field, (LayeredField, GridField))
+
+    def _shoot_with_tangents(self, origin, direction, target, inside, active, arc_window=None):
         """(:class:`_Closest`, ∂p/∂α₁, ∂p/∂α₂, e₁, e₂): the shot and the derivatives of its
-        closest point p for the launch direction normalize(d + α₁e₁ + α₂e₂) at α = 0, by
-        forward-mode AD. The two tangents run in one march of twice the lanes."""
+        closest point p (across the ray) for the launch direction normalize(d + α₁e₁ + α₂e₂)
+        at α = 0. Carried piece by piece where the faces are planes (:meth:`planar_faces`),
+        else by forward-mode AD, the two tangents in one march of twice the lanes."""
         width = dr.width(direction)
         e1, e2 = _frame(direction)
+        if self.planar_faces:
+            shot, dp1, dp2 = self._shoot(origin, direction, target, inside, active, arc_window=arc_window,
+                                         tangents=(e1, e2))
+            return shot, dp1, dp2, e1, e2
         lanes = dr.arange(mi.UInt32, 2 * width)
         half = dr.opaque(mi.UInt32, width, 1)
         second = lanes >= half
@@ -333,9 +470,11 @@ class PointConnections:
         dr.enable_grad(alpha)
         axis = dr.select(second, doubled(e2), doubled(e1))
         launch = dr.normalize(doubled(mi.Vector3f(direction)) + alpha * axis)
+        window = None if arc_window is None else tuple(doubled(bound + dr.zeros(mi.Float, width))
+                                                        for bound in arc_window)
         shot = self._shoot(doubled(mi.Point3f(origin)), launch, doubled(mi.Point3f(target)),
                            doubled(mi.Bool(inside) | dr.zeros(mi.Bool, width)),
-                           doubled(mi.Bool(active) | dr.zeros(mi.Bool, width)))
+                           doubled(mi.Bool(active) | dr.zeros(mi.Bool, width)), arc_window=window)
         dr.forward_from(alpha)
         tangent = dr.grad(shot.point)
         shot = dr.detach(shot)
@@ -351,18 +490,19 @@ class PointConnections:
         jacobian = dr.abs(dr.dot(dr.cross(dp1, dp2), shot.direction))
         found = mi.Bool(active) & (shot.distance <= self._tolerance) & (jacobian > 0)
         return self._connections(pair, found, direction, shot.direction, shot.point, shot.distance, shot.arc,
-                                 shot.optical_depth, shot.inside, jacobian, pairs=pairs)
+                                 shot.optical_depth, shot.inside, jacobian, pairs=pairs, throughput=shot.throughput)
 
     def _connections(self, pair, found, direction, arrival, endpoint, miss, arc, depth, inside_b, jacobian,
-                     pairs):
+                     pairs, throughput=None):
         index_factor = (1.0 / radiance.squared_index(self.medium, endpoint, inside_b) if self._rescales
                         else dr.ones(mi.Float, dr.width(miss)))
         count = dr.zeros(mi.UInt32, pairs)
         dr.scatter_add(count, mi.UInt32(1), pair, found)
         return Connections(pair=pair, found=found, direction=direction, arrival=arrival, endpoint=endpoint,
                            miss=miss, arc_length=arc, optical_depth=depth, transmittance=dr.exp(-depth),
-                           index_factor=index_factor, jacobian=jacobian, count=count,
-                           unconverged=dr.zeros(mi.UInt32, pairs))
+                           index_factor=index_factor, jacobian=jacobian,
+                           throughput=dr.ones(mi.Spectrum, dr.width(miss)) if throughput is None else throughput,
+                           count=count, unconverged=dr.zeros(mi.UInt32, pairs))
 
     # -- the solvers -----------------------------------------------------------------
 
@@ -609,9 +749,16 @@ class PointConnections:
         per_pair = np.bincount(pair_np, minlength=pairs)
         pair = dr.gather(mi.UInt32, owned(mi.UInt32, pair_np), order)
         joined = mi.Vector3f(*(dr.concat([direction_f[a], direction_p[a]]) for a in range(3)))
-        direction = _take(joined, order)
-        A_s, B_s = _take(A, pair), _take(B, pair)
-        inside_s, active_s = dr.gather(mi.Bool, inside, pair), dr.gather(mi.Bool, active, pair)
+        return self.solve_from(pair, per_pair, _take(joined, order), A, B, inside, active)
+
+    def solve_from(self, pair, per_pair, direction, A, B, inside, active):
+        """:class:`Connections` of Newton started from ``direction`` (one lane per start, of
+        pair ``pair``, sorted by pair; ``per_pair`` (numpy) counts each pair's starts), the
+        duplicates dropped. ``A``, ``B``, ``inside``, ``active``: one lane per pair."""
+        pairs = dr.width(B)
+        A_s, B_s = _take(mi.Point3f(A) + dr.zeros(mi.Point3f, pairs), pair), _take(B, pair)
+        inside_s = dr.gather(mi.Bool, mi.Bool(inside) | dr.zeros(mi.Bool, pairs), pair)
+        active_s = dr.gather(mi.Bool, mi.Bool(active) & dr.full(mi.Bool, True, pairs), pair)
         direction = self._solve(A_s, B_s, inside_s, active_s, direction)
         found = self._finish(pair, A_s, direction, B_s, inside_s, active_s, pairs)
         unconverged = dr.zeros(mi.UInt32, pairs)

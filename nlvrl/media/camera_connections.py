@@ -1,0 +1,465 @@
+r"""Curved connections from a pinhole camera to many points, seeded by one table of camera rays.
+
+A light tracer connects every photon vertex to the camera. :class:`~nlvrl.media.point_connections.PointConnections`
+finds the rays between two arbitrary points by scanning launch directions pair by pair, hundreds of
+marches a pair. Here one end is always the pinhole C, so the scan is made once per render:
+:class:`CameraConnections` traces a table of camera rays and inverts it for every point.
+
+**The table.** ``camera_table`` × (as many in proportion to the film's height) rays leave C through
+the nodes of a regular grid over the film, u_i = i/(U − 1), v_j = j/(V − 1) (Mitsuba's own
+``sample_ray`` turns them into directions), and are marched as the connections march them (no
+scattering, every piece, through null surfaces and ``mirror_bounces`` planar mirrors, ending at any
+other surface with a BSDF). Each ray's position is kept at ``camera_table_knots`` knots of arc
+length, uniform from the scene's bounding box's nearest point to its farthest corner plus
+:data:`~nlvrl.media.point_connections.ARC_DIAGONALS` diagonals (the connections' own reach). A
+piece records the first and the last knot it crosses, and the knots between them lie on it, so
+they are interpolated exactly; a ray that ends on a surface keeps its end point as its last knot.
+
+**The inversion.** Four neighbouring rays and two neighbouring knots make a cell (a curved
+hexahedron of the ray family). Every ray from C that reaches a point x passes through x inside
+some cell, at film coordinates between the cell's rays: so each cell that contains x, under the
+trilinear map of its eight corners, gives a seed, the film position (i + a)/(U − 1),
+(j + b)/(V − 1) at x's trilinear coordinates (a, b, c). The cells are binned in a uniform grid of
+voxels (the size of the median cell), so a point tests only the cells of its voxel. Newton on
+the two launch angles (:meth:`~nlvrl.media.point_connections.PointConnections.solve_from`, with
+forward-mode tangents through the march) takes each seed to the exact ray, with its arc length,
+transmittance, mirror reflectances and the Jacobian J = dA⊥(x)/dΩ(C); seeds of one root from
+neighbouring cells are one connection.
+
+What it misses (``docs/design.md`` §15): a root in a cell whose rays part (a *torn* cell, wider
+than :data:`TEAR` × the median cell at its knot: its rays split at a surface's edge or between
+refraction and total reflection), two roots in one cell (closer than the table's spacing, near a
+fold caustic where J → 0), and rays longer than the table's reach. :func:`~nlvrl.media.point_connections.miss_rate`
+measures the share.
+
+Parameters (``props``, read with :mod:`nlvrl.params`; each refused by name outside its range):
+
+=================== ===== ======= ==========================================================
+Name                Type  Default Meaning
+=================== ===== ======= ==========================================================
+camera_table        int   128     table rays along the film's width, in [8, 1024]
+camera_table_knots  int   384     knots of arc length per table ray, in [8, 4096]
+(connection_*)                    the Newton refinement's settings, as
+                                  :class:`~nlvrl.media.point_connections.PointConnections`
+=================== ===== ======= ==========================================================
+
+Example::
+
+    camera = CameraConnections(scene, medium, sensor, {'camera_table': 96}, mirror_bounces=2)
+    found = camera.connect(points)
+    weight = found.transmittance * camera.importance(found.direction) / found.jacobian
+"""
+import dataclasses
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from nlvrl._device import owned
+from nlvrl.media import marcher
+from nlvrl.media.nonlinear import starts_inside
+from nlvrl.media.point_connections import (ARC_DIAGONALS, MAX_TURN, MIN_TURN, PointConnections, _take,
+                                           mirror_reflection)
+from nlvrl.params import read_integer
+
+#: Parameters: (default, minimum, maximum).
+TABLE = (128, 8, 1024)
+KNOTS = (384, 8, 4096)
+#: A cell wider than this many times the median cell at its knot is torn (its rays part).
+TEAR = 8.0
+#: Slack of the trilinear coordinates of a cell that holds a point (seeds of a root on a face
+#: of two cells are one connection after Newton).
+CELL_SLACK = 0.02
+#: Iterations of the trilinear inversion (Newton on the cell's map, from its centre).
+TRILINEAR_ITERATIONS = 6
+#: A seed's ray is searched for its point within this many knots of arc length of the seed's.
+ARC_WINDOW = 2.0
+#: The most voxels of the cell grid.
+MAX_VOXELS = 1 << 23
+
+
+def _put(target, value, index, active):
+    """``target[index] = value`` where ``active`` (a scalar array or a 3-vector, in place)."""
+    if dr.size_v(type(target)) == 3:
+        for a in range(3):
+            dr.scatter(target[a], value[a], index, active)
+    else:
+        dr.scatter(target, value, index, active)
+
+
+def read_table_settings(props):
+    """(rays along the film's width, knots per ray) from ``props``, each validated by name."""
+    values = []
+    for key, (default, low, high) in (("camera_table", TABLE), ("camera_table_knots", KNOTS)):
+        value = props.get(key, default)
+        try:
+            counted = read_integer(props, key, default, minimum=low)
+        except ValueError:
+            counted = None
+        if counted is None or counted > high:
+            raise ValueError(f"{key}: must be an integer in [{low}, {high}], got {value!r}")
+        values.append(counted)
+    return tuple(values)
+
+
+@dataclasses.dataclass
+class _Knots:
+    """A table ray's march state: arc length so far and its lane's first knot slot."""
+    travelled: mi.Float
+
+
+class CameraConnections:
+    """Curved rays from a pinhole ``sensor`` to points (module docstring).
+
+    Parameters
+    ----------
+    scene : mi.Scene
+    medium : NonlinearMedium or None
+    sensor : mi.Sensor
+        Mitsuba's ``perspective`` camera.
+    props : mapping, optional
+        ``camera_table``, ``camera_table_knots`` and the ``connection_*`` settings.
+    mirror_bounces : int
+        Reflections in planar mirrors a connection may take.
+
+    ``record`` holds ``table_rays``, ``cells`` (cells binned), ``torn_cells``, ``table_s`` (the
+    table's build) and, after each :meth:`connect`, ``seeds`` and ``connections``.
+    """
+
+    def __init__(self, scene, medium, sensor, props=None, mirror_bounces=0):
+        props = props or {}
+        self.table_width, self.knots = read_table_settings(props)
+        if not dr.is_diff_v(mi.Float):
+            raise ValueError(f"variant: curved camera connections differentiate the march and need an AD "
+                             f"variant (llvm_ad_rgb, cuda_ad_rgb), got {mi.variant()}")
+        self.solver = PointConnections(scene, medium, props, mirror_bounces=mirror_bounces)
+        self.scene, self.medium, self.sensor = scene, medium, sensor
+        transform = sensor.world_transform()
+        self.camera = np.array(transform.translation(), np.float64).ravel()
+        self.forward = np.array(dr.normalize(transform @ mi.Vector3f(0, 0, 1)), np.float64).ravel()
+        # A Python bool: marches write their state into the arrays they are given.
+        self.inside = bool(starts_inside(sensor.get_medium(), medium, 1)[0])
+        width, height = (int(v) for v in sensor.film().crop_size())
+        self.table_height = max(2, int(round(self.table_width * height / width)))
+        self.record = {}
+        self._build()
+
+    # -- the table -------------------------------------------------------------------
+
+    def film_directions(self, u, v):
+        """The directions of the camera's rays through film positions (u, v) ∈ [0, 1]²."""
+        rays, _ = self.sensor.sample_ray(0.0, 0.5, mi.Point2f(u, v), mi.Point2f(0.5))
+        return mi.Vector3f(rays.d)
+
+    def _arc_range(self):
+        """(first knot's arc, knot spacing): from the scene box's nearest point to its farthest
+        corner plus the connections' reach beyond it."""
+        box = self.scene.bbox()
+        low, high = np.array(box.min, np.float64).ravel(), np.array(box.max, np.float64).ravel()
+        nearest = np.linalg.norm(self.camera - np.clip(self.camera, low, high))
+        corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1])
+                            for z in (low[2], high[2])])
+        farthest = np.max(np.linalg.norm(corners - self.camera, axis=1)) + ARC_DIAGONALS * self.solver.diagonal
+        return nearest, (farthest - nearest) / (self.knots - 1)
+
+    def _trace_table(self, first_arc, spacing):
+        """The table's knots, (rays, knots, 3) float32, NaN where a ray has none."""
+        U, V, K = self.table_width, self.table_height, self.knots
+        lanes = dr.arange(mi.UInt32, U * V)
+        row_length = dr.opaque(mi.UInt32, U, 1)
+        j = lanes // row_length
+        i = lanes - j * row_length
+        u = mi.Float(i) / dr.opaque(mi.Float, U - 1, 1)
+        v = mi.Float(j) / dr.opaque(mi.Float, V - 1, 1)
+        direction = self.film_directions(u, v)
+        knots = dr.full(mi.Float, dr.nan, 3 * U * V * K)
+        first, step = dr.opaque(mi.Float, first_arc, 1), dr.opaque(mi.Float, spacing, 1)
+        last_knot = dr.opaque(mi.Float, K - 1, 1)
+        knot_count = dr.opaque(mi.UInt32, K, 1)
+        reach = first + last_knot * step
+        is_mirror, bounces = self.solver._is_mirror, dr.opaque(mi.UInt32, self.solver.mirror_bounces)
+
+        def put(index, point, active):
+            slot = (lanes * knot_count + mi.UInt32(index)) * 3
+            for a in range(3):
+                dr.scatter(knots, point[a], slot + a, active)
+
+        def on_event(event, s, sampler):
+            o, d = event.origin, event.direction
+            finite = dr.isfinite(event.length)
+            length = dr.select(finite, event.length, reach - s.travelled)
+            start, end = s.travelled, s.travelled + length
+            k_first = dr.maximum(dr.ceil((start - first) / step), 0.0)
+            k_last = dr.minimum(dr.floor((end - first) / step), last_knot)
+            crosses = (k_first <= k_last) & (length > 0)
+            put(k_first, dr.fma(d, first + k_first * step - start, o), crosses)
+            put(k_last, dr.fma(d, first + k_last * step - start, o), crosses)
+            going = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
+            if is_mirror is not None:
+                reflects, _, d = mirror_reflection(is_mirror, event, bounces, True)
+                going |= reflects
+            # A ray that ends on a surface keeps the surface point as its last knot: in the
+            # slot after the last crossed one, or in it where that knot lies within half a step.
+            ends = (event.kind == marcher.SURFACE) & ~going
+            after = dr.select(end - (first + k_last * step) < 0.5 * step, k_last, k_last + 1.0)
+            put(dr.maximum(after, 0.0), dr.fma(event.direction, length, o),
+                ends & (end >= first) & (after <= last_knot))
+            s.travelled = end
+            return s, d, going & (end < reach)
+
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(0, U * V)
+        origin = mi.Point3f(*(dr.opaque(mi.Float, float(c), 1) for c in self.camera))
+        marcher.march(self.scene, self.medium, origin + dr.zeros(mi.Point3f, U * V), direction,
+                      dr.full(mi.Bool, self.inside, U * V), sampler, on_event,
+                      _Knots(travelled=dr.zeros(mi.Float, U * V)), sample_scattering=False, report_faces=True)
+        return knots.numpy().reshape(U * V, K, 3)
+
+    @staticmethod
+    def _interpolate_gaps(knots):
+        """Fills the knots between a piece's first and last (they lie on it), in place."""
+        rays, count = knots.shape[:2]
+        valid = np.isfinite(knots[..., 0])
+        index = np.broadcast_to(np.arange(count), (rays, count))
+        before = np.maximum.accumulate(np.where(valid, index, -1), axis=1)
+        after = np.minimum.accumulate(np.where(valid, index, count)[:, ::-1], axis=1)[:, ::-1]
+        gap = ~valid & (before >= 0) & (after < count)
+        ray, knot = np.nonzero(gap)
+        lo, hi = before[ray, knot], after[ray, knot]
+        t = ((knot - lo) / (hi - lo))[:, None]
+        knots[ray, knot] = knots[ray, lo] + t * (knots[ray, hi] - knots[ray, lo])
+
+    def _build(self):
+        """Traces the table and bins its cells in a voxel grid (module docstring)."""
+        start = time.perf_counter()
+        first_arc, spacing = self._arc_range()
+        U, V, K = self.table_width, self.table_height, self.knots
+        knots = self._trace_table(first_arc, spacing)
+        self._interpolate_gaps(knots)
+        grid = knots.reshape(V, U, K, 3)
+        # The eight corners' extent per cell (j, i, k), and cells wholly finite.
+        low = np.full((V - 1, U - 1, K - 1, 3), np.inf, np.float32)
+        high = np.full((V - 1, U - 1, K - 1, 3), -np.inf, np.float32)
+        for dj in (0, 1):
+            for di in (0, 1):
+                for dk in (0, 1):
+                    corner = grid[dj:V - 1 + dj, di:U - 1 + di, dk:K - 1 + dk]
+                    low = np.fmin(low, np.where(np.isfinite(corner), corner, np.inf))
+                    high = np.fmax(high, np.where(np.isfinite(corner), corner, -np.inf))
+        finite = np.ones((V - 1, U - 1, K - 1), bool)
+        for dj in (0, 1):
+            for di in (0, 1):
+                for dk in (0, 1):
+                    finite &= np.isfinite(grid[dj:V - 1 + dj, di:U - 1 + di, dk:K - 1 + dk, 0])
+        box = self.scene.bbox()
+        box_low, box_high = np.array(box.min, np.float64).ravel(), np.array(box.max, np.float64).ravel()
+        margin = 1e-4 * self.solver.diagonal
+        in_box = finite & np.all(high >= box_low - margin, axis=-1) & np.all(low <= box_high + margin, axis=-1)
+        extent = np.where(in_box, np.max(high - low, axis=-1), np.nan)
+        typical = np.full(K - 1, np.inf)
+        per_knot = np.moveaxis(extent, 2, 0).reshape(K - 1, -1)
+        occupied = np.any(np.isfinite(per_knot), axis=1)
+        typical[occupied] = np.nanmedian(per_knot[occupied], axis=1)
+        torn = in_box & (extent > TEAR * typical[None, None, :])
+        kept = in_box & ~torn
+        cell = np.flatnonzero(kept)
+        cell_low, cell_high = low.reshape(-1, 3)[cell], high.reshape(-1, 3)[cell]
+        # Voxels of the median cell's size, no more than MAX_VOXELS over the box.
+        size = box_high - box_low + 2 * margin
+        voxel = max(float(np.median(np.max(cell_high - cell_low, axis=1))) if len(cell) else 1.0,
+                    float(np.prod(size) / MAX_VOXELS) ** (1.0 / 3.0), 1e-6 * self.solver.diagonal)
+        shape = np.maximum(np.ceil(size / voxel).astype(np.int64), 1)
+        origin = box_low - margin
+        first_voxel = np.clip(np.floor((cell_low - origin) / voxel).astype(np.int64), 0, shape - 1)
+        last_voxel = np.clip(np.floor((cell_high - origin) / voxel).astype(np.int64), 0, shape - 1)
+        span = last_voxel - first_voxel + 1
+        per_cell = np.prod(span, axis=1)
+        owner = np.repeat(np.arange(len(cell)), per_cell)
+        rank = np.arange(len(owner)) - np.repeat(np.cumsum(per_cell) - per_cell, per_cell)
+        sx, sy = span[owner, 0], span[owner, 1]
+        offset = np.stack([rank % sx, (rank // sx) % sy, rank // (sx * sy)], axis=1)
+        at = first_voxel[owner] + offset
+        voxel_id = (at[:, 2] * shape[1] + at[:, 1]) * shape[0] + at[:, 0]
+        order = np.argsort(voxel_id, kind="stable")
+        starts = np.zeros(int(np.prod(shape)) + 1, np.int64)
+        np.cumsum(np.bincount(voxel_id, minlength=int(np.prod(shape))), out=starts[1:])
+        self._knots = owned(mi.Float, np.ascontiguousarray(np.nan_to_num(knots, nan=0.0).ravel()))
+        self._voxel_starts = owned(mi.UInt32, starts.astype(np.uint32))
+        self._voxel_cells = owned(mi.UInt32, cell[owner[order]].astype(np.uint32))
+        self._voxel_starts_np = starts
+        self._grid = (origin, voxel, shape)
+        self._arc = (first_arc, spacing)
+        self.record = {"table_rays": U * V, "cells": int(len(cell)), "torn_cells": int(torn.sum()),
+                       "voxels": int(np.prod(shape)), "cell_voxels": int(len(owner)),
+                       "table_s": time.perf_counter() - start}
+
+    # -- the inversion ---------------------------------------------------------------
+
+    def _candidates(self, points):
+        """(point, cell) of every cell binned in each point's voxel, sorted by point."""
+        origin, voxel, shape = self._grid
+        p = np.asarray(points.numpy(), np.float64).reshape(3, -1).T
+        at = np.floor((p - origin) / voxel).astype(np.int64)
+        inside = np.all((at >= 0) & (at < shape), axis=1) & np.all(np.isfinite(p), axis=1)
+        at = np.clip(at, 0, shape - 1)
+        voxel_id = (at[:, 2] * shape[1] + at[:, 1]) * shape[0] + at[:, 0]
+        begin = self._voxel_starts_np[voxel_id]
+        count = np.where(inside, self._voxel_starts_np[voxel_id + 1] - begin, 0)
+        point = np.repeat(np.arange(len(p)), count)
+        entry = np.repeat(begin, count) + (np.arange(len(point)) - np.repeat(np.cumsum(count) - count, count))
+        return owned(mi.UInt32, point.astype(np.uint32)), owned(mi.UInt32, entry.astype(np.uint32))
+
+    def _seeds(self, points):
+        """(point, film u, film v, arc length) of the cells that hold each point (module
+        docstring), the arc length being the table's at the point."""
+        U, V, K = self.table_width, self.table_height, self.knots
+        point, entry = self._candidates(points)
+        if dr.width(point) == 0:
+            return point, mi.Float(), mi.Float(), mi.Float()
+        cell = dr.gather(mi.UInt32, self._voxel_cells, entry)
+        cells_k, cells_i = dr.opaque(mi.UInt32, K - 1, 1), dr.opaque(mi.UInt32, U - 1, 1)
+        k = cell % cells_k
+        rest = cell // cells_k
+        i = rest % cells_i
+        j = rest // cells_i
+        row, per_ray = dr.opaque(mi.UInt32, U, 1), dr.opaque(mi.UInt32, K, 1)
+
+        def corner(dj, di, dk):
+            slot = (((j + dj) * row + i + di) * per_ray + k + dk) * 3
+            return mi.Point3f(*(dr.gather(mi.Float, self._knots, slot + a) for a in range(3)))
+
+        c = {(dj, di, dk): corner(dj, di, dk) for dj in (0, 1) for di in (0, 1) for dk in (0, 1)}
+        x = mi.Point3f(*(dr.gather(mi.Float, points[a], point) for a in range(3)))
+        a = b = t = mi.Float(0.5) + dr.zeros(mi.Float, dr.width(point))
+        for _ in range(TRILINEAR_ITERATIONS):
+            # The trilinear map P(a, b, t) (a along i, b along j, t along the knots) and its columns.
+            def lerp(w, p, q):
+                return dr.fma(w, q - p, p)
+            edge_t = {(dj, di): (c[dj, di, 0], c[dj, di, 1]) for dj in (0, 1) for di in (0, 1)}
+            along = {key: lerp(t, *ends) for key, ends in edge_t.items()}
+            d_along = {key: ends[1] - ends[0] for key, ends in edge_t.items()}
+            low_j, high_j = lerp(a, along[0, 0], along[0, 1]), lerp(a, along[1, 0], along[1, 1])
+            p = lerp(b, low_j, high_j)
+            dp_da = lerp(b, along[0, 1] - along[0, 0], along[1, 1] - along[1, 0])
+            dp_db = high_j - low_j
+            dp_dt = lerp(b, lerp(a, d_along[0, 0], d_along[0, 1]), lerp(a, d_along[1, 0], d_along[1, 1]))
+            r = x - p
+            det = dr.dot(dp_da, dr.cross(dp_db, dp_dt))
+            safe = dr.select(dr.abs(det) > 0, det, 1.0)
+            a += dr.dot(r, dr.cross(dp_db, dp_dt)) / safe
+            b += dr.dot(dp_da, dr.cross(r, dp_dt)) / safe
+            t += dr.dot(dp_da, dr.cross(dp_db, r)) / safe
+            a, b, t = (dr.clip(w, -0.5, 1.5) for w in (a, b, t))
+        low, high = -CELL_SLACK, 1.0 + CELL_SLACK
+        holds = (a >= low) & (a <= high) & (b >= low) & (b <= high) & (t >= low) & (t <= high) & (det != 0)
+        kept = dr.compress(holds)
+        u = (mi.Float(dr.gather(mi.UInt32, i, kept)) + dr.clip(dr.gather(mi.Float, a, kept), 0, 1)) / (U - 1)
+        v = (mi.Float(dr.gather(mi.UInt32, j, kept)) + dr.clip(dr.gather(mi.Float, b, kept), 0, 1)) / (V - 1)
+        first_arc, spacing = self._arc
+        arc = dr.opaque(mi.Float, first_arc, 1) + dr.opaque(mi.Float, spacing, 1) * (
+            mi.Float(dr.gather(mi.UInt32, k, kept)) + dr.gather(mi.Float, t, kept))
+        return dr.gather(mi.UInt32, point, kept), u, v, arc
+
+    def connect(self, points, active=True):
+        """:class:`~nlvrl.media.point_connections.Connections` from the camera to ``points``
+        (mi.Point3f, one lane each: ``pair`` indexes them), ``found`` set on the distinct rays."""
+        points = mi.Point3f(points)
+        count = dr.width(points)
+        point, u, v, arc = self._seeds(points)
+        seeds = dr.width(point)
+        per_point = np.bincount(point.numpy().astype(np.int64), minlength=count) if seeds else np.zeros(count, int)
+        seeded = dr.gather(mi.Bool, mi.Bool(active) | dr.zeros(mi.Bool, count), point) if seeds else mi.Bool()
+        found = self._refine(point, self.film_directions(u, v) if seeds else mi.Vector3f(), arc, points, seeded,
+                             count)
+        self.solver._drop_duplicates(found, point, per_point, count)
+        self.record.update(seeds=seeds, connections=int(dr.sum(mi.UInt32(found.found))[0]) if seeds else 0,
+                           unconverged=int(dr.sum(found.unconverged)[0]) if count else 0)
+        return found
+
+    def _refine(self, pair, direction, arc, points, active, count):
+        """Newton on the launch angles from each seed ``direction`` toward its point, with the
+        march's own tangents (:meth:`~nlvrl.media.point_connections.PointConnections._shoot_with_tangents`);
+        a trial that does not come nearer
+        than the best so far halves the step from it. Only the seeds not yet converged are
+        marched again, and only within :data:`ARC_WINDOW` knots of the seed's ``arc``: the
+        passage of the ray by the point that the seed's cell holds (a ray that comes back, or
+        reflects, passes by again; that passage is another cell's seed). Returns the seeds'
+        :class:`Connections` (duplicates not yet dropped)."""
+        solver = self.solver
+        seeds = dr.width(pair)
+        B = mi.Point3f(*(dr.gather(mi.Float, points[a], pair) for a in range(3))) if seeds else mi.Point3f()
+        fields = {"found": dr.zeros(mi.Bool, seeds), "direction": dr.zeros(mi.Vector3f, seeds),
+                  "arrival": dr.zeros(mi.Vector3f, seeds), "endpoint": dr.zeros(mi.Point3f, seeds),
+                  "miss": dr.full(mi.Float, dr.inf, seeds), "arc": dr.zeros(mi.Float, seeds),
+                  "depth": dr.zeros(mi.Float, seeds), "inside_b": dr.zeros(mi.Bool, seeds),
+                  "jacobian": dr.zeros(mi.Float, seeds), "throughput": dr.zeros(mi.Spectrum, seeds)}
+        best, best_miss = mi.Vector3f(direction), dr.full(mi.Float, dr.inf, seeds)
+        step, trial = dr.zeros(mi.Vector3f, seeds), mi.Vector3f(direction)
+        lanes = dr.compress(mi.Bool(active)) if seeds else mi.UInt32()
+        camera = mi.Point3f(*(dr.opaque(mi.Float, float(c), 1) for c in self.camera))
+        window = dr.opaque(mi.Float, ARC_WINDOW * self._arc[1], 1)
+        for _ in range(solver.iterations):
+            m = dr.width(lanes)
+            if m == 0:
+                break
+            d = _take(trial, lanes)
+            target = _take(B, lanes)
+            seed_arc = dr.gather(mi.Float, arc, lanes)
+            shot, dp1, dp2, e1, e2 = solver._shoot_with_tangents(
+                camera + dr.zeros(mi.Point3f, m), d, target, dr.full(mi.Bool, self.inside, m),
+                dr.full(mi.Bool, True, m), arc_window=(dr.maximum(seed_arc - window, 0.0), seed_arc + window))
+            p0, arrival, miss = shot.point, shot.direction, shot.distance
+            jacobian = dr.abs(dr.dot(dr.cross(dp1, dp2), arrival))
+            reached = (miss <= solver._tolerance) & (jacobian > 0)
+            for name, value in (("found", mi.Bool(True)), ("direction", d), ("arrival", arrival),
+                                ("endpoint", p0), ("miss", miss), ("arc", shot.arc),
+                                ("depth", shot.optical_depth), ("inside_b", shot.inside), ("jacobian", jacobian),
+                                ("throughput", shot.throughput)):
+                _put(fields[name], value, lanes, reached)
+            # The Newton step: the offset from B across the ray against its columns.
+            f1, f2 = mi.coordinate_system(arrival)
+            offset = p0 - target
+            m11, m12, m21, m22 = dr.dot(f1, dp1), dr.dot(f1, dp2), dr.dot(f2, dp1), dr.dot(f2, dp2)
+            r1, r2 = dr.dot(f1, offset), dr.dot(f2, offset)
+            det = m11 * m22 - m12 * m21
+            a1, a2 = -(m22 * r1 - m12 * r2) / det, -(m11 * r2 - m21 * r1) / det
+            turn = dr.sqrt(a1 * a1 + a2 * a2)
+            newton = dr.select(turn > MAX_TURN, MAX_TURN / turn, 1.0) * (a1 * e1 + a2 * e2)
+            nearer = miss < dr.gather(mi.Float, best_miss, lanes)
+            was_best, was_step = _take(best, lanes), _take(step, lanes)
+            new_best = dr.select(nearer, d, was_best)
+            new_step = dr.select(nearer, newton, 0.5 * was_step)
+            going = ~reached & (dr.isfinite(turn) | ~nearer) & (dr.norm(new_step) > MIN_TURN)
+            _put(best, new_best, lanes, True)
+            _put(step, new_step, lanes, True)
+            dr.scatter(best_miss, dr.minimum(miss, dr.gather(mi.Float, best_miss, lanes)), lanes)
+            _put(trial, dr.normalize(new_best + new_step), lanes, going)
+            dr.eval(fields, best, best_miss, step, trial, going)
+            lanes = dr.gather(mi.UInt32, lanes, dr.compress(going))
+        # The medium between the pinhole and the near-clip plane is seen by no camera ray.
+        near = self.near_distance(fields["direction"])
+        fields["found"] &= fields["arc"] > near
+        if self.inside and solver._sigma_t > 0:
+            fields["depth"] = dr.maximum(fields["depth"] - solver._sigma_t * near, 0.0)
+        found = solver._connections(pair, fields["found"], fields["direction"], fields["arrival"],
+                                    fields["endpoint"], fields["miss"], fields["arc"], fields["depth"],
+                                    fields["inside_b"], fields["jacobian"], pairs=count,
+                                    throughput=fields["throughput"])
+        dr.scatter_add(found.unconverged, mi.UInt32(1), pair, mi.Bool(active) & ~found.found)
+        return found
+
+    def importance(self, direction):
+        """(film position in pixels, importance W_e) of the camera's ray along ``direction``
+        (Mitsuba's ``sample_direction`` at unit distance, so no 1/d² in it)."""
+        it = dr.zeros(mi.Interaction3f, dr.width(direction))
+        it.p = mi.Point3f(*(dr.opaque(mi.Float, float(c), 1) for c in self.camera)) + direction
+        ds, importance = self.sensor.sample_direction(it, dr.zeros(mi.Point2f, dr.width(direction)), True)
+        return ds.uv, dr.select(ds.pdf > 0, importance, 0.0)
+
+    def near_distance(self, direction):
+        """Arc length from the pinhole to the near-clip plane along ``direction``."""
+        forward = mi.Vector3f(*(dr.opaque(mi.Float, float(c), 1) for c in self.forward))
+        return dr.opaque(mi.Float, self.sensor.near_clip(), 1) / dr.maximum(dr.dot(direction, forward), 1e-30)
+
+
