@@ -352,10 +352,12 @@ def test_another_emission_count_or_seed_compiles_no_kernel():
 # ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize("key, value", [("emissions", 0), ("emissions", -5), ("emissions", 2.5),
-                                        ("components", "direct"), ("camera_rays", "curved"),
+                                        ("components", "direct"), ("camera_rays", "bent"),
                                         ("max_depth", 0), ("seed", -1), ("mirror_bounces", -1),
                                         ("mirror_bounces", 1.5), ("mirror_bounces", "two"),
-                                        ("mirror_bounces", 9)])
+                                        ("mirror_bounces", 9), ("camera_table", 4), ("camera_table", 4096),
+                                        ("camera_table_knots", 2), ("connection_tolerance", 0.0),
+                                        ("connection_tolerance", 0.5), ("connection_iterations", 0)])
 def test_bad_properties_are_refused_naming_them(key, value):
     with pytest.raises((RuntimeError, ValueError), match=key):
         mi.load_dict(lighttrace(**{key: value}))

@@ -13,9 +13,17 @@ components   string  all       as ``nlvrl_vpm``: ``all`` (= ``volume`` + ``surfa
                                vertices), ``surface`` (surface vertices, and
                                emitters the camera sees)
 camera_rays  string  linear    ``linear`` (straight connections to the pinhole, the
-                               thesis's linear camera rays); ``curved`` is refused:
-                               it needs point-to-point connections through the index
-                               field, which do not exist yet
+                               thesis's linear camera rays) or ``curved`` (connections
+                               through the index field, :mod:`nlvrl.media.camera_connections`;
+                               an AD variant)
+camera_      int     128       ``curved``: camera rays of the connections' table along
+table                          the film's width, in [8, 1024]
+camera_      int     384       ``curved``: knots of arc length per table ray, in
+table_knots                    [8, 4096]
+connection_  float   1e-5      ``curved``: the miss at which a connection reaches its
+tolerance                      vertex, a fraction of the scene's diagonal, in (0, 0.01]
+connection_  int     24        ``curved``: Newton steps per seed, in [1, 200]
+iterations
 max_depth    int     -1        most vertices (scatterings and surfaces) of a photon
                                path, -1: 65536 (paths end by absorption, escape,
                                Russian roulette or the marcher's piece bound, so no
@@ -118,10 +126,12 @@ from nlvrl.integrators.camera_path import sensor_of
 from nlvrl.integrators.common import CompileMeter, camera_pass, camera_pass_items, check_scene, count_nonfinite
 from nlvrl.integrators.photons import DEPTH_CAP, DIRECT, RR_DEPTH, VERTEX_BATCH_RECORDS, trace_vertices
 from nlvrl.media import marcher, mirrors
+from nlvrl.media.camera_connections import CameraConnections, read_table_settings
 from nlvrl.media.connections import first_surface, straight_connection
 from nlvrl.media.marcher import PathsCut
 from nlvrl.media.nonlinear import scene_medium, starts_inside
 from nlvrl.media.phase import hg_eval
+from nlvrl.media.point_connections import _take, read_settings
 from nlvrl.media.radiance import camera_weight, initial_weight, squared_index
 from nlvrl.params import named_factory, read_bool, read_choice, read_integer
 
@@ -136,12 +146,36 @@ SHADOW_MARGIN = 1e-4
 CONE_MARGIN = 1e-4
 #: The most mirror reflections of a camera connection (sequences grow as M (M − 1)^(k − 1)).
 MAX_MIRROR_BOUNCES = 8
+#: The connections' parameters (``camera_rays='curved'``) the integrator passes on.
+CONNECTION_KEYS = ("camera_table", "camera_table_knots", "connection_tolerance", "connection_iterations")
+#: Floats of a vertex record for curved camera rays (:meth:`LightTracer._vertex_record`).
+CURVED_RECORD_FLOATS = 10
+#: Vertices connected through the field at once (their seeds and cells stay in memory).
+CURVED_CHUNK = 1 << 18
+#: A surface vertex's surface is found again from this far back along the photon's arrival
+#: (in scene diagonals).
+SURFACE_REFIND = 1e-4
 
 
 def record_floats(images):
     """Floats of a connection record: the vertex (3), then the straight connection's and each
     mirror image's weights."""
     return 3 + CONNECTION_FLOATS * (1 + len(images))
+
+
+def _accumulate(image, uv, importance, values):
+    """Add ``values`` (numpy, n × 3) times ``importance`` into the pixels at film positions
+    ``uv`` (pixels) of ``image`` (height × width × 3, float64). Returns (landed, non-finite)."""
+    u, v, importance = uv.x.numpy(), uv.y.numpy(), importance.numpy()
+    height, width = image.shape[:2]
+    x, y = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    lands = (importance > 0) & (x >= 0) & (x < width) & (y >= 0) & (y < height)
+    pixel = (y * width + x)[lands]
+    values = values[lands] * importance[lands, None].astype(np.float64)
+    flat = image.reshape(-1, 3)
+    for channel in range(3):
+        flat[:, channel] += np.bincount(pixel, weights=values[:, channel], minlength=width * height)
+    return int(lands.sum()), int((~np.isfinite(values)).any(axis=1).sum())
 
 
 class LightTracer(mi.SamplingIntegrator):
@@ -151,10 +185,13 @@ class LightTracer(mi.SamplingIntegrator):
         super().__init__(props)
         self.emissions = read_integer(props, "emissions", 1_000_000, minimum=1)
         self.components = Components.from_props(props)
-        camera_rays = read_choice(props, "camera_rays", "linear", CAMERA_RAYS)
-        if camera_rays == "curved":
-            raise ValueError("camera_rays: 'curved' needs point-to-point connections through the index field, "
-                             "which nlvrl does not have yet; use 'linear' (straight connections to the pinhole)")
+        self.camera_rays = read_choice(props, "camera_rays", "linear", CAMERA_RAYS)
+        self.connection_props = {key: props[key] for key in CONNECTION_KEYS if key in props}
+        read_table_settings(self.connection_props)
+        read_settings(self.connection_props)
+        if self.camera_rays == "curved" and not dr.is_diff_v(mi.Float):
+            raise ValueError(f"camera_rays: 'curved' differentiates the march and needs an AD variant "
+                             f"(llvm_ad_rgb, cuda_ad_rgb), got {mi.variant()}")
         self.max_depth = min(read_depth(props, "max_depth", -1), DEPTH_CAP)
         self.rr_depth = min(read_positive_int(props, "rr_depth", RR_DEPTH), DEPTH_CAP)
         self.mirror_bounces = read_integer(props, "mirror_bounces", 2, minimum=0)
@@ -190,6 +227,26 @@ class LightTracer(mi.SamplingIntegrator):
                        for sequence in mirrors.mirror_sequences(len(found), self.mirror_bounces)
                        if seen[sequence[-1]]]
 
+    def _connected(self, vertex):
+        """(scatter, surface): the vertices whose light ``components`` asks for."""
+        components = self.components
+        scatter = vertex.scatter & components.volume
+        if components.name == "single":
+            scatter &= (vertex.flags & DIRECT) != 0
+        elif components.name == "multiple":
+            scatter &= (vertex.flags & DIRECT) == 0
+        return scatter, vertex.surface & components.surface
+
+    def _vertex_record(self, vertex):
+        """The photon pass's callback for curved camera rays: a vertex's record (position,
+        direction of arrival, power, 1 for a medium vertex or 2 for a surface), to connect after
+        the batch (the connections march, search and iterate: no work for inside the pass)."""
+        scatter, surface = self._connected(vertex)
+        p, d, power = vertex.position, vertex.direction, vertex.power
+        code = dr.select(scatter, 1.0, dr.select(surface, 2.0, 0.0))
+        return [p.x, p.y, p.z, d.x, d.y, d.z, power[0], power[1], power[2], code], \
+            (scatter | surface) & dr.any(power > 0)
+
     def _connection(self, scene, sensor, medium, images):
         """The callback of the photon pass: a vertex's connection record (module docstring),
         kept where the camera sees the vertex, straight or through one of ``images``
@@ -218,7 +275,6 @@ class LightTracer(mi.SamplingIntegrator):
         medium_ptr = medium_pointer(medium) if medium is not None else None
         transmittance = straight_connection(scene, medium, index_factor=False) if medium is not None else None
         importance_mode = mi.BSDFContext(mi.TransportMode.Importance)
-        components = self.components
         labels = mirrors.face_labels([m for image in images for m in image.mirrors])
         first = first_surface(scene) if images else None
         image_legs = [(image.device_apparent(), image.device_targets(),
@@ -245,12 +301,7 @@ class LightTracer(mi.SamplingIntegrator):
             return dr.fma(to_point, near / dr.select(wanted, depth, 1.0), camera)
 
         def connect(vertex):
-            scatter = vertex.scatter & components.volume
-            if components.name == "single":
-                scatter &= (vertex.flags & DIRECT) != 0
-            elif components.name == "multiple":
-                scatter &= (vertex.flags & DIRECT) == 0
-            surface = vertex.surface & components.surface
+            scatter, surface = self._connected(vertex)
             si = vertex.si
 
             def leave(toward_point, wanted):
@@ -321,26 +372,79 @@ class LightTracer(mi.SamplingIntegrator):
         ds, importance = sensor.sample_direction(it, dr.zeros(mi.Point2f, len(positions)), True)
         # The sensor writes the film's size into this kernel: a small one of its own.
         dr.eval(ds.uv, ds.pdf, importance)
-        u, v, pdf, importance = ds.uv.x.numpy(), ds.uv.y.numpy(), ds.pdf.numpy(), importance[0].numpy()
-        height, width = image.shape[:2]
-        x, y = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
-        lands = (pdf > 0) & (importance > 0) & (x >= 0) & (x < width) & (y >= 0) & (y < height)
-        pixel = (y * width + x)[lands]
-        values = values[lands] * importance[lands, None].astype(np.float64)
-        flat = image.reshape(-1, 3)
-        for channel in range(3):
-            flat[:, channel] += np.bincount(pixel, weights=values[:, channel], minlength=width * height)
-        return len(positions), int(lands.sum()), int((~np.isfinite(values)).any(axis=1).sum())
+        landed, bad = _accumulate(image, ds.uv, dr.select(ds.pdf > 0, importance[0], 0.0), values)
+        return len(positions), landed, bad
+
+    def _splat_curved(self, camera, scene, medium, rows, image):
+        """Connect a batch's vertex records (:meth:`_vertex_record`) to the camera through the
+        index field (:class:`~nlvrl.media.camera_connections.CameraConnections`) and add them to
+        ``image``: the weight of a linear connection with the curved ray's transmittance,
+        mirror reflectances and 1/J in place of 1/d², landing where the ray leaves the camera.
+        Returns (connections, splats, non-finite splats)."""
+        connections = splats = nonfinite = 0
+        w_camera = initial_weight(camera_weight(medium), medium, mi.Point3f(*(float(c) for c in camera.camera)),
+                                  mi.Bool(camera.inside))
+        albedo = dr.opaque(mi.Float, medium.albedo if medium is not None else 0.0)
+        g = medium.g if medium is not None else 0.0
+        offset = dr.opaque(mi.Float, SURFACE_REFIND * camera.solver.diagonal)
+        importance_mode = mi.BSDFContext(mi.TransportMode.Importance)
+        for first in range(0, len(rows), CURVED_CHUNK):
+            chunk = rows[first:first + CURVED_CHUNK]
+            found = camera.connect(owned(mi.Point3f, np.ascontiguousarray(chunk[:, 0:3].T)))
+            for key in ("seeds", "unconverged"):
+                self._curved_record[key] += camera.record[key]
+            made = dr.compress(found.found)
+            count = dr.width(made)
+            if count == 0:
+                continue
+            pair = dr.gather(mi.UInt32, found.pair, made)
+
+            def column(k):
+                return dr.gather(mi.Float, owned(mi.Float, np.ascontiguousarray(chunk[:, k])), pair)
+            position = mi.Point3f(column(0), column(1), column(2))
+            incoming = mi.Vector3f(column(3), column(4), column(5))
+            power = mi.Spectrum(column(6), column(7), column(8))
+            surface = column(9) == 2.0
+            toward = -_take(found.arrival, made)
+            phase = albedo * hg_eval(g, dr.dot(incoming, toward))
+            # The surface of a surface vertex, found again along the photon's own arrival.
+            probe = mi.Ray3f(position - offset * incoming, incoming)
+            probe.maxt = 2.0 * offset
+            si = scene.ray_intersect(probe, surface)
+            bsdf = si.bsdf().eval(importance_mode, si, si.to_local(toward), surface & si.is_valid())
+            weight = power * w_camera * dr.select(surface, bsdf, mi.Spectrum(phase)) * \
+                dr.gather(mi.Float, found.transmittance, made) * _take(found.throughput, made) / \
+                dr.gather(mi.Float, found.jacobian, made)
+            uv, importance = camera.importance(_take(found.direction, made))
+            dr.eval(weight, uv, importance)
+            landed, bad = _accumulate(image, uv, importance[0],
+                                      np.asarray(weight.numpy(), np.float64).reshape(3, -1).T)
+            connections, splats, nonfinite = connections + count, splats + landed, nonfinite + bad
+        return connections, splats, nonfinite
 
     def _light_pass(self, scene, sensor, medium, images, image):
         """Trace the photon paths batch by batch and splat them; (trace_s, splat_s, connections,
         splats, non-finite splats, emissions traced)."""
-        connect = self._connection(scene, sensor, medium, images)
+        if self.camera_rays == "curved":
+            start = time.perf_counter()
+            camera = CameraConnections(scene, medium, sensor, self.connection_props,
+                                       mirror_bounces=self.mirror_bounces)
+            self._curved_record = {"table_s": time.perf_counter() - start, "table_rays": camera.record["table_rays"],
+                                   "torn_cells": camera.record["torn_cells"], "seeds": 0, "unconverged": 0}
+            connect, stride = self._vertex_record, CURVED_RECORD_FLOATS
+
+            def splat(rows):
+                return self._splat_curved(camera, scene, medium, rows, image)
+        else:
+            connect, stride = self._connection(scene, sensor, medium, images), record_floats(images)
+
+            def splat(rows):
+                return self._splat(sensor, rows, image, images)
         bar = tqdm(total=self.emissions, desc=PLUGIN_NAME, unit="emission", unit_scale=True, delay=2.0,
                    disable=not self.progress, file=sys.stderr, leave=False)
         trace_s = splat_s = 0.0
         connections = splats = nonfinite = done = 0
-        batches = trace_vertices(scene, connect, record_floats(images), self.emissions, seed=self.seed,
+        batches = trace_vertices(scene, connect, stride, self.emissions, seed=self.seed,
                                  max_depth=self.max_depth, rr_depth=self.rr_depth,
                                  progress=lambda n: bar.update(n - bar.n))
         try:
@@ -352,7 +456,7 @@ class LightTracer(mi.SamplingIntegrator):
                     break
                 first, count, rows = batch
                 start = time.perf_counter()
-                made, landed, bad = self._splat(sensor, rows, image, images)
+                made, landed, bad = splat(rows)
                 splat_s += time.perf_counter() - start
                 connections, splats, nonfinite, done = connections + made, splats + landed, nonfinite + bad, first + count
                 if self.should_stop():   # Mitsuba's Ctrl-C handler cancelled the render
@@ -371,8 +475,18 @@ class LightTracer(mi.SamplingIntegrator):
         film = sensor.film()
         width, height = (int(v) for v in film.crop_size())
         self._camera_mirrors, images = self._images(scene, sensor)
-        records = 2 * 4 * (record_floats(images) + 1) * VERTEX_BATCH_RECORDS   # a batch's, on the device and the host
-        memory.check(camera_pass_items(sensor, spp)
+        curved = self.camera_rays == "curved"
+        if curved:
+            images = []     # the connections reflect in the mirrors themselves
+        stride = CURVED_RECORD_FLOATS if curved else record_floats(images)
+        records = 2 * 4 * (stride + 1) * VERTEX_BATCH_RECORDS   # a batch's, on the device and the host
+        table = []
+        if curved:
+            rays, knots = read_table_settings(self.connection_props)
+            rays *= max(2, round(rays * height / width))
+            table = [("camera_table", f"connection table ({rays} rays × {knots} knots, cells binned)",
+                      rays * knots * 4 * (3 + 2 * 12))]
+        memory.check(camera_pass_items(sensor, spp) + table
                      + [("emissions", "a batch's connection records", records),
                         ("resolution", f"splat image ({width}×{height}, float64)", width * height * 3 * 8)],
                      self.memory_limit, PLUGIN_NAME)
@@ -399,8 +513,8 @@ class LightTracer(mi.SamplingIntegrator):
         self.record = {"trace_s": trace_s, "build_s": 0.0, "render_s": render_s, "total_s": trace_s + render_s,
                        "emissions": emissions, "connections": connections, "splats": splats,
                        "nonfinite_samples": nonfinite + int(self._nonfinite[0]), "paths_cut": cut.count(),
-                       "mirror_images": len(images),
-                       **meter.stop()}
+                       "mirror_images": len(images), "camera_rays": self.camera_rays,
+                       **(self._curved_record if curved else {}), **meter.stop()}
         return result
 
     @staticmethod
@@ -468,7 +582,8 @@ class LightTracer(mi.SamplingIntegrator):
 
         (radiance, _), _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event,
                                          (dr.zeros(mi.Spectrum, width), dr.ones(mi.Spectrum, width)),
-                                         sample_scattering=False, follow_field=False, active=active)
+                                         sample_scattering=False, follow_field=self.camera_rays == "curved",
+                                         active=active)
         if self._nonfinite is not None:
             count_nonfinite(self._nonfinite, radiance, active)
         return radiance, mi.Bool(active), []

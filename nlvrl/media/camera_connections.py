@@ -57,7 +57,7 @@ import mitsuba as mi
 import numpy as np
 
 from nlvrl._device import owned
-from nlvrl.media import marcher
+from nlvrl.media import marcher, mirrors
 from nlvrl.media.nonlinear import starts_inside
 from nlvrl.media.point_connections import (ARC_DIAGONALS, MAX_TURN, MIN_TURN, PointConnections, _take,
                                            mirror_reflection)
@@ -104,9 +104,36 @@ def read_table_settings(props):
 
 
 @dataclasses.dataclass
-class _Knots:
-    """A table ray's march state: arc length so far and its lane's first knot slot."""
+class _TableRay:
+    """A table ray's march state: its arc length so far, the mirrors it reflected in (a code)
+    and the affine map x ↦ M x + t that unfolds them (M by rows)."""
     travelled: mi.Float
+    code: mi.UInt32
+    row_0: mi.Vector3f
+    row_1: mi.Vector3f
+    row_2: mi.Vector3f
+    shift: mi.Vector3f
+
+    @staticmethod
+    def start(width):
+        rows = [dr.zeros(mi.Vector3f, width) for _ in range(3)]
+        for a in range(3):
+            rows[a][a] = dr.ones(mi.Float, width)
+        return _TableRay(travelled=dr.zeros(mi.Float, width), code=dr.zeros(mi.UInt32, width), row_0=rows[0],
+                         row_1=rows[1], row_2=rows[2], shift=dr.zeros(mi.Vector3f, width))
+
+    def unfold(self, point):
+        p = mi.Vector3f(point)
+        return mi.Point3f(dr.dot(self.row_0, p), dr.dot(self.row_1, p), dr.dot(self.row_2, p)) + self.shift
+
+    def reflect(self, active, normal, offset):
+        """Compose the map with the reflection across the plane n·x = offset (where ``active``):
+        M' = M (I − 2nnᵀ), t' = t + 2 offset M n."""
+        along = [dr.dot(row, normal) for row in (self.row_0, self.row_1, self.row_2)]
+        self.row_0 = dr.select(active, self.row_0 - 2.0 * along[0] * normal, self.row_0)
+        self.row_1 = dr.select(active, self.row_1 - 2.0 * along[1] * normal, self.row_1)
+        self.row_2 = dr.select(active, self.row_2 - 2.0 * along[2] * normal, self.row_2)
+        self.shift = dr.select(active, self.shift + 2.0 * offset * mi.Vector3f(*along), self.shift)
 
 
 class CameraConnections:
@@ -164,7 +191,11 @@ class CameraConnections:
         return nearest, (farthest - nearest) / (self.knots - 1)
 
     def _trace_table(self, first_arc, spacing):
-        """The table's knots, (rays, knots, 3) float32, NaN where a ray has none."""
+        """The table: (knots, labels), (rays, knots, 3) float32 positions, NaN where a ray has
+        none, and (rays, knots) mirror-sequence codes. Past a planar mirror a ray's knots are
+        *unfolded*: mapped back across the mirrors it reflected in (the apparent positions of
+        :class:`~nlvrl.media.mirrors.MirrorImage`), so the table stays a family of unbroken
+        rays; the code says which mirrors, in the camera's order (:meth:`sequence_code`)."""
         U, V, K = self.table_width, self.table_height, self.knots
         lanes = dr.arange(mi.UInt32, U * V)
         row_length = dr.opaque(mi.UInt32, U, 1)
@@ -174,16 +205,23 @@ class CameraConnections:
         v = mi.Float(j) / dr.opaque(mi.Float, V - 1, 1)
         direction = self.film_directions(u, v)
         knots = dr.full(mi.Float, dr.nan, 3 * U * V * K)
+        labels = dr.zeros(mi.UInt32, U * V * K)
         first, step = dr.opaque(mi.Float, first_arc, 1), dr.opaque(mi.Float, spacing, 1)
         last_knot = dr.opaque(mi.Float, K - 1, 1)
         knot_count = dr.opaque(mi.UInt32, K, 1)
         reach = first + last_knot * step
-        is_mirror, bounces = self.solver._is_mirror, dr.opaque(mi.UInt32, self.solver.mirror_bounces)
+        solver = self.solver
+        is_mirror, bounces = solver._is_mirror, dr.opaque(mi.UInt32, solver.mirror_bounces)
+        planes = [(mirrors.on_mirror([m], solver._mirror_labels), dr.opaque(mi.Vector3f, [float(c) for c in m.normal]),
+                   dr.opaque(mi.Float, float(m.offset))) for m in solver.planar_mirrors]
+        base = dr.opaque(mi.UInt32, len(planes) + 1, 1)
 
-        def put(index, point, active):
-            slot = (lanes * knot_count + mi.UInt32(index)) * 3
+        def put(s, index, point, active):
+            slot = lanes * knot_count + mi.UInt32(index)
+            unfolded = s.unfold(point)
             for a in range(3):
-                dr.scatter(knots, point[a], slot + a, active)
+                dr.scatter(knots, unfolded[a], slot * 3 + a, active)
+            dr.scatter(labels, s.code, slot, active)
 
         def on_event(event, s, sampler):
             o, d = event.origin, event.direction
@@ -193,17 +231,22 @@ class CameraConnections:
             k_first = dr.maximum(dr.ceil((start - first) / step), 0.0)
             k_last = dr.minimum(dr.floor((end - first) / step), last_knot)
             crosses = (k_first <= k_last) & (length > 0)
-            put(k_first, dr.fma(d, first + k_first * step - start, o), crosses)
-            put(k_last, dr.fma(d, first + k_last * step - start, o), crosses)
+            put(s, k_first, dr.fma(d, first + k_first * step - start, o), crosses)
+            put(s, k_last, dr.fma(d, first + k_last * step - start, o), crosses)
             going = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
             if is_mirror is not None:
                 reflects, _, d = mirror_reflection(is_mirror, event, bounces, True)
                 going |= reflects
+                si = mi.SurfaceInteraction3f(event.si)
+                for index, (on_plane, normal, offset) in enumerate(planes):
+                    here = reflects & on_plane(si, reflects)
+                    s.reflect(here, normal, offset)
+                    s.code = dr.select(here, s.code * base + index + 1, s.code)
             # A ray that ends on a surface keeps the surface point as its last knot: in the
             # slot after the last crossed one, or in it where that knot lies within half a step.
             ends = (event.kind == marcher.SURFACE) & ~going
             after = dr.select(end - (first + k_last * step) < 0.5 * step, k_last, k_last + 1.0)
-            put(dr.maximum(after, 0.0), dr.fma(event.direction, length, o),
+            put(s, dr.maximum(after, 0.0), dr.fma(event.direction, length, o),
                 ends & (end >= first) & (after <= last_knot))
             s.travelled = end
             return s, d, going & (end < reach)
@@ -212,13 +255,26 @@ class CameraConnections:
         sampler.seed(0, U * V)
         origin = mi.Point3f(*(dr.opaque(mi.Float, float(c), 1) for c in self.camera))
         marcher.march(self.scene, self.medium, origin + dr.zeros(mi.Point3f, U * V), direction,
-                      dr.full(mi.Bool, self.inside, U * V), sampler, on_event,
-                      _Knots(travelled=dr.zeros(mi.Float, U * V)), sample_scattering=False, report_faces=True)
-        return knots.numpy().reshape(U * V, K, 3)
+                      dr.full(mi.Bool, self.inside, U * V), sampler, on_event, _TableRay.start(U * V),
+                      sample_scattering=False, report_faces=True)
+        return knots.numpy().reshape(U * V, K, 3), labels.numpy().reshape(U * V, K)
+
+    def sequences(self):
+        """(code, apparent transform or None) of every mirror sequence a connection may take:
+        the direct one (code 0), then :func:`~nlvrl.media.mirrors.mirror_sequences`."""
+        found = self.solver.planar_mirrors
+        result = [(0, None)]
+        for sequence in mirrors.mirror_sequences(len(found), self.solver.mirror_bounces) if found else []:
+            code = 0
+            for index in reversed(sequence):     # the camera's side first
+                code = code * (len(found) + 1) + index + 1
+            result.append((code, mirrors.MirrorImage.of([found[k] for k in sequence], self.camera)))
+        return result
 
     @staticmethod
-    def _interpolate_gaps(knots):
-        """Fills the knots between a piece's first and last (they lie on it), in place."""
+    def _interpolate_gaps(knots, labels):
+        """Fills the knots between a piece's first and last (they lie on it, past the same
+        mirrors), in place."""
         rays, count = knots.shape[:2]
         valid = np.isfinite(knots[..., 0])
         index = np.broadcast_to(np.arange(count), (rays, count))
@@ -229,33 +285,47 @@ class CameraConnections:
         lo, hi = before[ray, knot], after[ray, knot]
         t = ((knot - lo) / (hi - lo))[:, None]
         knots[ray, knot] = knots[ray, lo] + t * (knots[ray, hi] - knots[ray, lo])
+        labels[ray, knot] = labels[ray, lo]
 
     def _build(self):
         """Traces the table and bins its cells in a voxel grid (module docstring)."""
         start = time.perf_counter()
         first_arc, spacing = self._arc_range()
         U, V, K = self.table_width, self.table_height, self.knots
-        knots = self._trace_table(first_arc, spacing)
-        self._interpolate_gaps(knots)
+        knots, labels = self._trace_table(first_arc, spacing)
+        self._interpolate_gaps(knots, labels)
         grid = knots.reshape(V, U, K, 3)
-        # The eight corners' extent per cell (j, i, k), and cells wholly finite.
-        low = np.full((V - 1, U - 1, K - 1, 3), np.inf, np.float32)
-        high = np.full((V - 1, U - 1, K - 1, 3), -np.inf, np.float32)
-        for dj in (0, 1):
-            for di in (0, 1):
-                for dk in (0, 1):
-                    corner = grid[dj:V - 1 + dj, di:U - 1 + di, dk:K - 1 + dk]
-                    low = np.fmin(low, np.where(np.isfinite(corner), corner, np.inf))
-                    high = np.fmax(high, np.where(np.isfinite(corner), corner, -np.inf))
-        finite = np.ones((V - 1, U - 1, K - 1), bool)
-        for dj in (0, 1):
-            for di in (0, 1):
-                for dk in (0, 1):
-                    finite &= np.isfinite(grid[dj:V - 1 + dj, di:U - 1 + di, dk:K - 1 + dk, 0])
+        label_grid = labels.reshape(V, U, K)
+        # The eight corners' extent per cell (j, i, k), reduced one axis at a time; fmin and
+        # fmax pass over NaN, and cells with a NaN corner are not kept.
+        def pairwise(values, reduce):
+            values = reduce(values[:, :, :-1], values[:, :, 1:])
+            values = reduce(values[:, :-1], values[:, 1:])
+            return reduce(values[:-1], values[1:])
+        low, high = pairwise(grid, np.fmin), pairwise(grid, np.fmax)
+        # Unfolded, the rays run on through the mirrors: a cell whose corners passed different
+        # mirrors (at most two sequences) holds the points of either.
+        finite = pairwise(np.isfinite(grid[..., 0]), np.logical_and)
+        label_low, label_high = pairwise(label_grid, np.minimum), pairwise(label_grid, np.maximum)
+        # Each mirror sequence's cells lie in the image of the scene's box through its mirrors.
         box = self.scene.bbox()
         box_low, box_high = np.array(box.min, np.float64).ravel(), np.array(box.max, np.float64).ravel()
         margin = 1e-4 * self.solver.diagonal
-        in_box = finite & np.all(high >= box_low - margin, axis=-1) & np.all(low <= box_high + margin, axis=-1)
+        corners = np.array([[x, y, z] for x in (box_low[0], box_high[0]) for y in (box_low[1], box_high[1])
+                            for z in (box_low[2], box_high[2])])
+        self._sequences = self.sequences()
+        codes = np.array([code for code, _ in self._sequences], np.int64)
+        regions = np.array([[corners.min(0), corners.max(0)] if image is None else
+                            [image.apparent_positions(corners).min(0), image.apparent_positions(corners).max(0)]
+                            for _, image in self._sequences])
+        order_codes = np.argsort(codes)
+
+        def in_region(label):
+            which = order_codes[np.clip(np.searchsorted(codes[order_codes], label), 0, len(codes) - 1)]
+            region_low, region_high = regions[which, 0] - margin, regions[which, 1] + margin
+            return (codes[which] == label) & np.all(high >= region_low, axis=-1) & \
+                np.all(low <= region_high, axis=-1)
+        in_box = finite & (in_region(label_low) | in_region(label_high))
         extent = np.where(in_box, np.max(high - low, axis=-1), np.nan)
         typical = np.full(K - 1, np.inf)
         per_knot = np.moveaxis(extent, 2, 0).reshape(K - 1, -1)
@@ -265,12 +335,13 @@ class CameraConnections:
         kept = in_box & ~torn
         cell = np.flatnonzero(kept)
         cell_low, cell_high = low.reshape(-1, 3)[cell], high.reshape(-1, 3)[cell]
-        # Voxels of the median cell's size, no more than MAX_VOXELS over the box.
-        size = box_high - box_low + 2 * margin
+        # Voxels of the median cell's size, no more than MAX_VOXELS over the boxes' images.
+        grid_low, grid_high = regions[:, 0].min(0) - margin, regions[:, 1].max(0) + margin
+        size = grid_high - grid_low
         voxel = max(float(np.median(np.max(cell_high - cell_low, axis=1))) if len(cell) else 1.0,
                     float(np.prod(size) / MAX_VOXELS) ** (1.0 / 3.0), 1e-6 * self.solver.diagonal)
         shape = np.maximum(np.ceil(size / voxel).astype(np.int64), 1)
-        origin = box_low - margin
+        origin = grid_low
         first_voxel = np.clip(np.floor((cell_low - origin) / voxel).astype(np.int64), 0, shape - 1)
         last_voxel = np.clip(np.floor((cell_high - origin) / voxel).astype(np.int64), 0, shape - 1)
         span = last_voxel - first_voxel + 1
@@ -281,12 +352,15 @@ class CameraConnections:
         offset = np.stack([rank % sx, (rank // sx) % sy, rank // (sx * sy)], axis=1)
         at = first_voxel[owner] + offset
         voxel_id = (at[:, 2] * shape[1] + at[:, 1]) * shape[0] + at[:, 0]
-        order = np.argsort(voxel_id, kind="stable")
+        order = np.argsort(voxel_id)
         starts = np.zeros(int(np.prod(shape)) + 1, np.int64)
         np.cumsum(np.bincount(voxel_id, minlength=int(np.prod(shape))), out=starts[1:])
-        self._knots = owned(mi.Float, np.ascontiguousarray(np.nan_to_num(knots, nan=0.0).ravel()))
+        self._knots = owned(mi.Float, np.ascontiguousarray(knots.ravel()))
+        binned = cell[owner[order]]
+        self._cell_labels = (owned(mi.UInt32, label_low.ravel()[binned].astype(np.uint32)),
+                             owned(mi.UInt32, label_high.ravel()[binned].astype(np.uint32)))
         self._voxel_starts = owned(mi.UInt32, starts.astype(np.uint32))
-        self._voxel_cells = owned(mi.UInt32, cell[owner[order]].astype(np.uint32))
+        self._voxel_cells = owned(mi.UInt32, binned.astype(np.uint32))
         self._voxel_starts_np = starts
         self._grid = (origin, voxel, shape)
         self._arc = (first_arc, spacing)
@@ -297,24 +371,34 @@ class CameraConnections:
     # -- the inversion ---------------------------------------------------------------
 
     def _candidates(self, points):
-        """(point, cell) of every cell binned in each point's voxel, sorted by point."""
+        """(point, entry, code, apparent point) of every cell binned in the voxel of each point's
+        apparent position through each mirror sequence, sorted by point: ``entry`` indexes the
+        voxels' cell list, and the cell must carry ``code``."""
         origin, voxel, shape = self._grid
         p = np.asarray(points.numpy(), np.float64).reshape(3, -1).T
-        at = np.floor((p - origin) / voxel).astype(np.int64)
-        inside = np.all((at >= 0) & (at < shape), axis=1) & np.all(np.isfinite(p), axis=1)
-        at = np.clip(at, 0, shape - 1)
-        voxel_id = (at[:, 2] * shape[1] + at[:, 1]) * shape[0] + at[:, 0]
-        begin = self._voxel_starts_np[voxel_id]
-        count = np.where(inside, self._voxel_starts_np[voxel_id + 1] - begin, 0)
-        point = np.repeat(np.arange(len(p)), count)
-        entry = np.repeat(begin, count) + (np.arange(len(point)) - np.repeat(np.cumsum(count) - count, count))
-        return owned(mi.UInt32, point.astype(np.uint32)), owned(mi.UInt32, entry.astype(np.uint32))
+        parts = []
+        for code, image in self._sequences:
+            seen = p if image is None else image.apparent_positions(p)
+            at = np.floor((seen - origin) / voxel).astype(np.int64)
+            inside = np.all((at >= 0) & (at < shape), axis=1) & np.all(np.isfinite(seen), axis=1)
+            at = np.clip(at, 0, shape - 1)
+            voxel_id = (at[:, 2] * shape[1] + at[:, 1]) * shape[0] + at[:, 0]
+            begin = self._voxel_starts_np[voxel_id]
+            count = np.where(inside, self._voxel_starts_np[voxel_id + 1] - begin, 0)
+            point = np.repeat(np.arange(len(p)), count)
+            entry = np.repeat(begin, count) + (np.arange(len(point)) - np.repeat(np.cumsum(count) - count, count))
+            parts.append((point, entry, np.full(len(point), code), seen[point]))
+        point, entry, code, seen = (np.concatenate(column) for column in zip(*parts))
+        order = np.argsort(point, kind="stable")
+        return (owned(mi.UInt32, point[order].astype(np.uint32)), owned(mi.UInt32, entry[order].astype(np.uint32)),
+                owned(mi.UInt32, code[order].astype(np.uint32)),
+                owned(mi.Point3f, np.ascontiguousarray(seen[order].T.astype(np.float32))))
 
     def _seeds(self, points):
         """(point, film u, film v, arc length) of the cells that hold each point (module
         docstring), the arc length being the table's at the point."""
         U, V, K = self.table_width, self.table_height, self.knots
-        point, entry = self._candidates(points)
+        point, entry, code, x = self._candidates(points)
         if dr.width(point) == 0:
             return point, mi.Float(), mi.Float(), mi.Float()
         cell = dr.gather(mi.UInt32, self._voxel_cells, entry)
@@ -330,7 +414,6 @@ class CameraConnections:
             return mi.Point3f(*(dr.gather(mi.Float, self._knots, slot + a) for a in range(3)))
 
         c = {(dj, di, dk): corner(dj, di, dk) for dj in (0, 1) for di in (0, 1) for dk in (0, 1)}
-        x = mi.Point3f(*(dr.gather(mi.Float, points[a], point) for a in range(3)))
         a = b = t = mi.Float(0.5) + dr.zeros(mi.Float, dr.width(point))
         for _ in range(TRILINEAR_ITERATIONS):
             # The trilinear map P(a, b, t) (a along i, b along j, t along the knots) and its columns.
@@ -352,7 +435,9 @@ class CameraConnections:
             t += dr.dot(dp_da, dr.cross(dp_db, r)) / safe
             a, b, t = (dr.clip(w, -0.5, 1.5) for w in (a, b, t))
         low, high = -CELL_SLACK, 1.0 + CELL_SLACK
-        holds = (a >= low) & (a <= high) & (b >= low) & (b <= high) & (t >= low) & (t <= high) & (det != 0)
+        holds = (a >= low) & (a <= high) & (b >= low) & (b <= high) & (t >= low) & (t <= high) & (det != 0) & \
+            ((dr.gather(mi.UInt32, self._cell_labels[0], entry) == code) |
+             (dr.gather(mi.UInt32, self._cell_labels[1], entry) == code))
         kept = dr.compress(holds)
         u = (mi.Float(dr.gather(mi.UInt32, i, kept)) + dr.clip(dr.gather(mi.Float, a, kept), 0, 1)) / (U - 1)
         v = (mi.Float(dr.gather(mi.UInt32, j, kept)) + dr.clip(dr.gather(mi.Float, b, kept), 0, 1)) / (V - 1)

@@ -353,7 +353,9 @@ class PointConnections:
         self.layered = isinstance(field, LayeredField) and not self.straight
         self.mirror_bounces = int(mirror_bounces)
         found = mirrors.planar_mirrors(scene) if self.mirror_bounces else []
-        self._is_mirror = mirrors.on_mirror(found, mirrors.face_labels(found)) if found else None
+        self.planar_mirrors = found
+        self._mirror_labels = mirrors.face_labels(found)
+        self._is_mirror = mirrors.on_mirror(found, self._mirror_labels) if found else None
         if not self.straight and not dr.is_diff_v(mi.Float):
             raise ValueError(f"variant: curved point connections differentiate the march and need an AD "
                              f"variant (llvm_ad_rgb, cuda_ad_rgb), got {mi.variant()}")
