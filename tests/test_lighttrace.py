@@ -592,3 +592,35 @@ def test_sequences_ending_on_a_mirror_out_of_view_are_skipped():
     furnace = closed_furnace("basic")
     found, images = integrator._images(furnace, furnace.sensors()[0])
     assert len(found) == 4 and images == []
+
+
+# ---------------------------------------------------------------------------
+# curved camera rays (docs/design.md §16)
+# ---------------------------------------------------------------------------
+
+CURVED_TABLE = {"camera_table": 64, "camera_table_knots": 128}
+
+
+def test_curved_camera_rays_at_constant_index_give_the_linear_image():
+    """At constant index a curved connection is the straight one (J = d², through the mirrors
+    the unfolded distance²): the same photon paths give the linear image, splat for splat, but
+    for splats on a pixel's edge (float32 directions) and on the film's."""
+    scene = mi.load_dict(scenes.laser(resolution=(24, 24), nonlinear=False))
+    linear, linear_record = render(scene, lighttrace(emissions=40_000, components="multiple"), 1, 5)
+    curved, record = render(scene, lighttrace(emissions=40_000, components="multiple", camera_rays="curved",
+                                              **CURVED_TABLE), 1, 5)
+    assert record["camera_rays"] == "curved" and record["connection_miss_rate"] == 0.0
+    assert linear_record["splats"] > 3000
+    assert abs(record["splats"] / linear_record["splats"] - 1.0) < 0.003
+    assert abs(curved.mean() / linear.mean() - 1.0) < 0.003
+    assert np.abs(curved - linear).sum() / np.abs(linear).sum() < 0.01
+
+
+def test_curved_camera_rays_warn_where_the_connections_miss():
+    """The layered tank's camera rays turn in its 640 layers, one narrow branch per face: the
+    render measures the share its connections miss, records it and warns."""
+    scene = mi.load_dict(scenes.laser(resolution=(16, 16)))
+    with pytest.warns(UserWarning, match="miss"):
+        _, record = render(scene, lighttrace(emissions=2_000, components="multiple", camera_rays="curved",
+                                             **CURVED_TABLE), 1, 0)
+    assert 0.02 < record["connection_miss_rate"] < 0.5 and record["connection_miss_error"] > 0

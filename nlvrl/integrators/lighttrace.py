@@ -1,4 +1,4 @@
-"""``nlvrl_lighttrace``: a light tracer with linear camera rays, through planar mirrors.
+"""``nlvrl_lighttrace``: a light tracer with linear or curved camera rays, through planar mirrors.
 
 Parameters
 ----------
@@ -89,6 +89,22 @@ the thesis's linear model; it is exact where basic radiance is uniform
 (``docs/design.md`` §7) and where the camera's lines of sight stay in constant
 index.
 
+**Curved camera rays** (``camera_rays='curved'``, ``docs/design.md`` §16): each vertex
+connects to the pinhole along the rays of the index field that reach it
+(:class:`nlvrl.media.camera_connections.CameraConnections`: a table of camera rays seeds
+Newton on the launch direction), directly or through up to ``mirror_bounces`` planar
+mirrors, with the weight above in which the curved ray's transmittance inside the medium,
+its mirrors' reflectances and 1/J (J = dA⊥/dΩ, the ray tube's area at the vertex per solid
+angle at the camera) replace the straight ones and 1/d², landing in the pixel its launch
+direction goes through. The camera pass follows the field too. The estimate is unbiased
+where every connection is found; a connection not found is light lost, so the image is
+low by the share of the camera's rays the connections miss. Each render measures that
+share (``connection_miss_rate`` and ``connection_miss_error`` in the record, on 16k points
+of the camera's own rays) and warns above 1%: at constant index it is 0 (through mirrors
+too), but a finely layered field whose camera rays turn splits them into one narrow branch
+per turning face, and the table does not resolve those (12% of the laser's rays, 33% of
+the curved Cornell box's).
+
 The sensor must be Mitsuba's ``perspective`` camera with a box filter (a
 splat lands in one pixel), in an RGB variant. The paths are batched
 (:data:`nlvrl.integrators.photons.VERTEX_BATCH_RECORDS` records a batch),
@@ -103,6 +119,8 @@ made, straight or through mirrors), ``splats`` (those landing in the film),
 ``mirror_images`` (the mirror sequences, 0 without planar mirrors),
 ``nonfinite_samples`` (NaN or infinite splats and camera samples: counted,
 not hidden), ``paths_cut`` (paths the marcher ended at its piece limit),
+``camera_rays`` and, for curved ones, ``table_s``, ``table_rays``, ``torn_cells``,
+``seeds``, ``unconverged``, ``connection_miss_rate`` and ``connection_miss_error``,
 ``kernels_compiled`` and ``compile_s``. The scene's emitters and the memory
 budget are checked first, as for the other integrators.
 
@@ -113,6 +131,7 @@ Example::
 """
 import sys
 import time
+import warnings
 
 import drjit as dr
 import mitsuba as mi
@@ -126,7 +145,7 @@ from nlvrl.integrators.camera_path import sensor_of
 from nlvrl.integrators.common import CompileMeter, camera_pass, camera_pass_items, check_scene, count_nonfinite
 from nlvrl.integrators.photons import DEPTH_CAP, DIRECT, RR_DEPTH, VERTEX_BATCH_RECORDS, trace_vertices
 from nlvrl.media import marcher, mirrors
-from nlvrl.media.camera_connections import CameraConnections, read_table_settings
+from nlvrl.media.camera_connections import CameraConnections, camera_miss_rate, read_table_settings
 from nlvrl.media.connections import first_surface, straight_connection
 from nlvrl.media.marcher import PathsCut
 from nlvrl.media.nonlinear import scene_medium, starts_inside
@@ -148,6 +167,9 @@ CONE_MARGIN = 1e-4
 MAX_MIRROR_BOUNCES = 8
 #: The connections' parameters (``camera_rays='curved'``) the integrator passes on.
 CONNECTION_KEYS = ("camera_table", "camera_table_knots", "connection_tolerance", "connection_iterations")
+#: Camera rays of the miss-rate measure of each curved render, and the rate above which it warns.
+MISS_SAMPLES = 1 << 14
+MISS_WARNING = 0.01
 #: Floats of a vertex record for curved camera rays (:meth:`LightTracer._vertex_record`).
 CURVED_RECORD_FLOATS = 10
 #: Vertices connected through the field at once (their seeds and cells stay in memory).
@@ -429,8 +451,17 @@ class LightTracer(mi.SamplingIntegrator):
             start = time.perf_counter()
             camera = CameraConnections(scene, medium, sensor, self.connection_props,
                                        mirror_bounces=self.mirror_bounces)
+            # The share of light the connections miss, measured on points of the camera's own
+            # rays: the image is low by about that much (module docstring).
+            missed = camera_miss_rate(camera, MISS_SAMPLES, seed=self.seed)
+            if missed["miss_rate"] > MISS_WARNING:
+                warnings.warn(f"{PLUGIN_NAME}: the curved camera connections miss {missed['miss_rate']:.1%} "
+                              f"± {missed['standard_error']:.1%} of the camera's rays here, so the image is low "
+                              f"by about that much (docs/design.md §16)", stacklevel=2)
             self._curved_record = {"table_s": time.perf_counter() - start, "table_rays": camera.record["table_rays"],
-                                   "torn_cells": camera.record["torn_cells"], "seeds": 0, "unconverged": 0}
+                                   "torn_cells": camera.record["torn_cells"], "seeds": 0, "unconverged": 0,
+                                   "connection_miss_rate": missed["miss_rate"],
+                                   "connection_miss_error": missed["standard_error"]}
             connect, stride = self._vertex_record, CURVED_RECORD_FLOATS
 
             def splat(rows):

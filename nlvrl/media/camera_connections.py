@@ -50,6 +50,7 @@ Example::
     weight = found.transmittance * camera.importance(found.direction) / found.jacobian
 """
 import dataclasses
+import math
 import time
 
 import drjit as dr
@@ -59,8 +60,8 @@ import numpy as np
 from nlvrl._device import owned
 from nlvrl.media import marcher, mirrors
 from nlvrl.media.nonlinear import starts_inside
-from nlvrl.media.point_connections import (ARC_DIAGONALS, MAX_TURN, MIN_TURN, PointConnections, _take,
-                                           mirror_reflection)
+from nlvrl.media.point_connections import (ARC_DIAGONALS, DUPLICATE_SPREAD, MAX_TURN, MIN_TURN, PointConnections,
+                                           _point_at, _take, mirror_reflection)
 from nlvrl.params import read_integer
 
 #: Parameters: (default, minimum, maximum).
@@ -548,3 +549,45 @@ class CameraConnections:
         return dr.opaque(mi.Float, self.sensor.near_clip(), 1) / dr.maximum(dr.dot(direction, forward), 1e-30)
 
 
+
+
+def camera_miss_rate(camera, samples, seed=0, details=False):
+    """The share of connections :class:`CameraConnections` misses, measured on points known to
+    be reached: film positions uniform over the film, the camera's ray marched (through the
+    planar mirrors as the connections are) to an arc length uniform over one scene diagonal
+    from the scene's box's nearest point (rays that end before it, or points outside the box,
+    make no pair), and a pair
+    missed when no connection found leaves the camera within
+    :data:`~nlvrl.media.point_connections.DUPLICATE_SPREAD` tolerances / √J of the ray's
+    direction. It is the missed share of the measure dΩ ds that a light tracer's vertices
+    sample, over the rays' first diagonal in the scene.
+
+    Returns a dict: ``pairs``, ``missed``, ``miss_rate``, its binomial ``standard_error``; with
+    ``details``, ``samples`` too: numpy arrays of each sample's ``point``, ``arc``, ``made`` and
+    ``missed``.
+    """
+    samples = read_integer({"samples": samples}, "samples", 1, minimum=1)
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(seed, samples)
+    direction = camera.film_directions(sampler.next_1d(), sampler.next_1d())
+    first_arc, _ = camera._arc
+    arc = dr.opaque(mi.Float, first_arc, 1) + sampler.next_1d() * dr.opaque(mi.Float, camera.solver.diagonal, 1)
+    origin = mi.Point3f(*(dr.opaque(mi.Float, float(c), 1) for c in camera.camera)) + dr.zeros(mi.Point3f, samples)
+    dr.eval(direction, arc)     # the sampler's state must not enter the march's loop
+    target = _point_at(camera.solver, origin, direction, dr.full(mi.Bool, camera.inside, samples), arc)
+    box = camera.scene.bbox()
+    made = dr.isfinite(target.x) & dr.all((target >= box.min) & (target <= box.max))
+    found = camera.connect(dr.select(made, target, 0.0), made)
+    spread = DUPLICATE_SPREAD * camera.solver._tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
+    hits = dr.zeros(mi.UInt32, samples)
+    dr.scatter_add(hits, mi.UInt32(1), found.pair,
+                   found.found & (dr.norm(found.direction - _take(direction, found.pair)) < spread))
+    pairs = int(dr.sum(mi.UInt32(made))[0])
+    missed = int(dr.sum(mi.UInt32(made & (hits == 0)))[0])
+    rate = missed / pairs if pairs else 0.0
+    result = {"pairs": pairs, "missed": missed, "miss_rate": rate,
+              "standard_error": math.sqrt(rate * (1.0 - rate) / pairs) if pairs else 0.0}
+    if details:
+        result["samples"] = {"point": target.numpy().T, "arc": arc.numpy(), "made": made.numpy(),
+                             "missed": (made & (hits == 0)).numpy()}
+    return result

@@ -884,8 +884,11 @@ class _Walk:
 
 
 def _point_at(connections, origin, direction, inside, arc):
-    """The point at arc length ``arc`` along the marched rays (NaN where they end before)."""
+    """The point at arc length ``arc`` along the marched rays (NaN where they end before), through
+    the planar mirrors as ``connections`` follows them."""
     width = dr.width(arc)
+
+    is_mirror, bounces = connections._is_mirror, dr.opaque(mi.UInt32, connections.mirror_bounces)
 
     def on_event(event, s, sampler):
         finite = dr.isfinite(event.length)
@@ -893,8 +896,12 @@ def _point_at(connections, origin, direction, inside, arc):
         here = ~dr.isfinite(s.point.x) & (s.travelled + length >= arc)
         s.point = dr.select(here, dr.fma(event.direction, arc - s.travelled, event.origin), s.point)
         s.travelled += dr.select(finite, event.length, 0.0)
-        going = ((event.kind == marcher.FACE) | (event.kind == marcher.PASS)) & ~dr.isfinite(s.point.x)
-        return s, event.direction, going
+        going = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
+        d = event.direction
+        if is_mirror is not None:
+            reflects, _, d = mirror_reflection(is_mirror, event, bounces, True)
+            going |= reflects
+        return s, d, going & ~dr.isfinite(s.point.x)
 
     state = _Walk(point=dr.full(mi.Point3f, dr.nan, width), travelled=dr.zeros(mi.Float, width))
     connections._sampler.seed(0, width)
