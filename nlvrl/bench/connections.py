@@ -12,6 +12,11 @@ Figures (each with its baseline measured in the same run):
   over the marched rays a connection costs.
 - ``connections.smooth``: the same in the furnace's smooth field (trilinear n² on 5×9×5
   corners, Newton through the differentiated march).
+- ``connections.camera_layered`` and ``connections.camera_smooth``: the same pairs by
+  :class:`nlvrl.media.camera_connections.CameraConnections` (one table of camera rays
+  seeds Newton; its build is in ``extra``, not in the rate), against the same marcher
+  baseline; ``extra`` has its miss rate on the camera's own rays
+  (:func:`~nlvrl.media.camera_connections.camera_miss_rate`).
 
 ``extra`` holds the solver's record (candidates, connections, unconverged), the
 default settings, the compile time, and the share of connections the solver misses from
@@ -29,6 +34,7 @@ from nlvrl import scenes
 from nlvrl._device import owned
 from nlvrl.bench import Figure, benchmark, time_call
 from nlvrl.media import marcher
+from nlvrl.media.camera_connections import CameraConnections, camera_miss_rate
 from nlvrl.media.nonlinear import scene_medium
 from nlvrl.media.point_connections import PointConnections, miss_rate
 
@@ -91,13 +97,24 @@ def _rates(field):
     march_timing = time_call(march, repeats=REPEATS)
     pieces = int(dr.sum(result["pieces"])[0]) / RAYS
     missed = miss_rate(connections, mi.Point3f(*camera), False, MISS_SAMPLES, seed=3, toward=scenes.FURNACE_BOX)
-    return connect_timing, record, march_timing, pieces, connections, missed
+    table_timing = time_call(lambda: CameraConnections(scene, medium, scene.sensors()[0]), repeats=1)
+    from_camera = CameraConnections(scene, medium, scene.sensors()[0])
+
+    def connect_from_camera():
+        found = from_camera.connect(targets)
+        dr.eval(found.count)
+
+    camera_timing = time_call(connect_from_camera, repeats=REPEATS)
+    camera_record = {**from_camera.record, "table_s": table_timing.median_s,
+                     **{f"miss_{key}": value for key, value in camera_miss_rate(from_camera, MISS_SAMPLES).items()}}
+    return connect_timing, record, march_timing, pieces, connections, missed, camera_timing, camera_record
 
 
 @benchmark("connections")
 def connection_benchmarks():
     for field in ("layered", "smooth"):
-        connect_timing, record, march_timing, pieces, connections, missed = _rates(field)
+        connect_timing, record, march_timing, pieces, connections, missed, camera_timing, camera_record = \
+            _rates(field)
         rate = PAIRS / connect_timing.median_s
         rays = RAYS / march_timing.median_s
         yield Figure(f"connections.{field}", rate, "pairs/s",
@@ -110,3 +127,7 @@ def connection_benchmarks():
                                    "connection_starts": connections.starts, "connection_scan": connections.scan},
                       "miss_rate": missed["miss_rate"], "miss_standard_error": missed["standard_error"],
                       "miss_pairs": missed["pairs"], "compile_s": connect_timing.compile_s, "rays": RAYS})
+        yield Figure(f"connections.camera_{field}", PAIRS / camera_timing.median_s, "pairs/s",
+                     "marcher rays/s from the camera to points in the medium, first surface (same run)", rays,
+                     {"pairs": PAIRS, **camera_record, "compile_s": camera_timing.compile_s,
+                      "point_connections_pairs_per_s": rate})

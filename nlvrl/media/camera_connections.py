@@ -9,8 +9,10 @@ marches a pair. Here one end is always the pinhole C, so the scan is made once p
 the nodes of a regular grid over the film, u_i = i/(U − 1), v_j = j/(V − 1) (Mitsuba's own
 ``sample_ray`` turns them into directions), and are marched as the connections march them (no
 scattering, every piece, through null surfaces and ``mirror_bounces`` planar mirrors, ending at any
-other surface with a BSDF). Each ray's position is kept at ``camera_table_knots`` knots of arc
-length, uniform from the scene's bounding box's nearest point to its farthest corner plus
+other surface with a BSDF). Past a mirror a ray's knots are unfolded (mapped back across the
+mirrors it reflected in) and labelled with the mirror sequence, so the table stays a family of
+unbroken rays, and a point is looked up at its apparent position through each sequence. Each
+ray's position is kept at ``camera_table_knots`` knots of arc length, uniform from the scene's bounding box's nearest point to its farthest corner plus
 :data:`~nlvrl.media.point_connections.ARC_DIAGONALS` diagonals (the connections' own reach). A
 piece records the first and the last knot it crosses, and the knots between them lie on it, so
 they are interpolated exactly; a ray that ends on a surface keeps its end point as its last knot.
@@ -21,16 +23,19 @@ some cell, at film coordinates between the cell's rays: so each cell that contai
 trilinear map of its eight corners, gives a seed, the film position (i + a)/(U − 1),
 (j + b)/(V − 1) at x's trilinear coordinates (a, b, c). The cells are binned in a uniform grid of
 voxels (the size of the median cell), so a point tests only the cells of its voxel. Newton on
-the two launch angles (:meth:`~nlvrl.media.point_connections.PointConnections.solve_from`, with
-forward-mode tangents through the march) takes each seed to the exact ray, with its arc length,
+the two launch angles (with the tangents the march carries where faces are planes, forward-mode
+AD elsewhere: :meth:`~nlvrl.media.point_connections.PointConnections._shoot_with_tangents`)
+takes each seed to the exact ray, with its arc length,
 transmittance, mirror reflectances and the Jacobian J = dA⊥(x)/dΩ(C); seeds of one root from
 neighbouring cells are one connection.
 
-What it misses (``docs/design.md`` §15): a root in a cell whose rays part (a *torn* cell, wider
+What it misses (``docs/design.md`` §16): a root in a cell whose rays part (a *torn* cell, wider
 than :data:`TEAR` × the median cell at its knot: its rays split at a surface's edge or between
-refraction and total reflection), two roots in one cell (closer than the table's spacing, near a
-fold caustic where J → 0), and rays longer than the table's reach. :func:`~nlvrl.media.point_connections.miss_rate`
-measures the share.
+refraction and total reflection), two roots in one cell (closer than the table's spacing: near a
+fold caustic where J → 0, and in finely layered fields where rays turn, one narrow branch per
+turning face), and rays longer than the table's reach. :func:`camera_miss_rate` measures the
+share on the camera's own rays: 0 at constant index, 4–6% in smooth and grid fields, 11–33% in
+the shipped layered ones (§16).
 
 Parameters (``props``, read with :mod:`nlvrl.params`; each refused by name outside its range):
 
@@ -47,7 +52,8 @@ Example::
 
     camera = CameraConnections(scene, medium, sensor, {'camera_table': 96}, mirror_bounces=2)
     found = camera.connect(points)
-    weight = found.transmittance * camera.importance(found.direction) / found.jacobian
+    uv, importance = camera.importance(found.direction)      # the pixel, and W there
+    weight = found.transmittance * found.throughput * importance / found.jacobian   # where found.found
 """
 import dataclasses
 import math
@@ -61,7 +67,7 @@ from nlvrl._device import owned
 from nlvrl.media import marcher, mirrors
 from nlvrl.media.nonlinear import starts_inside
 from nlvrl.media.point_connections import (ARC_DIAGONALS, DUPLICATE_SPREAD, MAX_TURN, MIN_TURN, PointConnections,
-                                           _point_at, _take, mirror_reflection)
+                                           _point_at, _take, mirror_reflection, read_counts)
 from nlvrl.params import read_integer
 
 #: Parameters: (default, minimum, maximum).
@@ -91,17 +97,7 @@ def _put(target, value, index, active):
 
 def read_table_settings(props):
     """(rays along the film's width, knots per ray) from ``props``, each validated by name."""
-    values = []
-    for key, (default, low, high) in (("camera_table", TABLE), ("camera_table_knots", KNOTS)):
-        value = props.get(key, default)
-        try:
-            counted = read_integer(props, key, default, minimum=low)
-        except ValueError:
-            counted = None
-        if counted is None or counted > high:
-            raise ValueError(f"{key}: must be an integer in [{low}, {high}], got {value!r}")
-        values.append(counted)
-    return tuple(values)
+    return tuple(read_counts(props, (("camera_table", TABLE), ("camera_table_knots", KNOTS))))
 
 
 @dataclasses.dataclass
@@ -465,9 +461,8 @@ class CameraConnections:
 
     def _refine(self, pair, direction, arc, points, active, count):
         """Newton on the launch angles from each seed ``direction`` toward its point, with the
-        march's own tangents (:meth:`~nlvrl.media.point_connections.PointConnections._shoot_with_tangents`);
-        a trial that does not come nearer
-        than the best so far halves the step from it. Only the seeds not yet converged are
+        march's tangents (``PointConnections._shoot_with_tangents``); a trial that does not come
+        nearer than the best so far halves the step from it. Only the seeds not yet converged are
         marched again, and only within :data:`ARC_WINDOW` knots of the seed's ``arc``: the
         passage of the ray by the point that the seed's cell holds (a ray that comes back, or
         reflects, passes by again; that passage is another cell's seed). Returns the seeds'

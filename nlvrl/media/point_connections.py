@@ -254,9 +254,15 @@ def read_settings(props):
     validated with a ValueError naming the parameter and its range."""
     tolerance = read_float(props, "connection_tolerance", TOLERANCE[0], minimum=TOLERANCE[1],
                            maximum=TOLERANCE[2], exclusive_minimum=True)
+    return (tolerance, *read_counts(props, (("connection_iterations", ITERATIONS), ("connection_starts", STARTS),
+                                            ("connection_scan", SCAN))))
+
+
+def read_counts(props, specs):
+    """The integers ``specs`` names, ((key, (default, minimum, maximum)), …), from ``props``:
+    a ValueError names the first out of its range."""
     counts = []
-    for key, (default, low, high) in (("connection_iterations", ITERATIONS), ("connection_starts", STARTS),
-                                      ("connection_scan", SCAN)):
+    for key, (default, low, high) in specs:
         value = props.get(key, default)
         try:
             counted = read_integer(props, key, default, minimum=low)
@@ -265,7 +271,7 @@ def read_settings(props):
         if counted is None or counted > high:
             raise ValueError(f"{key}: must be an integer in [{low}, {high}], got {value!r}")
         counts.append(counted)
-    return (tolerance, *counts)
+    return counts
 
 
 def _take(value, index):
@@ -336,9 +342,10 @@ class PointConnections:
         ``connection_scan`` (module docstring's table).
     mirror_bounces : int
         Reflections in the scene's planar mirrors (:func:`nlvrl.media.mirrors.planar_mirrors`)
-        a ray may take on its way (0: a mirror ends it, as any surface with a BSDF). Only
-        the Newton solver follows them (:meth:`solve_from`); ``throughput`` holds their
-        reflectances.
+        a ray may take on its way (0: a mirror ends it, as any surface with a BSDF);
+        ``throughput`` holds their reflectances. The camera connections
+        (:mod:`nlvrl.media.camera_connections`) follow them; :meth:`connect`'s scans assume
+        none (the layered scan's plane would turn at a mirror).
 
     After each :meth:`connect`, ``record`` holds ``pairs``, ``candidates`` (lanes
     solved), ``connections`` (found), ``unconverged`` and ``method`` (``straight``,
