@@ -21,7 +21,8 @@ must agree within 1e-3 relative.
 
 **Miss rate** (:func:`~nlvrl.media.camera_connections.camera_miss_rate`: points on the camera's
 own rays). At constant index it is 0. In the layered tank it is measured and printed; the
-measure's power: connections refined by one Newton step miss more.
+measure's power: connections from a coarse table and a coarse scan, refined by one step, miss
+more.
 """
 import numpy as np
 import pytest
@@ -158,8 +159,9 @@ def test_the_miss_rate_is_zero_at_constant_index_and_sees_a_cut_refinement():
     assert exact["pairs"] > 1500 and exact["missed"] == 0
     layered = laser(True)
     default = camera_miss_rate(connections(layered), 4000)
-    coarse = camera_miss_rate(connections(layered, {**SMALL_TABLE, "connection_iterations": 1}), 4000)
-    print(f"layered tank, 64-ray table: {default}; one Newton step: {coarse}")
+    coarse = camera_miss_rate(connections(layered, {"camera_table": 8, "camera_table_knots": 32,
+                                                    "connection_scan": 16, "connection_iterations": 1}), 4000)
+    print(f"layered tank, 64-ray table: {default}; 8 rays, 16 scan angles, one step: {coarse}")
     assert coarse["miss_rate"] > default["miss_rate"] + 3 * np.hypot(coarse["standard_error"],
                                                                       default["standard_error"])
 

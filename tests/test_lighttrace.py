@@ -617,10 +617,11 @@ def test_curved_camera_rays_at_constant_index_give_the_linear_image():
 
 
 def test_curved_camera_rays_warn_where_the_connections_miss():
-    """The layered tank's camera rays turn in its 640 layers, one narrow branch per face: the
-    render measures the share its connections miss, records it and warns."""
+    """The layered tank's camera rays turn in its 640 layers, one narrow branch per face, and a
+    coarse scan (64 angles) does not resolve them: the render measures the share its
+    connections miss, records it and warns."""
     scene = mi.load_dict(scenes.laser(resolution=(16, 16)))
     with pytest.warns(UserWarning, match="miss"):
         _, record = render(scene, lighttrace(emissions=2_000, components="multiple", camera_rays="curved",
-                                             **CURVED_TABLE), 1, 0)
-    assert 0.02 < record["connection_miss_rate"] < 0.5 and record["connection_miss_error"] > 0
+                                             connection_scan=64, **CURVED_TABLE), 1, 0)
+    assert 0.01 < record["connection_miss_rate"] < 0.5 and record["connection_miss_error"] > 0

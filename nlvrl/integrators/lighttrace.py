@@ -24,6 +24,8 @@ connection_  float   1e-5      ``curved``: the miss at which a connection reache
 tolerance                      vertex, a fraction of the scene's diagonal, in (0, 0.01]
 connection_  int     24        ``curved``: Newton steps per seed, in [1, 200]
 iterations
+connection_  int     1024      ``curved``, layered fields: launch angles each vertex's
+scan                           scan takes around its seeds, in [8, 8192]
 max_depth    int     -1        most vertices (scatterings and surfaces) of a photon
                                path, -1: 65536 (paths end by absorption, escape,
                                Russian roulette or the marcher's piece bound, so no
@@ -101,9 +103,9 @@ where every connection is found; a connection not found is light lost, so the im
 low by the share of the camera's rays the connections miss. Each render measures that
 share (``connection_miss_rate`` and ``connection_miss_error`` in the record, on 16k points
 of the camera's own rays) and warns above 1%: at constant index it is 0 (through mirrors
-too), but a finely layered field whose camera rays turn splits them into one narrow branch
-per turning face, and the table does not resolve those (12% of the laser's rays, 33% of
-the curved Cornell box's).
+too); a finely layered field whose camera rays turn splits them into one narrow branch per
+turning face (1.3% of the laser's rays missed, 3.0% of the curved Cornell box's), and smooth
+and grid fields lose 4–6%.
 
 The sensor must be Mitsuba's ``perspective`` camera with a box filter (a
 splat lands in one pixel), in an RGB variant. The paths are batched
@@ -166,7 +168,8 @@ CONE_MARGIN = 1e-4
 #: The most mirror reflections of a camera connection (sequences grow as M (M − 1)^(k − 1)).
 MAX_MIRROR_BOUNCES = 8
 #: The connections' parameters (``camera_rays='curved'``) the integrator passes on.
-CONNECTION_KEYS = ("camera_table", "camera_table_knots", "connection_tolerance", "connection_iterations")
+CONNECTION_KEYS = ("camera_table", "camera_table_knots", "connection_tolerance", "connection_iterations",
+                   "connection_scan")
 #: Camera rays of the miss-rate measure of each curved render, and the rate above which it warns.
 MISS_SAMPLES = 1 << 14
 MISS_WARNING = 0.01

@@ -33,9 +33,11 @@ What it misses (``docs/design.md`` §16): a root in a cell whose rays part (a *t
 than :data:`TEAR` × the median cell at its knot: its rays split at a surface's edge or between
 refraction and total reflection), two roots in one cell (closer than the table's spacing: near a
 fold caustic where J → 0, and in finely layered fields where rays turn, one narrow branch per
-turning face), and rays longer than the table's reach. :func:`camera_miss_rate` measures the
-share on the camera's own rays: 0 at constant index, 4–6% in smooth and grid fields, 11–33% in
-the shipped layered ones (§16).
+turning face), and rays longer than the table's reach. In a layered field each point is also
+connected by the per-pair layered scan over its seeds' launch angles (:meth:`CameraConnections.connect`),
+which resolves those branches. :func:`camera_miss_rate` measures the share missed on the camera's
+own rays: 0 at constant index, 0.6–3% in the shipped layered fields, 4–6% in smooth and grid
+ones (§16).
 
 Parameters (``props``, read with :mod:`nlvrl.params`; each refused by name outside its range):
 
@@ -44,8 +46,8 @@ Name                Type  Default Meaning
 =================== ===== ======= ==========================================================
 camera_table        int   128     table rays along the film's width, in [8, 1024]
 camera_table_knots  int   384     knots of arc length per table ray, in [8, 4096]
-(connection_*)                    the Newton refinement's settings, as
-                                  :class:`~nlvrl.media.point_connections.PointConnections`
+(connection_*)                    the Newton refinement's and the layered scan's settings,
+                                  as :class:`~nlvrl.media.point_connections.PointConnections`
 =================== ===== ======= ==========================================================
 
 Example::
@@ -82,8 +84,18 @@ CELL_SLACK = 0.02
 TRILINEAR_ITERATIONS = 6
 #: A seed's ray is searched for its point within this many knots of arc length of the seed's.
 ARC_WINDOW = 2.0
+#: Layered fields: a point's scan covers its seeds' launch angles and this many table rows
+#: either side.
+SCAN_ROWS = 16.0
 #: The most voxels of the cell grid.
 MAX_VOXELS = 1 << 23
+
+
+def _reorder(found, order):
+    """``found`` (:class:`Connections`) with its candidates in ``order`` (per-pair fields kept)."""
+    return dataclasses.replace(found, **{field.name: _take(getattr(found, field.name), order)
+                                         for field in dataclasses.fields(found)
+                                         if field.name not in ("count", "unconverged")})
 
 
 def _put(target, value, index, active):
@@ -445,19 +457,86 @@ class CameraConnections:
 
     def connect(self, points, active=True):
         """:class:`~nlvrl.media.point_connections.Connections` from the camera to ``points``
-        (mi.Point3f, one lane each: ``pair`` indexes them), ``found`` set on the distinct rays."""
+        (mi.Point3f, one lane each: ``pair`` indexes them), ``found`` set on the distinct rays.
+
+        In a layered field the rays that turn split into one narrow branch per turning face,
+        more than a table row holds (``docs/design.md`` §16): every point with a seed is also
+        connected by the per-pair layered scan, over its seeds' launch angles (:meth:`_scan`),
+        and those rays join the table's (duplicates dropped)."""
         points = mi.Point3f(points)
         count = dr.width(points)
+        active = mi.Bool(active) | dr.zeros(mi.Bool, count)
         point, u, v, arc = self._seeds(points)
         seeds = dr.width(point)
-        per_point = np.bincount(point.numpy().astype(np.int64), minlength=count) if seeds else np.zeros(count, int)
-        seeded = dr.gather(mi.Bool, mi.Bool(active) | dr.zeros(mi.Bool, count), point) if seeds else mi.Bool()
+        seeded = dr.gather(mi.Bool, active, point) if seeds else mi.Bool()
         found = self._refine(point, self.film_directions(u, v) if seeds else mi.Vector3f(), arc, points, seeded,
                              count)
-        self.solver._drop_duplicates(found, point, per_point, count)
-        self.record.update(seeds=seeds, connections=int(dr.sum(mi.UInt32(found.found))[0]) if seeds else 0,
+        scanned = 0
+        if self.solver.layered and seeds:
+            flagged = np.zeros(count, bool)
+            flagged[point.numpy()] = True
+            flagged &= active.numpy()
+            scanned = int(flagged.sum())
+            if scanned:
+                found = self._join(found, self._scan(points, np.flatnonzero(flagged), point.numpy(), u, v))
+        self._near_clip(found)
+        order = np.argsort(found.pair.numpy(), kind="stable")
+        found = _reorder(found, owned(mi.UInt32, order.astype(np.uint32)))
+        per_point = np.bincount(found.pair.numpy().astype(np.int64), minlength=count)
+        self.solver._drop_duplicates(found, found.pair, per_point, count)
+        self.record.update(seeds=seeds, scanned=scanned,
+                           connections=int(dr.sum(mi.UInt32(found.found))[0]) if dr.width(found.found) else 0,
                            unconverged=int(dr.sum(found.unconverged)[0]) if count else 0)
         return found
+
+    def _scan(self, points, which, seed_point, u, v):
+        """The per-pair layered solver's connections from the camera to ``points[which]``,
+        their ``pair`` the points' own indices. Each point's scan covers the launch angles to
+        the layer axis of its seeds (``seed_point``, film ``u``, ``v``), widened by
+        :data:`SCAN_ROWS` table rows either side: a narrow window, so its angles resolve the
+        branches that the table's rows do not."""
+        subset = owned(mi.UInt32, which.astype(np.uint32))
+        targets = mi.Point3f(*(dr.gather(mi.Float, points[a], subset) for a in range(3)))
+        camera = mi.Point3f(*(float(c) for c in self.camera)) + dr.zeros(mi.Point3f, len(which))
+        axis = np.zeros(3)
+        axis[self.medium.field.axis] = 1.0
+        angle = np.arccos(np.clip(self.film_directions(u, v).numpy().T @ axis, -1.0, 1.0))
+        low, high = np.full(dr.width(points), np.inf), np.full(dr.width(points), -np.inf)
+        np.minimum.at(low, seed_point, angle)
+        np.maximum.at(high, seed_point, angle)
+        # A table row's angle: the film's vertical field over its rows (rays to the film's corners).
+        corners = self.film_directions(mi.Float(0.0, 0.0), mi.Float(0.0, 1.0)).numpy().T
+        row = np.arccos(np.clip(corners[0] @ corners[1], -1.0, 1.0)) / (self.table_height - 1)
+        window = (low[which] - SCAN_ROWS * row, high[which] + SCAN_ROWS * row)
+        scanned = self.solver.connect(camera, targets, dr.full(mi.Bool, self.inside, len(which)), window=window)
+        scanned.pair = dr.gather(mi.UInt32, subset, scanned.pair)
+        unconverged = dr.zeros(mi.UInt32, dr.width(points))
+        dr.scatter_add(unconverged, scanned.unconverged, subset)
+        scanned.unconverged = unconverged
+        return scanned
+
+    @staticmethod
+    def _join(a, b):
+        """The candidates of two :class:`Connections` of the same points, one after the other."""
+        fields = {}
+        for field in dataclasses.fields(a):
+            if field.name in ("count", "unconverged"):
+                continue
+            x, y = getattr(a, field.name), getattr(b, field.name)
+            if dr.size_v(type(x)) == 3:
+                fields[field.name] = type(x)(*(dr.concat([x[k], y[k]]) for k in range(3)))
+            else:
+                fields[field.name] = dr.concat([x, y])
+        return dataclasses.replace(a, **fields, unconverged=a.unconverged + b.unconverged)
+
+    def _near_clip(self, found):
+        """Camera rays start at the near-clip plane: a connection shorter is none, and a camera
+        inside the medium sees no medium before it (in place)."""
+        near = self.near_distance(found.direction)
+        found.found &= found.arc_length > near
+        if self.inside and self.solver._sigma_t > 0:
+            found.optical_depth = dr.maximum(found.optical_depth - self.solver._sigma_t * near, 0.0)
+            found.transmittance = dr.exp(-found.optical_depth)
 
     def _refine(self, pair, direction, arc, points, active, count):
         """Newton on the launch angles from each seed ``direction`` toward its point, with the
@@ -518,11 +597,6 @@ class CameraConnections:
             _put(trial, dr.normalize(new_best + new_step), lanes, going)
             dr.eval(fields, best, best_miss, step, trial, going)
             lanes = dr.gather(mi.UInt32, lanes, dr.compress(going))
-        # The medium between the pinhole and the near-clip plane is seen by no camera ray.
-        near = self.near_distance(fields["direction"])
-        fields["found"] &= fields["arc"] > near
-        if self.inside and solver._sigma_t > 0:
-            fields["depth"] = dr.maximum(fields["depth"] - solver._sigma_t * near, 0.0)
         found = solver._connections(pair, fields["found"], fields["direction"], fields["arrival"],
                                     fields["endpoint"], fields["miss"], fields["arc"], fields["depth"],
                                     fields["inside_b"], fields["jacobian"], pairs=count,

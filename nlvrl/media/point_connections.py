@@ -515,7 +515,7 @@ class PointConnections:
 
     # -- the solvers -----------------------------------------------------------------
 
-    def connect(self, A, B, inside, active=True):
+    def connect(self, A, B, inside, active=True, window=None):
         """Every ray from A to B (:class:`Connections`).
 
         Parameters
@@ -526,6 +526,10 @@ class PointConnections:
             Whether each A lies in the medium (as :func:`~nlvrl.media.marcher.march` takes it).
         active : mi.Bool
             Pairs to connect; the others get no connection.
+        window : pair of numpy arrays, optional
+            Layered fields: per pair, the launch angles to the layer axis (radians, low and
+            high) the scan covers, its ``connection_scan`` angles uniform in it instead of
+            over [0, π] (the camera connections' scan around their seeds).
         """
         A, B = mi.Point3f(A), mi.Point3f(B)
         pairs = dr.width(A)
@@ -534,7 +538,7 @@ class PointConnections:
         if self.straight:
             found, method = self._straight(A, B, inside, active, pairs), "straight"
         elif self.layered:
-            found, method = self._layered(A, B, inside, active, pairs), "layered scan"
+            found, method = self._layered(A, B, inside, active, pairs, window), "layered scan"
         else:
             found, method = self._newton(A, B, inside, active, pairs), "newton"
         dr.eval(found)
@@ -560,7 +564,7 @@ class PointConnections:
                                  dr.zeros(mi.Float, pairs), distance, depth, inside, distance * distance,
                                  pairs=pairs)
 
-    def _scan_angles(self, theta_straight, A, inside, pairs):
+    def _scan_angles(self, theta_straight, A, inside, pairs, window=None):
         """(θ, valid, angles per pair): each pair's scan, sorted, pair-major. ``connection_scan``
         angles uniform over [0, π], the straight direction θ_s, and both sides of every critical
         angle: where n_A sin θ equals an index value of the field, a face starts or stops
@@ -569,8 +573,12 @@ class PointConnections:
         (``docs/design.md`` §15). A pair has fewer critical angles than the field has values
         (only values below n_A give one); its row is padded at the end with invalid angles.
         A outside the medium gets no critical angles: its rays' invariant is the index where
-        they enter, which the entry point decides."""
+        they enter, which the entry point decides. With a ``window`` (low, high) per pair the
+        uniform angles and the rest lie in it."""
         uniform = np.linspace(0.0, np.pi, self.scan)[None, :].repeat(pairs, axis=0)
+        if window is not None:
+            low, high = (np.clip(np.asarray(bound, np.float64), 0.0, np.pi)[:, None] for bound in window)
+            uniform = low + (high - low) * np.linspace(0.0, 1.0, self.scan)[None, :]
         straight = np.asarray(theta_straight.numpy(), np.float64)[:, None]
         n_a = np.asarray(dr.select(inside, self.medium.field.index_at(A), 0.0).numpy(), np.float64)[:, None]
         values = np.unique(self.medium.field.values_np)[None, :]
@@ -578,6 +586,8 @@ class PointConnections:
         critical = np.where((ratio < 1.0) & (n_a > 0), np.arcsin(np.clip(ratio, 0.0, 1.0)), np.nan)
         sides = [critical - CRITICAL_SIDE, critical + CRITICAL_SIDE]
         angles = np.concatenate([uniform, straight, *sides, *(np.pi - side for side in sides)], axis=1)
+        if window is not None:
+            angles = np.where((angles >= low) & (angles <= high), angles, np.nan)
         angles = np.sort(angles, axis=1)   # NaN last
         # Columns that no pair uses carry no angle: dropped.
         used = np.any(np.isfinite(angles), axis=0)
@@ -622,9 +632,9 @@ class PointConnections:
         return (owned(mi.Float, th.astype(np.float32).ravel()), owned(mi.Float, fs.astype(np.float32).ravel()),
                 owned(mi.Float, ds.astype(np.float32).ravel()), th.shape[1])
 
-    def _layered(self, A, B, inside, active, pairs):
-        """Scan the launch angle in the plane through A, B and the layer axis; refine every
-        sign change of the signed miss (module docstring)."""
+    def _layered(self, A, B, inside, active, pairs, window=None):
+        """Scan the launch angle in the plane through A, B and the layer axis (over [0, π] or
+        each pair's ``window``); refine every sign change of the signed miss (module docstring)."""
         axis = mi.Vector3f(0.0)
         axis[self.medium.field.axis] = 1.0
         diff = B - A
@@ -651,7 +661,7 @@ class PointConnections:
             dr.eval(f, distance)
             return f, distance
 
-        theta, valid, scan = self._scan_angles(theta_straight, A, inside, pairs)
+        theta, valid, scan = self._scan_angles(theta_straight, A, inside, pairs, window)
         f, distance = scan_misses(theta, valid, scan)
         theta, f, distance, scan = self._refine_scan(theta, f, distance, scan, pairs, scan_misses)
 
