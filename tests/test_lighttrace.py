@@ -625,3 +625,18 @@ def test_curved_camera_rays_warn_where_the_connections_miss():
         _, record = render(scene, lighttrace(emissions=2_000, components="multiple", camera_rays="curved",
                                              connection_scan=64, **CURVED_TABLE), 1, 0)
     assert 0.01 < record["connection_miss_rate"] < 0.5 and record["connection_miss_error"] > 0
+
+
+@pytest.mark.slow
+def test_curved_camera_rays_keep_the_vacuum_furnace_exact():
+    """The medium-in-vacuum furnace (layered bump 1.1 → 1.35 → 1.1, camera outside) sees Le
+    through curved camera rays too: its connections miss ~0.6% there (docs/design.md §16),
+    and 3 renders of 30k emissions resolve about ±4% (4 × 40k read +0.9% ± 1.2%)."""
+    scene = vacuum_furnace("basic")
+    images, misses = [], []
+    for k in range(3):
+        image, record = render(scene, lighttrace(emissions=30_000, camera_rays="curved", **CURVED_TABLE), 4, k)
+        images.append(image)
+        misses.append(record["connection_miss_rate"])
+    print(f"curved camera rays: connections miss {np.mean(misses):.2%}")
+    check_mean([image.mean() for image in images], LE, 0.03, "vacuum furnace, curved camera rays")
