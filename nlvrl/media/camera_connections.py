@@ -448,8 +448,10 @@ class CameraConnections:
             ((dr.gather(mi.UInt32, self._cell_labels[0], entry) == code) |
              (dr.gather(mi.UInt32, self._cell_labels[1], entry) == code))
         kept = dr.compress(holds)
-        u = (mi.Float(dr.gather(mi.UInt32, i, kept)) + dr.clip(dr.gather(mi.Float, a, kept), 0, 1)) / (U - 1)
-        v = (mi.Float(dr.gather(mi.UInt32, j, kept)) + dr.clip(dr.gather(mi.Float, b, kept), 0, 1)) / (V - 1)
+        u = (mi.Float(dr.gather(mi.UInt32, i, kept)) + dr.clip(dr.gather(mi.Float, a, kept), 0, 1)) / \
+            dr.opaque(mi.Float, U - 1, 1)
+        v = (mi.Float(dr.gather(mi.UInt32, j, kept)) + dr.clip(dr.gather(mi.Float, b, kept), 0, 1)) / \
+            dr.opaque(mi.Float, V - 1, 1)
         first_arc, spacing = self._arc
         arc = dr.opaque(mi.Float, first_arc, 1) + dr.opaque(mi.Float, spacing, 1) * (
             mi.Float(dr.gather(mi.UInt32, k, kept)) + dr.gather(mi.Float, t, kept))
