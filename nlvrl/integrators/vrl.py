@@ -22,9 +22,12 @@ lightcut            string  none        ``none`` (sum over all VRLs), ``determin
                                         (lightcuts), ``stochastic`` (stochastic lightcuts)
 error_threshold     float   0.02        ``deterministic``: refine until every cluster bound
                                         is below this × the estimate
-max_cut             int     1024        ``deterministic``: most nodes in a cut; a cut
-                                        stopped here is not held to ``error_threshold``
-                                        (``record['cut_limit_fraction']`` says how often)
+max_cut             int     4096        ``deterministic``: most nodes in a cut, leaves
+                                        and internal ones (at most 1024 internal ones,
+                                        which take local memory per lane); a cut
+                                        stopped at a limit is not held to
+                                        ``error_threshold`` (``record['cut_limit_fraction']``
+                                        says how often)
 max_leaves          int     1           ``stochastic``: leaf evaluations per query
 tree_piece_         float   1/32        ``deterministic``: the light tree's leaves are
 fraction                                pieces of the VRLs no longer than this fraction of
@@ -141,7 +144,8 @@ or paths for atomic queries), ``chords_per_path_mean``/``_max``,
 ``nonfinite_samples`` (NaN or infinite camera samples, not hidden), ``pair_evaluations`` (VRL–query pairs estimated) and, for
 lightcuts, ``mean_cut_size`` and ``mean_leaf_evaluations``, and for
 deterministic lightcuts ``cut_limit_fraction``, the fraction of queries whose
-cut reached ``max_cut``. With beams it adds ``beams`` and
+cut stopped at ``max_cut`` nodes or at 1024 internal ones with a bound still above
+the threshold. With beams it adds ``beams`` and
 ``indirect_beams`` (counts), ``beam_radius`` and ``indirect_beam_radius``
 (scene units), ``beam_queries`` (camera chords), ``beam_nodes_per_query`` and
 ``beams_per_query`` (tree nodes entered and beams estimated).
@@ -260,7 +264,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         self.query = read_choice(props, "query", "segment", QUERIES)
         self.lightcut = read_choice(props, "lightcut", "none", LIGHTCUTS)
         self.error_threshold = read_float(props, "error_threshold", 0.02, minimum=0.0)
-        self.max_cut = read_count(props, "max_cut", 1024)
+        self.max_cut = read_count(props, "max_cut", 4096)
         self.max_leaves = read_count(props, "max_leaves", 1)
         for key in ("max_cut", "max_leaves"):
             if not 1 <= getattr(self, key) <= MAX_LOCAL_ARRAY:
@@ -439,7 +443,7 @@ class VirtualRayLights(mi.SamplingIntegrator):
         if self.lightcut == "deterministic":
             result = lightcut_deterministic(tree, query, σs, σt, g, leaf_estimate, self.error_threshold,
                                             self.max_cut, active)
-            dr.scatter_add(limited, mi.UInt32(result.cut_size >= self.max_cut), mi.UInt32(0), active)
+            dr.scatter_add(limited, mi.UInt32(result.limited), mi.UInt32(0), active)
         else:
             result = lightcut_stochastic(tree, query, σs, σt, g, leaf_estimate, sampler, self.max_leaves,
                                          active=active)

@@ -62,6 +62,7 @@ class LightcutResult:
     estimate: mi.Color3f
     cut_size: mi.UInt32
     leaf_evaluations: mi.UInt32
+    limited: mi.Bool = None     # deterministic: the cut stopped at a limit with a bound still above ε
 
     def __iter__(self):
         return iter((self.estimate, self.cut_size, self.leaf_evaluations))
@@ -77,6 +78,11 @@ def _cut_slot_type(variant):
         rep_value: mi.Color3f   # leaf_estimate of the node's representative
 
     return CutSlot
+
+
+#: The most internal nodes a deterministic cut keeps (its heap and slots in local memory per
+#: lane): a cut of ``max_cut`` nodes needs one per node not a leaf.
+CUT_SLOTS = 1024
 
 
 def _check_mode(mode):
@@ -99,15 +105,18 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     ``sigma_s/t``, g    float               homogeneous medium (HG asymmetry g)
     ``leaf_estimate``   callable            (vrl: UInt32, active: Bool) → Spectrum
     ``error_threshold`` float ≥ 0           ε: split while some bound > ε · lum(estimate)
-    ``max_cut``         int ≥ 1             cut size limit (local memory per lane)
+    ``max_cut``         int ≥ 1             cut size limit: leaves and internal nodes
+                                            (the internal ones take local memory per
+                                            lane, at most :data:`CUT_SLOTS` of them)
     ``active``          Bool                lanes to evaluate
     ``mode``            str                 ``'symbolic'`` or ``'evaluated'`` loops
     ==================  ==================  ===============================================
 
-    Returns a :class:`LightcutResult`. When the cut stops below ``max_cut``,
-    every approximated node's bound is below ε times the estimate; since the
-    truth and the (clamped) estimate of a node both lie in [0, bound], the
-    total error is at most the sum of those bounds.
+    Returns a :class:`LightcutResult`. When it is not ``limited`` (the cut reached
+    neither ``max_cut`` nodes nor :data:`CUT_SLOTS` internal ones with a bound above
+    ε times the estimate), every approximated node's bound is below ε times the
+    estimate; since the truth and the (clamped) estimate of a node both lie in
+    [0, bound], the total error is at most the sum of those bounds.
     """
     _check_mode(mode)
     if not error_threshold >= 0:
@@ -135,9 +144,15 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     # live in slots that never move; the heap orders their (key, slot) pairs. Leaves are never
     # split: their estimates go straight into ``leaf_sum`` and take no slot, so a split writes
     # a slot per internal child only, and sifting moves one word.
+    # A split frees its parent's slot when both children are leaves, and needs a new one when
+    # both are internal: freed slots are kept on a stack and taken first.
+    capacity = min(int(max_cut), CUT_SLOTS)
     root = dr.zeros(mi.UInt32, width)
-    heap = local_heap.allocate(max_cut)
-    slots = dr.alloc_local(CutSlot, int(max_cut))
+    heap = local_heap.allocate(capacity)
+    slots = dr.alloc_local(CutSlot, capacity)
+    free = dr.alloc_local(mi.UInt32, capacity)
+    free_count = dr.zeros(mi.UInt32, width)
+    next_slot = dr.full(mi.UInt32, 1, width)
     root_view = tree.node(root, active)
     value = leaf_estimate(root_view.rep, active)
     key, estimate, leaf = describe(root_view, value, active)
@@ -148,11 +163,14 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
     cut_size = dr.full(mi.UInt32, 1, width)
     evaluations = dr.full(mi.UInt32, 1, width)
 
-    def wants_split(top_key, total, heap_size, cut_size):
-        return active & (heap_size > 0) & (top_key > error_threshold * luminance(total)) & (cut_size < max_cut)
+    def wants_split(top_key, total, heap_size):
+        return active & (heap_size > 0) & (top_key > error_threshold * luminance(total))
+
+    def within_limits(heap_size, cut_size):
+        return (cut_size < max_cut) & (heap_size < capacity)
 
     # Phase 2: split the node of largest bound until all bounds are small.
-    def body(heap, slots, heap_size, cut_size, total, leaf_sum, evaluations, split):
+    def body(heap, slots, free, free_count, next_slot, heap_size, cut_size, total, leaf_sum, evaluations, split):
         top = heap.read(root, split)
         top_slot = local_heap.item_of(top)
         parent = slots.read(top_slot, split)
@@ -166,12 +184,22 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
         key_b, estimate_b, leaf_b = describe(view_b, value_b, split)
         total = dr.select(split, total + estimate_a + estimate_b - parent.estimate, total)
         leaf_sum += dr.select(split & leaf_a, estimate_a, 0) + dr.select(split & leaf_b, estimate_b, 0)
-        slots.write(CutSlot(a, estimate_a, value_a), top_slot, split & ~leaf_a)   # a takes its parent's slot
-        slots.write(CutSlot(b, estimate_b, value_b), cut_size, split & ~leaf_b)   # b a new one
+        # An internal a takes its parent's slot; an internal b the parent's where a is a leaf,
+        # else a freed one or a fresh one.
+        both = ~leaf_a & ~leaf_b
+        reuse = free_count > 0
+        spare = free.read(dr.maximum(free_count, 1) - 1, split & both & reuse)
+        slot_b = dr.select(leaf_a, top_slot, dr.select(reuse, spare, next_slot))
+        free.write(top_slot, free_count, split & leaf_a & leaf_b)
+        free_count = dr.select(split & leaf_a & leaf_b, free_count + 1,
+                               dr.select(split & both & reuse, free_count - 1, free_count))
+        next_slot = dr.select(split & both & ~reuse, next_slot + 1, next_slot)
+        slots.write(CutSlot(a, estimate_a, value_a), top_slot, split & ~leaf_a)
+        slots.write(CutSlot(b, estimate_b, value_b), slot_b, split & ~leaf_b)
         # The larger internal child replaces the top (it sinks less far), the other is
         # pushed (it rises less far); with no internal child the top is popped.
         a_first = ~leaf_a & (leaf_b | (key_a >= key_b))
-        entry_a, entry_b = local_heap.entry(key_a, top_slot), local_heap.entry(key_b, cut_size)
+        entry_a, entry_b = local_heap.entry(key_a, top_slot), local_heap.entry(key_b, slot_b)
         internal = ~leaf_a | ~leaf_b
         last = heap.read(dr.maximum(heap_size, 1) - 1, split)
         heap_size = dr.select(split & ~internal, heap_size - 1, heap_size)
@@ -182,27 +210,30 @@ def lightcut_deterministic(tree, query, sigma_s, sigma_t, g, leaf_estimate, erro
                                           split & ~leaf_a & ~leaf_b, mode)
         cut_size = dr.select(split, cut_size + 1, cut_size)
         evaluations = dr.select(split, evaluations + 1, evaluations)
-        split = wants_split(local_heap.key_of(heap.read(root, split)), total, heap_size, cut_size) & split
-        return heap, slots, heap_size, cut_size, total, leaf_sum, evaluations, split
+        split = wants_split(local_heap.key_of(heap.read(root, split)), total, heap_size) & \
+            within_limits(heap_size, cut_size) & split
+        return heap, slots, free, free_count, next_slot, heap_size, cut_size, total, leaf_sum, evaluations, split
 
-    heap, slots, heap_size, cut_size, _, leaf_sum, evaluations, _ = dr.while_loop(
-        (heap, slots, heap_size, cut_size, estimate, leaf_sum, evaluations,
-         wants_split(key, estimate, heap_size, cut_size)),
-        lambda heap, slots, heap_size, cut_size, total, leaf_sum, evaluations, split: split, body,
-        labels=("heap", "slots", "heap_size", "cut_size", "total", "leaf_sum", "evaluations", "split"), mode=mode)
+    heap, slots, _, _, _, heap_size, cut_size, total, leaf_sum, evaluations, _ = dr.while_loop(
+        (heap, slots, free, free_count, next_slot, heap_size, cut_size, estimate, leaf_sum, evaluations,
+         wants_split(key, estimate, heap_size) & within_limits(heap_size, cut_size)),
+        lambda heap, slots, free, free_count, next_slot, heap_size, cut_size, total, leaf_sum, evaluations, split:
+        split, body, labels=("heap", "slots", "free", "free_count", "next_slot", "heap_size", "cut_size", "total",
+                             "leaf_sum", "evaluations", "split"), mode=mode)
+    limited = wants_split(local_heap.key_of(heap.read(root, active & (heap_size > 0))), total, heap_size)
 
     # Phase 3: sum the cut afresh (the running total only steered the loop): the leaves, and
     # the internal nodes left in the heap.
     def add(heap, slots, index, estimate):
         more = index < heap_size
-        slot = local_heap.item_of(heap.read(dr.minimum(index, max_cut - 1), more))
+        slot = local_heap.item_of(heap.read(dr.minimum(index, capacity - 1), more))
         estimate += slots.read(slot, more).estimate
         return heap, slots, index + 1, estimate
 
     _, _, _, estimate = dr.while_loop((heap, slots, dr.zeros(mi.UInt32, width), leaf_sum),
                                       lambda heap, slots, index, estimate: index < heap_size, add, mode=mode)
     return LightcutResult(dr.select(active, estimate, 0), dr.select(active, cut_size, 0),
-                          dr.select(active, evaluations, 0))
+                          dr.select(active, evaluations, 0), active & limited)
 
 
 # ---------------------------------------------------------------- stochastic lightcuts
