@@ -457,6 +457,32 @@ def test_cut_fraction_falls_with_vrl_count():
     assert all(fractions[n, "ploc"] < fractions[n, "lbvh"] for n in (1024, 4096))
 
 
+def test_a_cut_reuses_its_slots_and_flags_the_limits(scene, monkeypatch):
+    """ε = 0 splits every node, so the cut ends as all 256 leaves and its estimate is the brute
+    force sum, however few slots it has while it splits: a split into two leaves frees its
+    parent's slot and the next split into two internal nodes takes it. With 255 internal nodes
+    in the tree, 128 slots suffice for any order (a frontier of internal nodes holds at most
+    half the leaves), so no cut is limited; 16 slots stop cuts early, flagged ``limited``, and a
+    cut of at most 40 nodes is limited by ``max_cut``."""
+    from nlvrl.tree import lightcuts
+    o, d, t, phi = scene["vrls"]
+    tree = DeviceLightTree.from_tree(build_tree(o, d, t, phi))
+    query = dr_query(*scene["query"])
+    truth = scene["table"].sum(axis=1)
+    monkeypatch.setattr(lightcuts, "CUT_SLOTS", 128)
+    full = lightcut_deterministic(tree, query, *scene["medium"], _table_estimate(scene["table"]),
+                                  error_threshold=0.0, max_cut=4096)
+    np.testing.assert_allclose(full.estimate.numpy().T, truth, rtol=1e-4, atol=1e-7)
+    assert np.all(full.cut_size.numpy() == len(t)) and not np.any(full.limited.numpy())
+    monkeypatch.setattr(lightcuts, "CUT_SLOTS", 16)
+    few = lightcut_deterministic(tree, query, *scene["medium"], _table_estimate(scene["table"]),
+                                 error_threshold=0.0, max_cut=4096)
+    assert np.all(few.limited.numpy()) and np.all(few.cut_size.numpy() < len(t))
+    short = lightcut_deterministic(tree, query, *scene["medium"], _table_estimate(scene["table"]),
+                                   error_threshold=0.0, max_cut=40)
+    assert np.all(short.limited.numpy()) and np.all(short.cut_size.numpy() <= 40)
+
+
 def test_lightcut_modes_agree_and_inactive_lanes_are_zero(scene):
     o, d, t, phi = scene["vrls"]
     tree = DeviceLightTree.from_tree(build_tree(o, d, t, phi))
