@@ -628,6 +628,7 @@ def test_curved_camera_rays_warn_where_the_connections_miss():
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:nlvrl_lighttrace. the curved camera connections miss")
 def test_curved_camera_rays_keep_the_vacuum_furnace_exact():
     """The medium-in-vacuum furnace (layered bump 1.1 → 1.35 → 1.1, camera outside) sees Le
     through curved camera rays too: its connections miss ~0.6% there (docs/design.md §16),

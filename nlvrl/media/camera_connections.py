@@ -485,11 +485,24 @@ class CameraConnections:
         order = np.argsort(found.pair.numpy(), kind="stable")
         found = _reorder(found, owned(mi.UInt32, order.astype(np.uint32)))
         per_point = np.bincount(found.pair.numpy().astype(np.int64), minlength=count)
-        self.solver._drop_duplicates(found, found.pair, per_point, count)
+        self.solver._drop_duplicates(found, found.pair, per_point, count, tangents=self._tube(found, points))
         self.record.update(seeds=seeds, scanned=scanned,
                            connections=int(dr.sum(mi.UInt32(found.found))[0]) if dr.width(found.found) else 0,
                            unconverged=int(dr.sum(found.unconverged)[0]) if count else 0)
         return found
+
+    def _tube(self, found, points):
+        """(∂p/∂α₁, ∂p/∂α₂, e₁, e₂) of each candidate's ray at its point: the duplicates' test
+        (the narrow branches of a layered field put distinct roots within the direction spread
+        that one root's seeds reach)."""
+        width = dr.width(found.pair)
+        target = mi.Point3f(*(dr.gather(mi.Float, points[a], found.pair) for a in range(3)))
+        camera = mi.Point3f(*(float(c) for c in self.camera)) + dr.zeros(mi.Point3f, width)
+        window = dr.opaque(mi.Float, ARC_WINDOW * self._arc[1], 1)
+        _, dp1, dp2, e1, e2 = self.solver._shoot_with_tangents(
+            camera, found.direction, target, dr.full(mi.Bool, self.inside, width), mi.Bool(found.found),
+            arc_window=(dr.maximum(found.arc_length - window, 0.0), found.arc_length + window))
+        return dp1, dp2, e1, e2
 
     def _scan(self, points, which, seed_point, u, v):
         """The per-pair layered solver's connections from the camera to ``points[which]``,
@@ -622,7 +635,7 @@ class CameraConnections:
 
 
 
-def camera_miss_rate(camera, samples, seed=0, details=False):
+def camera_miss_rate(camera, samples, seed=0, details=False, film_rows=(0.0, 1.0)):
     """The share of connections :class:`CameraConnections` misses, measured on points known to
     be reached: film positions uniform over the film, the camera's ray marched (through the
     planar mirrors as the connections are) to an arc length uniform over one scene diagonal
@@ -633,6 +646,8 @@ def camera_miss_rate(camera, samples, seed=0, details=False):
     direction. It is the missed share of the measure dΩ ds that a light tracer's vertices
     sample, over the rays' first diagonal in the scene.
 
+    ``film_rows`` (low, high) in [0, 1] restricts the film positions to a band of rows (top: 0).
+
     Returns a dict: ``pairs``, ``missed``, ``miss_rate``, its binomial ``standard_error``; with
     ``details``, ``samples`` too: numpy arrays of each sample's ``point``, ``arc``, ``made`` and
     ``missed``.
@@ -640,7 +655,8 @@ def camera_miss_rate(camera, samples, seed=0, details=False):
     samples = read_integer({"samples": samples}, "samples", 1, minimum=1)
     sampler = mi.load_dict({"type": "independent"})
     sampler.seed(seed, samples)
-    direction = camera.film_directions(sampler.next_1d(), sampler.next_1d())
+    low, high = (dr.opaque(mi.Float, float(bound), 1) for bound in film_rows)
+    direction = camera.film_directions(sampler.next_1d(), low + (high - low) * sampler.next_1d())
     first_arc, _ = camera._arc
     arc = dr.opaque(mi.Float, first_arc, 1) + sampler.next_1d() * dr.opaque(mi.Float, camera.solver.diagonal, 1)
     origin = mi.Point3f(*(dr.opaque(mi.Float, float(c), 1) for c in camera.camera)) + dr.zeros(mi.Point3f, samples)

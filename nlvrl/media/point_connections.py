@@ -136,6 +136,9 @@ MIN_TURN = 1e-6
 #: Two converged starts are one root when their directions differ by less than this
 #: many tolerances over √J (the spread of directions that all reach B within it).
 DUPLICATE_SPREAD = 100.0
+#: ... and, where their ray tubes are known, whose directions' difference the tube maps to
+#: less than this many tolerances at B.
+DUPLICATE_MISS = 10.0
 #: A ray is followed for |B − A| plus this many scene diagonals of arc length.
 ARC_DIAGONALS = 2.0
 
@@ -818,10 +821,14 @@ class PointConnections:
                 break
         return direction
 
-    def _drop_duplicates(self, found, pair, per_pair, pairs):
+    def _drop_duplicates(self, found, pair, per_pair, pairs, tangents=None):
         """Unsets ``found.found`` where a candidate's root is an earlier candidate's of the same
         pair (launch directions within :data:`DUPLICATE_SPREAD` tolerances / √J), and sets
-        ``found.count``. The candidates are sorted by pair; ``per_pair`` (numpy) counts them."""
+        ``found.count``. The candidates are sorted by pair; ``per_pair`` (numpy) counts them.
+        With ``tangents`` (∂p/∂α₁, ∂p/∂α₂, e₁, e₂ per candidate, :meth:`_shoot_with_tangents`)
+        two candidates are one root where the ray tube maps their directions' difference to
+        less than :data:`DUPLICATE_MISS` tolerances across the ray: roots of neighbouring
+        branches may lie closer in direction than the spread, never that close at B."""
         width = dr.width(pair)
         first = np.concatenate([[0], np.cumsum(per_pair)[:-1]]).astype(np.uint32)
         spread = DUPLICATE_SPREAD * self._tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
@@ -830,8 +837,13 @@ class PointConnections:
         duplicate = dr.zeros(mi.Bool, width)
         for earlier in range(1, int(per_pair.max()) if width else 0):
             other = dr.select(rank >= earlier, lane - earlier, lane)
-            duplicate |= (rank >= earlier) & dr.gather(mi.Bool, found.found, other) & \
-                (dr.norm(_take(found.direction, other) - found.direction) < spread)
+            apart = _take(found.direction, other) - found.direction
+            same = dr.norm(apart) < spread
+            if tangents is not None:
+                dp1, dp2, e1, e2 = tangents
+                moved = dp1 * dr.dot(apart, e1) + dp2 * dr.dot(apart, e2)
+                same &= dr.norm(moved) < DUPLICATE_MISS * self._tolerance
+            duplicate |= (rank >= earlier) & dr.gather(mi.Bool, found.found, other) & same
         found.found &= ~duplicate
         count = dr.zeros(mi.UInt32, pairs)
         dr.scatter_add(count, mi.UInt32(1), pair, found.found)
