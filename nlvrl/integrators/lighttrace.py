@@ -608,10 +608,8 @@ class LightTracer(mi.SamplingIntegrator):
             if is_mirror is None:
                 return (radiance, throughput), mi.Vector3f(event.direction), ~surface
             # Planar mirrors reflect the ray, up to mirror_bounces times (the light pass's images).
-            si = mi.SurfaceInteraction3f(event.si)
-            reflects = is_mirror(si, surface & (event.depth < mirror_count))
-            throughput *= dr.select(reflects, mirrors.reflectance(si, event.direction, reflects), 1.0)
-            reflected = dr.select(reflects, si.to_world(mi.reflect(si.wi)), event.direction)
+            reflects, reflectance, reflected = mirrors.mirror_reflection(is_mirror, event, mirror_count, True)
+            throughput *= reflectance
             return (radiance, throughput), reflected, ~surface | reflects
 
         (radiance, _), _ = marcher.march(scene, nl_medium, ray.o, ray.d, inside, sampler, on_event,

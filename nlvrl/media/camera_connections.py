@@ -58,7 +58,6 @@ Example::
     weight = found.transmittance * found.throughput * importance / found.jacobian   # where found.found
 """
 import dataclasses
-import math
 import time
 
 import drjit as dr
@@ -68,8 +67,8 @@ import numpy as np
 from nlvrl._device import owned
 from nlvrl.media import marcher, mirrors
 from nlvrl.media.nonlinear import starts_inside
-from nlvrl.media.point_connections import (ARC_DIAGONALS, DUPLICATE_SPREAD, MAX_TURN, MIN_TURN, PointConnections,
-                                           _point_at, _take, mirror_reflection, read_counts)
+from nlvrl.media.point_connections import (ARC_DIAGONALS, MIN_TURN, PointConnections, _point_at, _take,
+                                           miss_summary, newton_step, read_counts)
 from nlvrl.params import read_integer
 
 #: Parameters: (default, minimum, maximum).
@@ -244,7 +243,7 @@ class CameraConnections:
             put(s, k_last, dr.fma(d, first + k_last * step - start, o), crosses)
             going = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
             if is_mirror is not None:
-                reflects, _, d = mirror_reflection(is_mirror, event, bounces, True)
+                reflects, _, d = mirrors.mirror_reflection(is_mirror, event, bounces, True)
                 going |= reflects
                 si = mi.SurfaceInteraction3f(event.si)
                 for index, (on_plane, normal, offset) in enumerate(planes):
@@ -592,15 +591,7 @@ class CameraConnections:
                                 ("depth", shot.optical_depth), ("inside_b", shot.inside), ("jacobian", jacobian),
                                 ("throughput", shot.throughput)):
                 _put(fields[name], value, lanes, reached)
-            # The Newton step: the offset from B across the ray against its columns.
-            f1, f2 = mi.coordinate_system(arrival)
-            offset = p0 - target
-            m11, m12, m21, m22 = dr.dot(f1, dp1), dr.dot(f1, dp2), dr.dot(f2, dp1), dr.dot(f2, dp2)
-            r1, r2 = dr.dot(f1, offset), dr.dot(f2, offset)
-            det = m11 * m22 - m12 * m21
-            a1, a2 = -(m22 * r1 - m12 * r2) / det, -(m11 * r2 - m21 * r1) / det
-            turn = dr.sqrt(a1 * a1 + a2 * a2)
-            newton = dr.select(turn > MAX_TURN, MAX_TURN / turn, 1.0) * (a1 * e1 + a2 * e2)
+            newton, turn = newton_step(p0, arrival, target, dp1, dp2, e1, e2)
             nearer = miss < dr.gather(mi.Float, best_miss, lanes)
             was_best, was_step = _take(best, lanes), _take(step, lanes)
             new_best = dr.select(nearer, d, was_best)
@@ -665,16 +656,8 @@ def camera_miss_rate(camera, samples, seed=0, details=False, film_rows=(0.0, 1.0
     box = camera.scene.bbox()
     made = dr.isfinite(target.x) & dr.all((target >= box.min) & (target <= box.max))
     found = camera.connect(dr.select(made, target, 0.0), made)
-    spread = DUPLICATE_SPREAD * camera.solver._tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
-    hits = dr.zeros(mi.UInt32, samples)
-    dr.scatter_add(hits, mi.UInt32(1), found.pair,
-                   found.found & (dr.norm(found.direction - _take(direction, found.pair)) < spread))
-    pairs = int(dr.sum(mi.UInt32(made))[0])
-    missed = int(dr.sum(mi.UInt32(made & (hits == 0)))[0])
-    rate = missed / pairs if pairs else 0.0
-    result = {"pairs": pairs, "missed": missed, "miss_rate": rate,
-              "standard_error": math.sqrt(rate * (1.0 - rate) / pairs) if pairs else 0.0}
+    result, missed = miss_summary(camera.solver._tolerance, found, direction, made)
     if details:
         result["samples"] = {"point": target.numpy().T, "arc": arc.numpy(), "made": made.numpy(),
-                             "missed": (made & (hits == 0)).numpy()}
+                             "missed": missed.numpy()}
     return result

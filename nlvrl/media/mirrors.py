@@ -34,6 +34,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from nlvrl.media import marcher
+
 #: More planes than this in one delta-reflection shape: a curved mirror, not planar ones.
 MAX_PLANES_PER_SHAPE = 16
 #: Faces belong to one plane when their normals agree to this (1 − cos) ...
@@ -259,6 +261,17 @@ def reflectance(si, direction, active):
     si.wi = si.to_local(-direction)
     _, weight = si.bsdf().sample(mi.BSDFContext(mi.TransportMode.Importance), si, 0.5, mi.Point2f(0.5), active)
     return dr.select(active, weight, 0.0)
+
+
+def mirror_reflection(is_mirror, event, bounces, active):
+    """(reflects, reflectance, next direction) of a marcher ``event``: where it ends on a planar
+    mirror (``is_mirror``: :func:`on_mirror`) after fewer than ``bounces`` reflections, the
+    reflected direction and the mirror's reflectance (:func:`reflectance`); elsewhere the piece's
+    direction and 1. Differentiable in the piece (the hit point's derivatives are Mitsuba's)."""
+    si = mi.SurfaceInteraction3f(event.si)
+    reflects = is_mirror(si, mi.Bool(active) & (event.kind == marcher.SURFACE) & (event.depth < bounces))
+    weight = dr.select(reflects, reflectance(si, event.direction, reflects), 1.0)
+    return reflects, weight, dr.select(reflects, si.to_world(mi.reflect(si.wi)), event.direction)
 
 
 def reflection_leg(scene, first_surface, mirror, labels):

@@ -284,15 +284,35 @@ def _take(value, index):
     return dr.gather(type(value), value, index)
 
 
-def mirror_reflection(is_mirror, event, bounces, active):
-    """(reflects, reflectance, next direction) of a marcher ``event``: where it ends on a planar
-    mirror (``is_mirror``: :func:`nlvrl.media.mirrors.on_mirror`) after fewer than ``bounces``
-    reflections, the reflected direction and the mirror's reflectance; elsewhere the piece's
-    direction and 1. Differentiable in the piece (the hit point's derivatives are Mitsuba's)."""
-    si = mi.SurfaceInteraction3f(event.si)
-    reflects = is_mirror(si, mi.Bool(active) & (event.kind == marcher.SURFACE) & (event.depth < bounces))
-    reflectance = dr.select(reflects, mirrors.reflectance(si, event.direction, reflects), 1.0)
-    return reflects, reflectance, dr.select(reflects, si.to_world(mi.reflect(si.wi)), event.direction)
+def newton_step(point, arrival, target, dp1, dp2, e1, e2):
+    """(step, turn): the Newton step on the launch angles (along e₁, e₂) that takes the closest
+    ``point`` of a ray arriving along ``arrival`` to ``target``, from its offset across the ray
+    against the derivatives ∂p/∂α₁, ∂p/∂α₂; the step turns by at most :data:`MAX_TURN`, and
+    ``turn`` is its unclamped size (not finite where the derivatives are degenerate)."""
+    f1, f2 = _frame(arrival)
+    offset = point - target
+    m11, m12, m21, m22 = dr.dot(f1, dp1), dr.dot(f1, dp2), dr.dot(f2, dp1), dr.dot(f2, dp2)
+    r1, r2 = dr.dot(f1, offset), dr.dot(f2, offset)
+    det = m11 * m22 - m12 * m21
+    a1, a2 = -(m22 * r1 - m12 * r2) / det, -(m11 * r2 - m21 * r1) / det
+    turn = dr.sqrt(a1 * a1 + a2 * a2)
+    return dr.select(turn > MAX_TURN, MAX_TURN / turn, 1.0) * (a1 * e1 + a2 * e2), turn
+
+
+def miss_summary(tolerance, found, sampled, made):
+    """The miss rate's dict (:func:`miss_rate`) and the missed lanes: a lane of ``made`` is
+    missed when no connection of ``found`` for it leaves within :data:`DUPLICATE_SPREAD`
+    tolerances / √J of its ``sampled`` direction."""
+    spread = DUPLICATE_SPREAD * tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
+    hits = dr.zeros(mi.UInt32, dr.width(made))
+    dr.scatter_add(hits, mi.UInt32(1), found.pair,
+                   found.found & (dr.norm(found.direction - _take(sampled, found.pair)) < spread))
+    missed_lanes = made & (hits == 0)
+    pairs = int(dr.sum(mi.UInt32(made))[0])
+    missed = int(dr.sum(mi.UInt32(missed_lanes))[0])
+    rate = missed / pairs if pairs else 0.0
+    return {"pairs": pairs, "missed": missed, "miss_rate": rate,
+            "standard_error": math.sqrt(rate * (1.0 - rate) / pairs) if pairs else 0.0}, missed_lanes
 
 
 def _frame(direction):
@@ -429,7 +449,7 @@ class PointConnections:
             reflects = mi.Bool(False)
             if is_mirror is not None:
                 # A planar mirror reflects the ray (the point nearest B so far is kept).
-                reflects, reflectance, d = mirror_reflection(is_mirror, event, bounces, ~passed)
+                reflects, reflectance, d = mirrors.mirror_reflection(is_mirror, event, bounces, ~passed)
                 s.reflected *= reflectance
                 going |= reflects
             if ray is not None:
@@ -802,16 +822,7 @@ class PointConnections:
             best = dr.select(nearer, direction, best)
             best_miss = dr.select(nearer, shot.distance, best_miss)
             solving &= best_miss > self._tolerance
-            # The Newton step: the offset from B across the ray, against its derivatives.
-            f1, f2 = _frame(shot.direction)
-            offset = shot.point - B
-            m11, m12, m21, m22 = dr.dot(f1, dp1), dr.dot(f1, dp2), dr.dot(f2, dp1), dr.dot(f2, dp2)
-            r1, r2 = dr.dot(f1, offset), dr.dot(f2, offset)
-            det = m11 * m22 - m12 * m21
-            a1 = -(m22 * r1 - m12 * r2) / det
-            a2 = -(m11 * r2 - m21 * r1) / det
-            turn = dr.sqrt(a1 * a1 + a2 * a2)
-            newton = dr.select(turn > MAX_TURN, MAX_TURN / turn, 1.0) * (a1 * e1 + a2 * e2)
+            newton, turn = newton_step(shot.point, shot.direction, B, dp1, dp2, e1, e2)
             step = dr.select(nearer, newton, 0.5 * step)
             solving &= dr.isfinite(turn) | ~nearer
             solving &= dr.norm(step) > MIN_TURN
@@ -894,16 +905,7 @@ def miss_rate(connections, A, inside, samples, seed=0, toward=None):
     target = _point_at(connections, origin, direction, inside, arc)
     made = dr.isfinite(target.x)
     found = connections.connect(origin, target, inside, made)
-    sampled = _take(direction, found.pair)
-    spread = DUPLICATE_SPREAD * connections._tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
-    hits = dr.zeros(mi.UInt32, starts * samples)
-    dr.scatter_add(hits, mi.UInt32(1), found.pair, found.found & (dr.norm(found.direction - sampled) < spread))
-    hit = hits > 0
-    pairs = int(dr.sum(mi.UInt32(made))[0])
-    missed = int(dr.sum(mi.UInt32(made & ~hit))[0])
-    rate = missed / pairs if pairs else 0.0
-    return {"pairs": pairs, "missed": missed, "miss_rate": rate,
-            "standard_error": math.sqrt(rate * (1.0 - rate) / pairs) if pairs else 0.0}
+    return miss_summary(connections._tolerance, found, direction, made)[0]
 
 
 @dataclasses.dataclass
@@ -928,7 +930,7 @@ def _point_at(connections, origin, direction, inside, arc):
         going = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
         d = event.direction
         if is_mirror is not None:
-            reflects, _, d = mirror_reflection(is_mirror, event, bounces, True)
+            reflects, _, d = mirrors.mirror_reflection(is_mirror, event, bounces, True)
             going |= reflects
         return s, d, going & ~dr.isfinite(s.point.x)
 
