@@ -279,6 +279,44 @@ class CameraConnections:
             result.append((code, mirrors.MirrorImage.of([found[k] for k in sequence], self.camera)))
         return result
 
+    def _scan_planes(self):
+        """The mirror sequences the layered scan (:meth:`_scan`) can search: [(code, image)],
+        ``image`` the sequence's :class:`~nlvrl.media.mirrors.MirrorImage`, or None where its
+        plane is the direct rays' one. A sequence whose mirrors are each parallel or
+        perpendicular to the layer axis maps the layered field onto itself, so unfolded across
+        its mirrors its rays to x lie in the plane through C, the axis and x's apparent position;
+        mirrors perpendicular to the axis keep that plane the direct one. Other sequences are
+        left to the table alone."""
+        if not self.solver.layered:
+            return []
+        axis = self.medium.field.axis
+        across = [a for a in range(3) if a != axis]
+        # The direct plane within float32 rounding of the mirrors' normals (scene-scale offsets).
+        scale = np.array([1.0, 1.0, 1.0, max(self.solver.diagonal, 1.0)]) * 1e-6
+        planes = []
+        for code, image in self._sequences:
+            if image is None:
+                planes.append((code, None))
+            elif all(abs(abs(mirror.normal[axis]) - 1.0) < 1e-6 or abs(mirror.normal[axis]) < 1e-6
+                     for mirror in image.mirrors):
+                direct = np.all(np.abs(image.apparent[across] - np.eye(4)[across]) <= scale)
+                planes.append((code, None if direct else image))
+        return planes
+
+    @staticmethod
+    def _hold_ends(knots, labels):
+        """A ray that ended on a surface stays at its end point for the knots past it (in place),
+        so the cells between it and neighbours that end a knot later still hold the points next
+        to the surface (else those cells have a corner without a position and no point near an
+        end surface gets a seed: a quarter of the curved Cornell box's camera rays within 0.02 of
+        its walls were missed)."""
+        rays, count = knots.shape[:2]
+        valid = np.isfinite(knots[..., 0])
+        last = np.where(valid.any(axis=1), count - 1 - np.argmax(valid[:, ::-1], axis=1), -1)
+        ray, knot = np.nonzero((np.arange(count)[None, :] > last[:, None]) & (last[:, None] >= 0))
+        knots[ray, knot] = knots[ray, last[ray]]
+        labels[ray, knot] = labels[ray, last[ray]]
+
     @staticmethod
     def _interpolate_gaps(knots, labels):
         """Fills the knots between a piece's first and last (they lie on it, past the same
@@ -302,6 +340,7 @@ class CameraConnections:
         U, V, K = self.table_width, self.table_height, self.knots
         knots, labels = self._trace_table(first_arc, spacing)
         self._interpolate_gaps(knots, labels)
+        self._hold_ends(knots, labels)
         grid = knots.reshape(V, U, K, 3)
         label_grid = labels.reshape(V, U, K)
         # The eight corners' extent per cell (j, i, k), reduced one axis at a time; fmin and
@@ -323,6 +362,7 @@ class CameraConnections:
                             for z in (box_low[2], box_high[2])])
         self._sequences = self.sequences()
         codes = np.array([code for code, _ in self._sequences], np.int64)
+        self._scan_planes_of = self._scan_planes()
         regions = np.array([[corners.min(0), corners.max(0)] if image is None else
                             [image.apparent_positions(corners).min(0), image.apparent_positions(corners).max(0)]
                             for _, image in self._sequences])
@@ -403,12 +443,12 @@ class CameraConnections:
                 owned(mi.Point3f, np.ascontiguousarray(seen[order].T.astype(np.float32))))
 
     def _seeds(self, points):
-        """(point, film u, film v, arc length) of the cells that hold each point (module
-        docstring), the arc length being the table's at the point."""
+        """(point, film u, film v, arc length, mirror sequence code) of the cells that hold each
+        point (module docstring), the arc length being the table's at the point."""
         U, V, K = self.table_width, self.table_height, self.knots
         point, entry, code, x = self._candidates(points)
         if dr.width(point) == 0:
-            return point, mi.Float(), mi.Float(), mi.Float()
+            return point, mi.Float(), mi.Float(), mi.Float(), mi.UInt32()
         cell = dr.gather(mi.UInt32, self._voxel_cells, entry)
         cells_k, cells_i = dr.opaque(mi.UInt32, K - 1, 1), dr.opaque(mi.UInt32, U - 1, 1)
         k = cell % cells_k
@@ -454,7 +494,7 @@ class CameraConnections:
         first_arc, spacing = self._arc
         arc = dr.opaque(mi.Float, first_arc, 1) + dr.opaque(mi.Float, spacing, 1) * (
             mi.Float(dr.gather(mi.UInt32, k, kept)) + dr.gather(mi.Float, t, kept))
-        return dr.gather(mi.UInt32, point, kept), u, v, arc
+        return dr.gather(mi.UInt32, point, kept), u, v, arc, dr.gather(mi.UInt32, code, kept)
 
     def connect(self, points, active=True):
         """:class:`~nlvrl.media.point_connections.Connections` from the camera to ``points``
@@ -467,19 +507,27 @@ class CameraConnections:
         points = mi.Point3f(points)
         count = dr.width(points)
         active = mi.Bool(active) | dr.zeros(mi.Bool, count)
-        point, u, v, arc = self._seeds(points)
+        point, u, v, arc, code = self._seeds(points)
         seeds = dr.width(point)
         seeded = dr.gather(mi.Bool, active, point) if seeds else mi.Bool()
         found = self._refine(point, self.film_directions(u, v) if seeds else mi.Vector3f(), arc, points, seeded,
                              count)
         scanned = 0
-        if self.solver.layered and seeds:
-            flagged = np.zeros(count, bool)
-            flagged[point.numpy()] = True
-            flagged &= active.numpy()
-            scanned = int(flagged.sum())
-            if scanned:
-                found = self._join(found, self._scan(points, np.flatnonzero(flagged), point.numpy(), u, v))
+        if seeds:
+            # One scan per mirror sequence, in its plane, around the launch angles of its own
+            # seeds (other sequences' seeds would widen and thin the window).
+            seed_codes, seed_points = code.numpy(), point.numpy()
+            for sequence, image in self._scan_planes_of:
+                in_plane = seed_codes == sequence
+                flagged = np.zeros(count, bool)
+                flagged[seed_points[in_plane]] = True
+                flagged &= active.numpy()
+                if flagged.any():
+                    scanned += int(flagged.sum())
+                    in_plane_seeds = owned(mi.UInt32, np.flatnonzero(in_plane).astype(np.uint32))
+                    found = self._join(found, self._scan(points, np.flatnonzero(flagged), seed_points[in_plane],
+                                                         dr.gather(mi.Float, u, in_plane_seeds),
+                                                         dr.gather(mi.Float, v, in_plane_seeds), image))
         self._near_clip(found)
         order = np.argsort(found.pair.numpy(), kind="stable")
         found = _reorder(found, owned(mi.UInt32, order.astype(np.uint32)))
@@ -503,12 +551,13 @@ class CameraConnections:
             arc_window=(dr.maximum(found.arc_length - window, 0.0), found.arc_length + window))
         return dp1, dp2, e1, e2
 
-    def _scan(self, points, which, seed_point, u, v):
+    def _scan(self, points, which, seed_point, u, v, image=None):
         """The per-pair layered solver's connections from the camera to ``points[which]``,
-        their ``pair`` the points' own indices. Each point's scan covers the launch angles to
-        the layer axis of its seeds (``seed_point``, film ``u``, ``v``), widened by
-        :data:`SCAN_ROWS` table rows either side: a narrow window, so its angles resolve the
-        branches that the table's rows do not."""
+        their ``pair`` the points' own indices, in the plane of the mirror sequence ``image``
+        (a :class:`~nlvrl.media.mirrors.MirrorImage`; None: the direct rays'). Each point's scan
+        covers the launch angles to the layer axis of its seeds (``seed_point``, film ``u``,
+        ``v``), widened by :data:`SCAN_ROWS` table rows either side: a narrow window, so its
+        angles resolve the branches that the table's rows do not."""
         subset = owned(mi.UInt32, which.astype(np.uint32))
         targets = mi.Point3f(*(dr.gather(mi.Float, points[a], subset) for a in range(3)))
         camera = mi.Point3f(*(float(c) for c in self.camera)) + dr.zeros(mi.Point3f, len(which))
@@ -522,7 +571,8 @@ class CameraConnections:
         corners = self.film_directions(mi.Float(0.0, 0.0), mi.Float(0.0, 1.0)).numpy().T
         row = np.arccos(np.clip(corners[0] @ corners[1], -1.0, 1.0)) / (self.table_height - 1)
         window = (low[which] - SCAN_ROWS * row, high[which] + SCAN_ROWS * row)
-        scanned = self.solver.connect(camera, targets, dr.full(mi.Bool, self.inside, len(which)), window=window)
+        scanned = self.solver.connect(camera, targets, dr.full(mi.Bool, self.inside, len(which)), window=window,
+                                      image=None if image is None else image.device_apparent())
         scanned.pair = dr.gather(mi.UInt32, subset, scanned.pair)
         unconverged = dr.zeros(mi.UInt32, dr.width(points))
         dr.scatter_add(unconverged, scanned.unconverged, subset)

@@ -332,6 +332,17 @@ def _starts(straight, count, index):
     return dr.normalize(cos_angle * straight + sin_angle * (dr.cos(azimuth) * e1 + dr.sin(azimuth) * e2))
 
 
+def _transposed(image, origin, vector):
+    """Lᵀ v for the linear part L of the affine map ``image`` (``origin`` = image(0)), from the
+    images of the axes: (Lᵀ v)_k = L e_k · v."""
+    columns = []
+    for k in range(3):
+        unit = mi.Point3f(0.0)
+        unit[k] = 1.0
+        columns.append(dr.dot(image(unit) - origin, vector))
+    return mi.Vector3f(*columns)
+
+
 def _signed_miss(shot, normal, target):
     """The closest point's offset from ``target`` across the ray, within the plane of
     ``normal``: it changes sign where the ray passes ``target``."""
@@ -538,7 +549,7 @@ class PointConnections:
 
     # -- the solvers -----------------------------------------------------------------
 
-    def connect(self, A, B, inside, active=True, window=None):
+    def connect(self, A, B, inside, active=True, window=None, image=None):
         """Every ray from A to B (:class:`Connections`).
 
         Parameters
@@ -553,6 +564,13 @@ class PointConnections:
             Layered fields: per pair, the launch angles to the layer axis (radians, low and
             high) the scan covers, its ``connection_scan`` angles uniform in it instead of
             over [0, π] (the camera connections' scan around their seeds).
+        image : callable, optional
+            Layered fields: the rays past a sequence of planar mirrors, each parallel or
+            perpendicular to the layer axis, which maps the field onto itself. ``image`` maps
+            a point to its apparent position through the sequence (an affine map with an
+            orthogonal linear part, as :meth:`~nlvrl.media.mirrors.MirrorImage.device_apparent`).
+            The scan then searches the plane through A, the image of B and the axis: unfolded
+            across the mirrors, the rays that reach B past them are in it (``docs/design.md`` §16).
         """
         A, B = mi.Point3f(A), mi.Point3f(B)
         pairs = dr.width(A)
@@ -561,7 +579,7 @@ class PointConnections:
         if self.straight:
             found, method = self._straight(A, B, inside, active, pairs), "straight"
         elif self.layered:
-            found, method = self._layered(A, B, inside, active, pairs, window), "layered scan"
+            found, method = self._layered(A, B, inside, active, pairs, window, image), "layered scan"
         else:
             found, method = self._newton(A, B, inside, active, pairs), "newton"
         dr.eval(found)
@@ -655,12 +673,13 @@ class PointConnections:
         return (owned(mi.Float, th.astype(np.float32).ravel()), owned(mi.Float, fs.astype(np.float32).ravel()),
                 owned(mi.Float, ds.astype(np.float32).ravel()), th.shape[1])
 
-    def _layered(self, A, B, inside, active, pairs, window=None):
-        """Scan the launch angle in the plane through A, B and the layer axis (over [0, π] or
-        each pair's ``window``); refine every sign change of the signed miss (module docstring)."""
+    def _layered(self, A, B, inside, active, pairs, window=None, image=None):
+        """Scan the launch angle in the plane through A, B (or ``image(B)``, see :meth:`connect`)
+        and the layer axis (over [0, π] or each pair's ``window``); refine every sign change of
+        the signed miss (module docstring)."""
         axis = mi.Vector3f(0.0)
         axis[self.medium.field.axis] = 1.0
-        diff = B - A
+        diff = (B if image is None else image(B)) - A
         height = dr.dot(diff, axis)
         across = diff - height * axis
         rho = dr.norm(across)
@@ -668,6 +687,11 @@ class PointConnections:
         fallback = _frame(axis)[0]
         side = dr.select(rho > self._on_axis, across / dr.maximum(rho, 1e-30), fallback)
         normal = dr.cross(axis, side)
+        if image is not None:
+            # The last leg runs in the plane's mirror image: the miss is measured across that
+            # plane (the image's linear part is orthogonal; a reflection only flips its sign).
+            origin = image(mi.Point3f(0.0))
+            normal = dr.normalize(_transposed(image, origin, normal))
         theta_straight = dr.atan2(rho, height)
 
         def launch(theta, lanes_axis, lanes_side):
