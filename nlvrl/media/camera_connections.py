@@ -581,16 +581,23 @@ class CameraConnections:
 
     @staticmethod
     def _join(a, b):
-        """The candidates of two :class:`Connections` of the same points, one after the other."""
+        """The candidates of two :class:`Connections` of the same points, one after the other
+        (gathered at an opaque offset: ``dr.concat`` writes the first one's size into the kernel,
+        which then compiles anew for every count)."""
+        first, second = dr.width(a.pair), dr.width(b.pair)
         fields = {}
+        index = dr.arange(mi.UInt32, first + second)
+        offset = dr.opaque(mi.UInt32, first, 1)
+        from_b = index >= offset
         for field in dataclasses.fields(a):
             if field.name in ("count", "unconverged"):
                 continue
             x, y = getattr(a, field.name), getattr(b, field.name)
-            if dr.size_v(type(x)) == 3:
-                fields[field.name] = type(x)(*(dr.concat([x[k], y[k]]) for k in range(3)))
-            else:
-                fields[field.name] = dr.concat([x, y])
+            if not (first and second):
+                fields[field.name] = x if second == 0 else y
+                continue
+            fields[field.name] = dr.select(from_b, dr.gather(type(x), y, index - offset, from_b),
+                                           dr.gather(type(x), x, index, ~from_b))
         return dataclasses.replace(a, **fields, unconverged=a.unconverged + b.unconverged)
 
     def _near_clip(self, found):

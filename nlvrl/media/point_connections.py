@@ -698,7 +698,9 @@ class PointConnections:
             return dr.cos(theta) * lanes_axis + dr.sin(theta) * lanes_side
 
         def scan_misses(theta, valid, per_pair):
-            pair = dr.arange(mi.UInt32, pairs * per_pair) // per_pair
+            # Opaque: the angles per pair vary with the pairs (the critical angles, the windows),
+            # and as a literal each count would compile the march again.
+            pair = dr.arange(mi.UInt32, pairs * per_pair) // dr.opaque(mi.UInt32, per_pair, 1)
             lane_axis = dr.zeros(mi.Vector3f, pairs * per_pair) + axis
             shooting = valid & _take(active, pair)
             shot = self._shoot(_take(A, pair), launch(theta, lane_axis, _take(side, pair)), _take(B, pair),
@@ -713,11 +715,12 @@ class PointConnections:
         theta, f, distance, scan = self._refine_scan(theta, f, distance, scan, pairs, scan_misses)
 
         # Brackets: neighbouring angles whose misses differ in sign.
+        columns = dr.opaque(mi.UInt32, scan, 1)
         left = dr.arange(mi.UInt32, pairs * scan)
-        left_pair = left // scan
-        right = dr.minimum(left + 1, pairs * scan - 1)
+        left_pair = left // columns
+        right = dr.minimum(left + 1, dr.opaque(mi.UInt32, pairs * scan - 1, 1))
         f_left, f_right = dr.gather(mi.Float, f, left), dr.gather(mi.Float, f, right)
-        changes = ((left - left_pair * scan) < scan - 1) & dr.gather(mi.Bool, active, left_pair) & \
+        changes = ((left - left_pair * columns) < columns - 1) & dr.gather(mi.Bool, active, left_pair) & \
             ((f_left < 0) != (f_right < 0)) & dr.isfinite(f_left) & dr.isfinite(f_right)
         brackets = dr.compress(changes)
         count = dr.width(brackets)
@@ -726,7 +729,7 @@ class PointConnections:
             return self._connections(empty, dr.zeros(mi.Bool, 0), dr.zeros(mi.Vector3f, 0), dr.zeros(mi.Vector3f, 0),
                                      dr.zeros(mi.Point3f, 0), dr.zeros(mi.Float, 0), dr.zeros(mi.Float, 0),
                                      dr.zeros(mi.Float, 0), dr.zeros(mi.Bool, 0), dr.zeros(mi.Float, 0), pairs=pairs)
-        pair_b = brackets // scan
+        pair_b = brackets // columns
         lo, hi = dr.gather(mi.Float, theta, brackets), dr.gather(mi.Float, theta, brackets + 1)
         f_lo, f_hi = dr.gather(mi.Float, f, brackets), dr.gather(mi.Float, f, brackets + 1)
         d_lo, d_hi = dr.gather(mi.Float, distance, brackets), dr.gather(mi.Float, distance, brackets + 1)
@@ -767,7 +770,9 @@ class PointConnections:
         found = self._finish(pair_b, A_b, direction, B_b, inside_b, dr.full(mi.Bool, True, count), pairs)
         if polished:
             self._drop_duplicates(found, pair_b, np.bincount(pair_b.numpy(), minlength=pairs), pairs)
-        # Most unconverged brackets hold a jump of the miss, no root (module docstring).
+        # Most unconverged brackets hold a jump of the miss, no root (module docstring). The
+        # count's size, the pairs', is a literal of the reduction: the march is evaluated first.
+        dr.eval(found)
         dr.scatter_add(found.unconverged, mi.UInt32(1), pair_b, ~found.found)
         return found
 
@@ -869,16 +874,25 @@ class PointConnections:
         spread = DUPLICATE_SPREAD * self._tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
         lane = dr.arange(mi.UInt32, width)
         rank = lane - dr.gather(mi.UInt32, owned(mi.UInt32, first), pair)
-        duplicate = dr.zeros(mi.Bool, width)
-        for earlier in range(1, int(per_pair.max()) if width else 0):
-            other = dr.select(rank >= earlier, lane - earlier, lane)
+        dr.eval(rank, spread)
+
+        # Each candidate against every earlier one of its pair, in a symbolic loop: unrolled in
+        # Python, the comparisons would make a kernel as long as the most candidates a pair has
+        # (hundreds through a closed furnace's mirrors), compiled anew for every count.
+        def compare(earlier, duplicate):
+            other = lane - earlier
             apart = _take(found.direction, other) - found.direction
             same = dr.norm(apart) < spread
             if tangents is not None:
                 dp1, dp2, e1, e2 = tangents
                 moved = dp1 * dr.dot(apart, e1) + dp2 * dr.dot(apart, e2)
                 same &= dr.norm(moved) < DUPLICATE_MISS * self._tolerance
-            duplicate |= (rank >= earlier) & dr.gather(mi.Bool, found.found, other) & same
+            duplicate |= dr.gather(mi.Bool, found.found, other) & same
+            return earlier + 1, duplicate
+
+        _, duplicate = dr.while_loop((dr.ones(mi.UInt32, width), dr.zeros(mi.Bool, width)),
+                                     lambda earlier, duplicate: earlier <= rank, compare,
+                                     labels=("earlier", "duplicate"))
         found.found &= ~duplicate
         count = dr.zeros(mi.UInt32, pairs)
         dr.scatter_add(count, mi.UInt32(1), pair, found.found)
