@@ -23,6 +23,17 @@ must agree within 1e-3 relative.
 own rays). At constant index it is 0. In the layered tank it is measured and printed; the
 measure's power: connections from a coarse table and a coarse scan, refined by one step, miss
 more.
+
+**Layered scans past mirrors.** A mirror parallel or perpendicular to the layer axis maps the
+layered field onto itself, so unfolded the rays past it lie in the plane through C, the axis and
+the point's apparent position: the scan searches that plane per mirror sequence. In the closed
+furnace (four mirror walls parallel to the axis, camera inside) the scans of the direct plane
+alone miss the rays past the walls.
+
+**Points next to an end surface.** A table ray that ends on a surface holds its end point for the
+knots past it, so a point between the last knot and the surface still lies in a cell: in the
+curved Cornell box the points within 0.02 of its walls are found, and without the held ends a
+large share of them are not.
 """
 import numpy as np
 import pytest
@@ -193,3 +204,52 @@ def test_settings_in_range_are_accepted():
     assert read_table_settings({"camera_table": 8, "camera_table_knots": 4096}) == (8, 4096)
     assert camera_connections.TABLE[0] == read_table_settings({})[0]
     assert mirrors.mirror_sequences(2, 2) == [(0,), (1,), (0, 1), (1, 0)]
+
+
+def test_each_mirror_sequence_is_scanned_in_its_own_plane():
+    """The tank's floor is perpendicular to the layer axis (its sequences keep the direct plane),
+    its wall parallel to it (their plane is the unfolded one); every sequence is scanned."""
+    camera = connections(laser(True))
+    axis = scene_medium(laser(True)).field.axis
+    planes = dict(camera._scan_planes_of)
+    sequences = dict(camera.sequences())
+    assert sorted(planes) == sorted(sequences)
+    for code, image in sequences.items():
+        through_wall = image is not None and any(abs(m.normal[axis]) < 0.5 for m in image.mirrors)
+        assert (planes[code] is not None) == through_wall, code
+
+
+def test_the_scans_past_the_walls_find_the_closed_furnaces_mirror_rays(monkeypatch):
+    scene = mi.load_dict(scenes.furnace(resolution=(8, 8)))
+    camera = connections(scene, {"camera_table": 64, "connection_scan": 128})
+    unfolded = camera_miss_rate(camera, 400, seed=1)
+    monkeypatch.setattr(camera, "_scan_planes_of", [(code, None) for code, image in camera._scan_planes_of
+                                                     if image is None])
+    direct = camera_miss_rate(camera, 400, seed=1)
+    print(f"closed furnace: every plane {unfolded}; the direct plane alone {direct}")
+    assert unfolded["miss_rate"] < 0.04
+    assert direct["miss_rate"] > unfolded["miss_rate"] + 3 * np.hypot(direct["standard_error"],
+                                                                      unfolded["standard_error"])
+
+
+def near_wall_misses(camera, box, samples=4000, within=0.02):
+    """(points within ``within`` of the scene box's walls, how many of them were missed)."""
+    result = camera_miss_rate(camera, samples, seed=2, details=True)
+    sample = result["samples"]
+    distance = np.min(np.minimum(sample["point"] - box[0], box[1] - sample["point"]), axis=1)
+    near = sample["made"] & (distance < within)
+    return int(near.sum()), int((near & sample["missed"]).sum())
+
+
+def test_points_next_to_an_end_surface_get_seeds(monkeypatch):
+    scene = mi.load_dict(scenes.cornell(resolution=(32, 32)))
+    box = (np.array(scene.bbox().min), np.array(scene.bbox().max))
+    near, missed = near_wall_misses(connections(scene), box)
+    monkeypatch.setattr(CameraConnections, "_hold_ends", staticmethod(lambda knots, labels: None))
+    near_unheld, missed_unheld = near_wall_misses(connections(scene), box)
+    print(f"curved Cornell box, within 0.02 of a wall: {missed} of {near} missed; ends not held: "
+          f"{missed_unheld} of {near_unheld}")
+    held, unheld = missed / near, missed_unheld / near_unheld
+    spread = np.hypot(np.sqrt(held * (1 - held) / near), np.sqrt(unheld * (1 - unheld) / near_unheld))
+    assert near > 40 and held < 0.15
+    assert unheld > held + 3 * spread
