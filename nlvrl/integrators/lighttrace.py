@@ -104,8 +104,8 @@ low by the share of the camera's rays the connections miss. Each render measures
 share (``connection_miss_rate`` and ``connection_miss_error`` in the record, on 16k points
 of the camera's own rays) and warns above 1%: at constant index it is 0 (through mirrors
 too); a finely layered field whose camera rays turn splits them into one narrow branch per
-turning face (1.3% of the laser's rays missed, 3.0% of the curved Cornell box's), and smooth
-and grid fields lose 4–6%.
+turning face (0.45% of the laser's rays missed, 0.66% of the curved Cornell box's, 0.54% of
+the closed furnace's past its mirror walls), and smooth and grid fields lose 4–7%.
 
 The sensor must be Mitsuba's ``perspective`` camera with a box filter (a
 splat lands in one pixel), in an RGB variant. The paths are batched

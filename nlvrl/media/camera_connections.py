@@ -15,7 +15,8 @@ unbroken rays, and a point is looked up at its apparent position through each se
 ray's position is kept at ``camera_table_knots`` knots of arc length, uniform from the scene's bounding box's nearest point to its farthest corner plus
 :data:`~nlvrl.media.point_connections.ARC_DIAGONALS` diagonals (the connections' own reach). A
 piece records the first and the last knot it crosses, and the knots between them lie on it, so
-they are interpolated exactly; a ray that ends on a surface keeps its end point as its last knot.
+they are interpolated exactly; a ray that ends on a surface keeps its end point as its last knot,
+and holds it for the knots past it (so the cells reach the surface).
 
 **The inversion.** Four neighbouring rays and two neighbouring knots make a cell (a curved
 hexahedron of the ray family). Every ray from C that reaches a point x passes through x inside
@@ -35,9 +36,11 @@ refraction and total reflection), two roots in one cell (closer than the table's
 fold caustic where J → 0, and in finely layered fields where rays turn, one narrow branch per
 turning face), and rays longer than the table's reach. In a layered field each point is also
 connected by the per-pair layered scan over its seeds' launch angles (:meth:`CameraConnections.connect`),
-which resolves those branches. :func:`camera_miss_rate` measures the share missed on the camera's
-own rays: 0 at constant index, 0.6–3% in the shipped layered fields, 4–6% in smooth and grid
-ones (§16).
+which resolves those branches: one scan per mirror sequence, around that sequence's seeds, in
+the plane its rays lie in once unfolded across its mirrors (those parallel or perpendicular to
+the layer axis map the field onto itself). :func:`camera_miss_rate` measures the share missed
+on the camera's own rays: 0 at constant index, 0.45–0.66% in the shipped layered fields, 4–7%
+in smooth and grid ones (§16).
 
 Parameters (``props``, read with :mod:`nlvrl.params`; each refused by name outside its range):
 
