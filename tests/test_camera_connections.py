@@ -209,8 +209,9 @@ def test_settings_in_range_are_accepted():
 def test_each_mirror_sequence_is_scanned_in_its_own_plane():
     """The tank's floor is perpendicular to the layer axis (its sequences keep the direct plane),
     its wall parallel to it (their plane is the unfolded one); every sequence is scanned."""
-    camera = connections(laser(True))
-    axis = scene_medium(laser(True)).field.axis
+    scene = laser(True)
+    camera = connections(scene)
+    axis = scene_medium(scene).field.axis
     planes = dict(camera._scan_planes_of)
     sequences = dict(camera.sequences())
     assert sorted(planes) == sorted(sequences)

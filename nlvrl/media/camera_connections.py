@@ -519,12 +519,12 @@ class CameraConnections:
         if seeds:
             # One scan per mirror sequence, in its plane, around the launch angles of its own
             # seeds (other sequences' seeds would widen and thin the window).
-            seed_codes, seed_points = code.numpy(), point.numpy()
+            seed_codes, seed_points, wanted = code.numpy(), point.numpy(), active.numpy()
             for sequence, image in self._scan_planes_of:
                 in_plane = seed_codes == sequence
                 flagged = np.zeros(count, bool)
                 flagged[seed_points[in_plane]] = True
-                flagged &= active.numpy()
+                flagged &= wanted
                 if flagged.any():
                     scanned += int(flagged.sum())
                     in_plane_seeds = owned(mi.UInt32, np.flatnonzero(in_plane).astype(np.uint32))
