@@ -30,6 +30,20 @@ the point's apparent position: the scan searches that plane per mirror sequence.
 furnace (four mirror walls parallel to the axis, camera inside) the scans of the direct plane
 alone miss the rays past the walls.
 
+**Branches of the layered tank's ray family.** Its boundary does not refract, so a camera ray
+enters the 640 layers with the invariant n sin θ of the layer it enters: rays entering either
+side of a face differ by that face's step, and the family breaks into branches (one per entry
+layer and per turning face) whose edges the miss jumps across; neighbouring branches overlap,
+so a point near the horizon has up to twenty rays. On the camera's rays in the film's rows
+27–34 the miss measure (which counts a ray found only where a connection is that ray: the ray's
+own tube maps the two launch directions within a few tolerances at the point) finds almost
+every ray; with the scan's branch edges left unlocated it misses a large share.
+
+**One ray, one connection.** A ray that grazes the layers slides far along itself for a small
+turn of its launch direction (the closest point's derivative is mostly along the ray), so two
+candidates of one root are compared across the ray only: on the rays of rows 30–44 no point
+keeps two connections within a few tolerances / √J of each other.
+
 **Points next to an end surface.** A table ray that ends on a surface holds its end point for the
 knots past it, so a point between the last knot and the surface still lies in a cell: in the
 curved Cornell box the points within 0.02 of its walls are found, and without the held ends a
@@ -169,9 +183,9 @@ def test_the_miss_rate_is_zero_at_constant_index_and_sees_a_cut_refinement():
     print(f"constant index: {exact}")
     assert exact["pairs"] > 1500 and exact["missed"] == 0
     layered = laser(True)
-    default = camera_miss_rate(connections(layered), 4000)
+    default = camera_miss_rate(connections(layered), 1200)
     coarse = camera_miss_rate(connections(layered, {"camera_table": 8, "camera_table_knots": 32,
-                                                    "connection_scan": 16, "connection_iterations": 1}), 4000)
+                                                    "connection_scan": 16, "connection_iterations": 1}), 1200)
     print(f"layered tank, 64-ray table: {default}; 8 rays, 16 scan angles, one step: {coarse}")
     assert coarse["miss_rate"] > default["miss_rate"] + 3 * np.hypot(coarse["standard_error"],
                                                                       default["standard_error"])
@@ -254,3 +268,34 @@ def test_points_next_to_an_end_surface_get_seeds(monkeypatch):
     spread = np.hypot(np.sqrt(held * (1 - held) / near), np.sqrt(unheld * (1 - unheld) / near_unheld))
     assert near > 40 and held < 0.15
     assert unheld > held + 3 * spread
+
+
+def test_the_branches_beside_their_edges_are_found(monkeypatch):
+    camera = connections(laser(True), bounces=0)
+    rows = (27 / 64, 34 / 64)
+    located = camera_miss_rate(camera, 600, seed=4, film_rows=rows)
+    monkeypatch.setattr(point_connections.PointConnections, "_split_branches", lambda self, scan, pairs, shoot: scan)
+    unlocated = camera_miss_rate(camera, 600, seed=4, film_rows=rows)
+    print(f"rows 27-34 of the layered tank: edges located {located}; not located {unlocated}")
+    assert located["pairs"] > 300
+    assert located["miss_rate"] < 0.02
+    assert unlocated["miss_rate"] > located["miss_rate"] + 3 * np.hypot(located["standard_error"],
+                                                                        unlocated["standard_error"])
+
+
+def test_a_ray_that_grazes_the_layers_is_one_connection():
+    camera = connections(laser(True), bounces=0)
+    sample = camera_miss_rate(camera, 400, seed=5, details=True, film_rows=(30 / 64, 44 / 64))["samples"]
+    reached = sample["point"][sample["made"]]
+    found = camera.connect(mi.Point3f(*(mi.Float(np.ascontiguousarray(reached[:, a])) for a in range(3))))
+    kept = found.found.numpy()
+    pair, direction = found.pair.numpy()[kept], found.direction.numpy().T[kept]
+    width = 3.0 * camera.solver.tolerance * camera.solver.diagonal / np.sqrt(found.jacobian.numpy()[kept])
+    twice = 0
+    for p in np.unique(pair):
+        mine = np.flatnonzero(pair == p)
+        apart = np.linalg.norm(direction[mine, None] - direction[None, mine], axis=2)
+        np.fill_diagonal(apart, np.inf)
+        twice += bool(np.any(apart < width[mine, None]))
+    print(f"{len(reached)} points on rays of rows 30-44, {kept.sum()} connections, {twice} points with a ray twice")
+    assert len(reached) > 200 and twice == 0

@@ -54,6 +54,7 @@ import drjit as dr
 import mitsuba as mi
 
 from nlvrl import scenes
+from nlvrl.integrators import lighttrace as lighttrace_module
 from nlvrl.integrators.common import CompileMeter
 from nlvrl.media.nonlinear import scene_medium
 
@@ -616,23 +617,26 @@ def test_curved_camera_rays_at_constant_index_give_the_linear_image():
     assert np.abs(curved - linear).sum() / np.abs(linear).sum() < 0.01
 
 
-def test_curved_camera_rays_warn_where_the_connections_miss():
-    """The layered tank's camera rays turn in its 640 layers, one narrow branch per face, and a
-    coarse scan (64 angles) does not resolve them: the render measures the share its
-    connections miss, records it and warns."""
+def test_curved_camera_rays_warn_where_the_connections_miss(monkeypatch):
+    """The layered tank's camera rays break into branches in its 640 layers, and a coarse scan
+    (8 angles, one regula falsi step) does not resolve them: the render measures the share its
+    connections miss (on 4096 rays here), records it and warns."""
+    monkeypatch.setattr(lighttrace_module, "MISS_SAMPLES", 4096)
     scene = mi.load_dict(scenes.laser(resolution=(16, 16)))
     with pytest.warns(UserWarning, match="miss"):
         _, record = render(scene, lighttrace(emissions=2_000, components="multiple", camera_rays="curved",
-                                             connection_scan=64, **CURVED_TABLE), 1, 0)
+                                             connection_scan=8, connection_iterations=1, **CURVED_TABLE), 1, 0)
     assert 0.01 < record["connection_miss_rate"] < 0.5 and record["connection_miss_error"] > 0
 
 
 @pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:nlvrl_lighttrace. the curved camera connections miss")
-def test_curved_camera_rays_keep_the_vacuum_furnace_exact():
+def test_curved_camera_rays_keep_the_vacuum_furnace_exact(monkeypatch):
     """The medium-in-vacuum furnace (layered bump 1.1 → 1.35 → 1.1, camera outside) sees Le
-    through curved camera rays too: its connections miss ~0.6% there (docs/design.md §16),
-    and 3 renders of 30k emissions resolve about ±4% (4 × 40k read +0.9% ± 1.2%)."""
+    through curved camera rays too: its connections miss ~0.6% there (docs/design.md §16; each
+    render measures it on 2048 rays here), and 3 renders of 30k emissions resolve about ±4%
+    (4 × 40k read +0.9% ± 1.2%)."""
+    monkeypatch.setattr(lighttrace_module, "MISS_SAMPLES", 2048)
     scene = vacuum_furnace("basic")
     images, misses = [], []
     for k in range(3):

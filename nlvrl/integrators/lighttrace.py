@@ -103,9 +103,11 @@ where every connection is found; a connection not found is light lost, so the im
 low by the share of the camera's rays the connections miss. Each render measures that
 share (``connection_miss_rate`` and ``connection_miss_error`` in the record, on 16k points
 of the camera's own rays) and warns above 1%: at constant index it is 0 (through mirrors
-too); a finely layered field whose camera rays turn splits them into one narrow branch per
-turning face (0.45% of the laser's rays missed, 0.66% of the curved Cornell box's, 0.54% of
-the closed furnace's past its mirror walls), and smooth and grid fields lose 4–7%.
+too); a finely layered field splits the camera's rays into branches, one per layer they
+enter and per face they turn at (0.04% of the laser's rays missed, by the test that a
+connection be the ray itself; 0.66% of the curved Cornell box's and 0.54% of the closed
+furnace's past its mirror walls by the laxer test before 2026-12-25), and smooth and grid
+fields lose 4–7% (``docs/design.md`` §16).
 
 The sensor must be Mitsuba's ``perspective`` camera with a box filter (a
 splat lands in one pixel), in an RGB variant. The paths are batched

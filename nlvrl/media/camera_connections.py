@@ -691,10 +691,9 @@ def camera_miss_rate(camera, samples, seed=0, details=False, film_rows=(0.0, 1.0
     be reached: film positions uniform over the film, the camera's ray marched (through the
     planar mirrors as the connections are) to an arc length uniform over one scene diagonal
     from the scene's box's nearest point (rays that end before it, or points outside the box,
-    make no pair), and a pair
-    missed when no connection found leaves the camera within
-    :data:`~nlvrl.media.point_connections.DUPLICATE_SPREAD` tolerances / √J of the ray's
-    direction. It is the missed share of the measure dΩ ds that a light tracer's vertices
+    make no pair), and a pair missed when no connection found is that ray
+    (:func:`~nlvrl.media.point_connections.miss_summary`: the ray's tube maps their launch
+    directions' difference to within a few tolerances at the point). It is the missed share of the measure dΩ ds that a light tracer's vertices
     sample, over the rays' first diagonal in the scene.
 
     ``film_rows`` (low, high) in [0, 1] restricts the film positions to a band of rows (top: 0).
@@ -716,7 +715,8 @@ def camera_miss_rate(camera, samples, seed=0, details=False, film_rows=(0.0, 1.0
     box = camera.scene.bbox()
     made = dr.isfinite(target.x) & dr.all((target >= box.min) & (target <= box.max))
     found = camera.connect(dr.select(made, target, 0.0), made)
-    result, missed = miss_summary(camera.solver._tolerance, found, direction, made)
+    result, missed = miss_summary(camera.solver, found, origin, direction, dr.select(made, target, 0.0),
+                                  dr.full(mi.Bool, camera.inside, samples), made)
     if details:
         result["samples"] = {"point": target.numpy().T, "arc": arc.numpy(), "made": made.numpy(),
                              "missed": missed.numpy()}

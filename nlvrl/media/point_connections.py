@@ -45,17 +45,21 @@ Per field type:
   interval whose ends agree in sign, so the :data:`REFINED_INTERVALS` intervals per pair
   whose change departs most from their neighbours' (relative to their distance from zero)
   get :data:`REFINED` angles more each. Each bracket is refined by the Illinois variant of
-  regula falsi for up to ``connection_iterations`` marches. A bracket around a jump of the
-  miss (the ray switching between refracting and reflecting at a face) converges to the
-  jump and is dropped: its miss stays above the tolerance. A root whose ray crosses a side
+  regula falsi for up to ``connection_iterations`` marches. The ray family breaks into
+  branches (rays that enter the medium in the same layer and turn at the same faces before
+  their closest point to B), and the miss jumps at a branch's edge: every shot carries its
+  branch's label, an interval whose ends differ in label is bisected on it
+  (:data:`EDGE_BISECTIONS` times, :data:`EDGE_ROUNDS` rounds) and both final ends join the
+  scan, and brackets are only taken between angles of one branch, so a root beside an edge
+  has one (``docs/design.md`` §16). A root whose ray crosses a side
   wall of the medium (normal ⊥ the axis) leaves the plane by the marcher's spawn offset
   there (~1e-4 of the scene's extent); those within :data:`POLISH_DIAGONALS` are polished
   by the Newton steps below. Missed: two roots closer than the (refined) scan's spacing
-  (near a fold caustic, where J → 0), and roots next to a jump that no scan angle
-  separates from it. A side wall that cuts the layers makes such jumps: the boundary does
-  not refract, so a ray that enters or leaves through the wall just above a face and one
-  just below it differ by that face's refraction (``docs/design.md`` §15 measures the
-  share).
+  (near a fold caustic, where J → 0), roots within 2^-EDGE_BISECTIONS of a scan step of an
+  edge, and whole branches narrower than a step whose interval holds more edges than the
+  rounds resolve. A wall that cuts the layers makes such edges: the boundary does not
+  refract, so a ray that enters or leaves through the wall just above a face and one just
+  below it differ by that face's refraction (``docs/design.md`` §15, §16).
 - **Smooth and grid**: Newton on the two launch angles. Its starts: a scan of
   :data:`PLANE_SCAN` angles over the circle in the plane through A, B and ∇n²(A) (for a
   linear n² every connection lies in it: a parabola), each sign change of the in-plane miss
@@ -63,8 +67,9 @@ Per field type:
   direction (itself, then a Fibonacci spiral over the sphere). Each iteration marches once
   with tangents; the 2×2 system is the closest point's offset from B across the ray and its
   derivatives, and a step turns the direction by at most :data:`MAX_TURN` radians. Starts
-  that reach the tolerance are kept, duplicates of an earlier start's root (directions
-  within :data:`DUPLICATE_SPREAD` × the tolerance / √J) dropped.
+  that reach the tolerance are kept, duplicates of an earlier start's root dropped (directions
+  within :data:`DUPLICATE_SPREAD` × the tolerance / √J whose difference the ray tube maps to
+  within :data:`DUPLICATE_MISS` tolerances across the ray, :meth:`PointConnections._drop_duplicates`).
 
 Misses. A connection the solver does not find is light the estimator loses: the estimate
 is biased low by the missed roots' share (§15). :meth:`PointConnections.connect` counts the
@@ -141,6 +146,14 @@ DUPLICATE_SPREAD = 100.0
 DUPLICATE_MISS = 10.0
 #: A ray is followed for |B − A| plus this many scene diagonals of arc length.
 ARC_DIAGONALS = 2.0
+#: The layered scan bisects each interval whose ends lie on different branches this many
+#: times (docs/design.md §16), in up to this many rounds, and no interval narrower than
+#: EDGE_RESOLUTION radians (float32 launch angles near π/2 resolve ~1e-7).
+EDGE_BISECTIONS = 10
+EDGE_ROUNDS = 3
+EDGE_RESOLUTION = 4e-7
+#: The fields of a scan's branch label (:meth:`_Closest.branch`).
+BRANCH_KEYS = ("entry", "turns", "turned")
 
 
 @dataclasses.dataclass
@@ -177,6 +190,26 @@ class _Closest:
     travelled: mi.Float        # arc length of the pieces marched so far
     throughput: mi.Spectrum    # the reflectances of the mirrors reflected in before it
     reflected: mi.Spectrum     # the same for the pieces marched so far
+    # The branch of the ray family the closest point lies on (a layered field's rays jump
+    # from one branch to the next, docs/design.md §16): the index where the ray last entered
+    # the medium before it, and the turns (total internal reflections, mirrors) before it,
+    # counted and their indices summed. The same fields without "at_" run along the march.
+    at_entry: mi.Float
+    at_turns: mi.UInt32
+    at_turned: mi.Float
+    entry: mi.Float
+    turns: mi.UInt32
+    turned: mi.Float
+    was_inside: mi.Bool
+
+    def branch(self):
+        """The closest point's branch label (:func:`_same_branch` compares two)."""
+        return self.at_entry, self.at_turns, self.at_turned
+
+
+def _same_branch(a, b):
+    """Whether two branch labels (:meth:`_Closest.branch`, per lane) are one branch."""
+    return (a[0] == b[0]) & (a[1] == b[1]) & (a[2] == b[2])
 
 
 def _axis_vector(axis):
@@ -299,14 +332,24 @@ def newton_step(point, arrival, target, dp1, dp2, e1, e2):
     return dr.select(turn > MAX_TURN, MAX_TURN / turn, 1.0) * (a1 * e1 + a2 * e2), turn
 
 
-def miss_summary(tolerance, found, sampled, made):
-    """The miss rate's dict (:func:`miss_rate`) and the missed lanes: a lane of ``made`` is
-    missed when no connection of ``found`` for it leaves within :data:`DUPLICATE_SPREAD`
-    tolerances / √J of its ``sampled`` direction."""
+def miss_summary(connections, found, origin, sampled, target, inside, made):
+    """The miss rate's dict (:func:`miss_rate`) and the missed lanes: a lane of ``made`` (a
+    ray from ``origin`` along ``sampled`` through ``target``) is missed when no connection of
+    ``found`` for it is that ray: one whose launch direction the sampled ray's own tube maps
+    to within :data:`DUPLICATE_MISS` tolerances across the ray at ``target`` (and within
+    :data:`DUPLICATE_SPREAD` tolerances / √J), the duplicates' test. A root of a neighbouring
+    branch of a layered field passes the spread alone (docs/design.md §16)."""
+    shot, dp1, dp2, e1, e2 = connections._shoot_with_tangents(origin, sampled, target, inside, made)
+    pair = found.pair
+    apart = found.direction - _take(sampled, pair)
+    moved = _take(dp1, pair) * dr.dot(apart, _take(e1, pair)) + _take(dp2, pair) * dr.dot(apart, _take(e2, pair))
+    arrival = _take(shot.direction, pair)
+    moved = dr.fma(arrival, -dr.dot(moved, arrival), moved)
+    tolerance = connections._tolerance
     spread = DUPLICATE_SPREAD * tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
     hits = dr.zeros(mi.UInt32, dr.width(made))
-    dr.scatter_add(hits, mi.UInt32(1), found.pair,
-                   found.found & (dr.norm(found.direction - _take(sampled, found.pair)) < spread))
+    dr.scatter_add(hits, mi.UInt32(1), pair, found.found & (dr.norm(apart) < spread) &
+                   (dr.norm(moved) < DUPLICATE_MISS * tolerance))
     missed_lanes = made & (hits == 0)
     pairs = int(dr.sum(mi.UInt32(made))[0])
     missed = int(dr.sum(mi.UInt32(missed_lanes))[0])
@@ -437,6 +480,9 @@ class PointConnections:
             o, d = event.origin, event.direction
             if ray is not None:
                 ray.close_previous(event)
+            entering = event.inside & ~s.was_inside
+            s.entry = dr.select(entering, event.ior, s.entry)
+            s.was_inside = mi.Bool(event.inside)
             finite = dr.isfinite(event.length)
             length = dr.select(finite, event.length, max_arc)
             along = dr.dot(target - o, d)
@@ -453,6 +499,9 @@ class PointConnections:
             s.optical_depth = dr.select(nearer, depth, s.optical_depth)
             s.inside = dr.select(nearer, event.inside, s.inside)
             s.throughput = dr.select(nearer, s.reflected, s.throughput)
+            s.at_entry = dr.select(nearer, s.entry, s.at_entry)
+            s.at_turns = dr.select(nearer, s.turns, s.at_turns)
+            s.at_turned = dr.select(nearer, s.turned, s.at_turned)
             s.travelled += dr.select(finite, event.length, 0.0)
             # Stop once B is passed within the tolerance (its projection not beyond the piece).
             passed = (s.distance <= tolerance) & (along < length)
@@ -463,6 +512,9 @@ class PointConnections:
                 reflects, reflectance, d = mirrors.mirror_reflection(is_mirror, event, bounces, ~passed)
                 s.reflected *= reflectance
                 going |= reflects
+            turning = reflects | ((event.kind == marcher.FACE) & event.reflects)
+            s.turns = dr.select(turning, s.turns + 1, s.turns)
+            s.turned = dr.select(turning, s.turned + event.ior, s.turned)
             if ray is not None:
                 ray.keep_nearest(nearer, t)
                 ray.open(event, length, reflects)
@@ -473,7 +525,10 @@ class PointConnections:
                          direction=mi.Vector3f(direction), arc=dr.zeros(mi.Float, width),
                          optical_depth=dr.zeros(mi.Float, width), inside=dr.zeros(mi.Bool, width),
                          travelled=dr.zeros(mi.Float, width), throughput=dr.ones(mi.Spectrum, width),
-                         reflected=dr.ones(mi.Spectrum, width))
+                         reflected=dr.ones(mi.Spectrum, width), at_entry=dr.zeros(mi.Float, width),
+                         at_turns=dr.zeros(mi.UInt32, width), at_turned=dr.zeros(mi.Float, width),
+                         entry=dr.zeros(mi.Float, width), turns=dr.zeros(mi.UInt32, width),
+                         turned=dr.zeros(mi.Float, width), was_inside=mi.Bool(inside) | dr.zeros(mi.Bool, width))
         if tangents is not None:
             state = (state, _RayTangents.start(*tangents))
         self._sampler.seed(0, width)
@@ -527,13 +582,15 @@ class PointConnections:
         return pick, _take(mi.Vector3f(tangent), first_half), _take(mi.Vector3f(tangent), first_half + half), e1, e2
 
     def _finish(self, pair, origin, direction, target, inside, active, pairs):
-        """:class:`Connections` fields of the candidates (launch ``direction``), from one
-        shot with tangents: reached, arc length, depth, index factor and Jacobian."""
-        shot, dp1, dp2, _, _ = self._shoot_with_tangents(origin, direction, target, inside, active)
+        """(:class:`Connections`, tangents) of the candidates (launch ``direction``), from one
+        shot with tangents: reached, arc length, depth, index factor and Jacobian; the
+        tangents (∂p/∂α₁, ∂p/∂α₂, e₁, e₂) are the duplicates' test's (:meth:`_drop_duplicates`)."""
+        shot, dp1, dp2, e1, e2 = self._shoot_with_tangents(origin, direction, target, inside, active)
         jacobian = dr.abs(dr.dot(dr.cross(dp1, dp2), shot.direction))
         found = mi.Bool(active) & (shot.distance <= self._tolerance) & (jacobian > 0)
         return self._connections(pair, found, direction, shot.direction, shot.point, shot.distance, shot.arc,
-                                 shot.optical_depth, shot.inside, jacobian, pairs=pairs, throughput=shot.throughput)
+                                 shot.optical_depth, shot.inside, jacobian, pairs=pairs,
+                                 throughput=shot.throughput), (dp1, dp2, e1, e2)
 
     def _connections(self, pair, found, direction, arrival, endpoint, miss, arc, depth, inside_b, jacobian,
                      pairs, throughput=None):
@@ -639,39 +696,98 @@ class PointConnections:
                 owned(mi.UInt32, valid.ravel().astype(np.uint32)) > 0,
                 angles.shape[1])
 
-    def _refine_scan(self, theta, f, distance, scan, pairs, scan_misses):
+    @staticmethod
+    def _merge_scan(scan, extra, wanted):
+        """``scan`` (a dict of (pairs, angles) numpy arrays: θ, f, distance and the branch
+        label) with the ``extra`` angles' columns (``wanted``: those shot), sorted by θ per pair
+        (angles not shot sort last, past every bracket)."""
+        merged = {key: np.concatenate([scan[key], extra[key]], axis=1) for key in scan}
+        merged["theta"] = np.concatenate([scan["theta"], np.where(wanted, extra["theta"], np.inf)], axis=1)
+        order = np.argsort(merged["theta"], axis=1, kind="stable")
+        merged = {key: np.take_along_axis(value, order, axis=1) for key, value in merged.items()}
+        merged["theta"] = np.minimum(merged["theta"], np.pi)
+        return merged
+
+    def _refine_scan(self, scan, pairs, scan_misses):
         """The scan with :data:`REFINED` more angles in each of the :data:`REFINED_INTERVALS`
         intervals per pair where a root may hide beside a jump: those whose change of the miss
         departs from its neighbours' (a jump, or a fold) by more than the interval's distance
-        from zero. (θ, f, distance, angles per pair), sorted by θ per pair."""
-        th, fs, ds = (np.asarray(v.numpy(), np.float64).reshape(pairs, scan) for v in (theta, f, distance))
+        from zero."""
+        th, fs = scan["theta"], scan["f"]
+        columns = th.shape[1]
         change = np.diff(fs, axis=1)
         neighbours = np.full_like(change, np.nan)
         neighbours[:, 1:-1] = 0.5 * (change[:, :-2] + change[:, 2:])
         departure = np.abs(change - neighbours)
         nearest_zero = np.minimum(np.abs(fs[:, :-1]), np.abs(fs[:, 1:]))
         score = np.nan_to_num(departure / np.maximum(nearest_zero, 1e-30), nan=0.0)
-        count = min(REFINED_INTERVALS, scan - 1)
+        count = min(REFINED_INTERVALS, columns - 1)
         if count == 0:
-            return theta, f, distance, scan
+            return scan
         chosen = np.argpartition(-score, count - 1, axis=1)[:, :count]
         rows = np.arange(pairs)[:, None]
         fraction = np.arange(1, REFINED + 1) / (REFINED + 1.0)
         lo, hi = th[rows, chosen], th[rows, chosen + 1]
         extra = (lo[:, :, None] + (hi - lo)[:, :, None] * fraction).reshape(pairs, -1)
         wanted = np.repeat(score[rows, chosen] > 1.0, REFINED, axis=1)
-        extra_theta = owned(mi.Float, extra.astype(np.float32).ravel())
-        extra_valid = owned(mi.UInt32, wanted.ravel().astype(np.uint32)) > 0
-        f_extra, d_extra = scan_misses(extra_theta, extra_valid, extra.shape[1])
-        # Angles not shot sort last, past every bracket.
-        th = np.concatenate([th, np.where(wanted, extra, np.inf)], axis=1)
-        fs = np.concatenate([fs, np.asarray(f_extra.numpy(), np.float64).reshape(pairs, -1)], axis=1)
-        ds = np.concatenate([ds, np.asarray(d_extra.numpy(), np.float64).reshape(pairs, -1)], axis=1)
-        order = np.argsort(th, axis=1, kind="stable")
-        th, fs, ds = (np.take_along_axis(v, order, axis=1) for v in (th, fs, ds))
-        th = np.minimum(th, np.pi)
-        return (owned(mi.Float, th.astype(np.float32).ravel()), owned(mi.Float, fs.astype(np.float32).ravel()),
-                owned(mi.Float, ds.astype(np.float32).ravel()), th.shape[1])
+        shot = scan_misses(owned(mi.Float, extra.astype(np.float32).ravel()),
+                           owned(mi.UInt32, wanted.ravel().astype(np.uint32)) > 0, extra.shape[1])
+        return self._merge_scan(scan, {"theta": extra, **shot}, wanted)
+
+    def _split_branches(self, scan, pairs, shoot_angles):
+        """The scan with the edges of the ray family's branches located (docs/design.md §16):
+        where neighbouring angles' rays lie on different branches (:func:`_same_branch`), the
+        miss jumps between them, and a root of the branch beside the jump may lie in the
+        interval, the miss's sign at its ends telling nothing of it. Each such interval is
+        bisected :data:`EDGE_BISECTIONS` times on the branch label, and both final ends join
+        the scan: then every branch's part of the scan ends within 2^-EDGE_BISECTIONS of an
+        interval of its edge, and a root there has a bracket. An interval may hold several
+        edges: :data:`EDGE_ROUNDS` rounds bisect the ones left."""
+        for _ in range(EDGE_ROUNDS):
+            th = scan["theta"]
+            resolution = np.diff(th, axis=1) > EDGE_RESOLUTION
+            label = [scan[key] for key in BRANCH_KEYS]
+            differs = ~((label[0][:, 1:] == label[0][:, :-1]) & (label[1][:, 1:] == label[1][:, :-1]) &
+                        (label[2][:, 1:] == label[2][:, :-1]))
+            edges = differs & resolution & np.isfinite(scan["f"][:, 1:]) & np.isfinite(scan["f"][:, :-1])
+            pair, column = np.nonzero(edges)
+            if pair.size == 0:
+                break
+            lo, hi = owned(mi.Float, th[pair, column].astype(np.float32)), \
+                owned(mi.Float, th[pair, column + 1].astype(np.float32))
+            lanes = owned(mi.UInt32, pair.astype(np.uint32))
+            lo_label = tuple(owned(type_, scan[key][pair, column].astype(dtype))
+                             for key, type_, dtype in zip(BRANCH_KEYS, (mi.Float, mi.UInt32, mi.Float),
+                                                          (np.float32, np.uint32, np.float32)))
+            ends = {"lo": None, "hi": None}
+            for _ in range(EDGE_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                shot = shoot_angles(lanes, mid)
+                same = _same_branch(shot.branch(), lo_label)
+                for side, taken in (("lo", same), ("hi", ~same)):
+                    values = {"theta": mid, "f": shot.f, "distance": shot.distance,
+                              **dict(zip(BRANCH_KEYS, shot.branch()))}
+                    if ends[side] is None:
+                        ends[side] = {key: dr.select(taken, value, dr.nan if key == "theta" else value)
+                                      for key, value in values.items()}
+                    else:
+                        ends[side] = {key: dr.select(taken, value, ends[side][key])
+                                      for key, value in values.items()}
+                lo, hi = dr.select(same, mid, lo), dr.select(same, hi, mid)
+                dr.eval(lo, hi, ends)
+            # Each edge's rank in its pair (np.nonzero is row-major) picks its two columns.
+            slot = np.arange(pair.size) - np.searchsorted(pair, pair)
+            width = 2 * (int(slot.max()) + 1)
+            extra = {key: np.full((pairs, width), np.nan) for key in scan}
+            wanted = np.zeros((pairs, width), bool)
+            for k, side in enumerate(("lo", "hi")):
+                values = {key: np.asarray(value.numpy(), np.float64) for key, value in ends[side].items()}
+                shot_here = np.isfinite(values["theta"])
+                for key in scan:
+                    extra[key][pair, 2 * slot + k] = values[key]
+                wanted[pair, 2 * slot + k] = shot_here
+            scan = self._merge_scan(scan, extra, wanted)
+        return scan
 
     def _layered(self, A, B, inside, active, pairs, window=None, image=None):
         """Scan the launch angle in the plane through A, B (or ``image(B)``, see :meth:`connect`)
@@ -697,31 +813,46 @@ class PointConnections:
         def launch(theta, lanes_axis, lanes_side):
             return dr.cos(theta) * lanes_axis + dr.sin(theta) * lanes_side
 
+        def shoot_angles(pair, theta, valid=True):
+            shooting = mi.Bool(valid) & _take(active, pair)
+            shot = self._shoot(_take(A, pair), launch(theta, dr.zeros(mi.Vector3f, dr.width(pair)) + axis,
+                                                        _take(side, pair)), _take(B, pair), _take(inside, pair), shooting)
+            shot.f = dr.select(shooting, _signed_miss(shot, _take(normal, pair), _take(B, pair)), dr.nan)
+            shot.distance = dr.select(shooting, shot.distance, dr.inf)
+            return shot
+
         def scan_misses(theta, valid, per_pair):
             # Opaque: the angles per pair vary with the pairs (the critical angles, the windows),
             # and as a literal each count would compile the march again.
             pair = dr.arange(mi.UInt32, pairs * per_pair) // dr.opaque(mi.UInt32, per_pair, 1)
-            lane_axis = dr.zeros(mi.Vector3f, pairs * per_pair) + axis
-            shooting = valid & _take(active, pair)
-            shot = self._shoot(_take(A, pair), launch(theta, lane_axis, _take(side, pair)), _take(B, pair),
-                               _take(inside, pair), shooting)
-            f = dr.select(shooting, _signed_miss(shot, _take(normal, pair), _take(B, pair)), dr.nan)
-            distance = dr.select(shooting, shot.distance, dr.inf)
-            dr.eval(f, distance)
-            return f, distance
+            shot = shoot_angles(pair, theta, valid)
+            values = {"f": shot.f, "distance": shot.distance, **dict(zip(BRANCH_KEYS, shot.branch()))}
+            dr.eval(values)
+            return {key: np.asarray(value.numpy(), np.float64).reshape(pairs, per_pair)
+                    for key, value in values.items()}
 
         theta, valid, scan = self._scan_angles(theta_straight, A, inside, pairs, window)
-        f, distance = scan_misses(theta, valid, scan)
-        theta, f, distance, scan = self._refine_scan(theta, f, distance, scan, pairs, scan_misses)
-
-        # Brackets: neighbouring angles whose misses differ in sign.
+        table = {"theta": np.asarray(theta.numpy(), np.float64).reshape(pairs, scan),
+                 **scan_misses(theta, valid, scan)}
+        table = self._refine_scan(table, pairs, scan_misses)
+        table = self._split_branches(table, pairs, shoot_angles)
+        scan = table["theta"].shape[1]
+        theta, f, distance = (owned(mi.Float, table[key].astype(np.float32).ravel())
+                              for key in ("theta", "f", "distance"))
+        # Brackets: neighbouring angles on one branch whose misses differ in sign (across a
+        # branch's edge the miss jumps, and the edge itself is no root).
+        labels = [table[key] for key in BRANCH_KEYS]
+        one_branch = np.zeros(labels[0].shape, bool)
+        one_branch[:, :-1] = ((labels[0][:, 1:] == labels[0][:, :-1]) & (labels[1][:, 1:] == labels[1][:, :-1]) &
+                              (labels[2][:, 1:] == labels[2][:, :-1]))
         columns = dr.opaque(mi.UInt32, scan, 1)
         left = dr.arange(mi.UInt32, pairs * scan)
         left_pair = left // columns
         right = dr.minimum(left + 1, dr.opaque(mi.UInt32, pairs * scan - 1, 1))
         f_left, f_right = dr.gather(mi.Float, f, left), dr.gather(mi.Float, f, right)
         changes = ((left - left_pair * columns) < columns - 1) & dr.gather(mi.Bool, active, left_pair) & \
-            ((f_left < 0) != (f_right < 0)) & dr.isfinite(f_left) & dr.isfinite(f_right)
+            ((f_left < 0) != (f_right < 0)) & dr.isfinite(f_left) & dr.isfinite(f_right) & \
+            (owned(mi.UInt32, one_branch.ravel().astype(np.uint32)) > 0)
         brackets = dr.compress(changes)
         count = dr.width(brackets)
         if count == 0:
@@ -767,9 +898,9 @@ class PointConnections:
         polished = bool(dr.any(polish)[0])
         if polished:
             direction = self._solve(A_b, B_b, inside_b, polish, direction)
-        found = self._finish(pair_b, A_b, direction, B_b, inside_b, dr.full(mi.Bool, True, count), pairs)
+        found, tangents = self._finish(pair_b, A_b, direction, B_b, inside_b, dr.full(mi.Bool, True, count), pairs)
         if polished:
-            self._drop_duplicates(found, pair_b, np.bincount(pair_b.numpy(), minlength=pairs), pairs)
+            self._drop_duplicates(found, pair_b, np.bincount(pair_b.numpy(), minlength=pairs), pairs, tangents)
         # Most unconverged brackets hold a jump of the miss, no root (module docstring). The
         # count's size, the pairs', is a literal of the reduction: the march is evaluated first.
         dr.eval(found)
@@ -831,10 +962,10 @@ class PointConnections:
         inside_s = dr.gather(mi.Bool, mi.Bool(inside) | dr.zeros(mi.Bool, pairs), pair)
         active_s = dr.gather(mi.Bool, mi.Bool(active) & dr.full(mi.Bool, True, pairs), pair)
         direction = self._solve(A_s, B_s, inside_s, active_s, direction)
-        found = self._finish(pair, A_s, direction, B_s, inside_s, active_s, pairs)
+        found, tangents = self._finish(pair, A_s, direction, B_s, inside_s, active_s, pairs)
         unconverged = dr.zeros(mi.UInt32, pairs)
         dr.scatter_add(unconverged, mi.UInt32(1), pair, active_s & ~found.found)
-        self._drop_duplicates(found, pair, per_pair, pairs)
+        self._drop_duplicates(found, pair, per_pair, pairs, tangents)
         found.unconverged = unconverged
         return found
 
@@ -861,20 +992,22 @@ class PointConnections:
                 break
         return direction
 
-    def _drop_duplicates(self, found, pair, per_pair, pairs, tangents=None):
+    def _drop_duplicates(self, found, pair, per_pair, pairs, tangents):
         """Unsets ``found.found`` where a candidate's root is an earlier candidate's of the same
-        pair (launch directions within :data:`DUPLICATE_SPREAD` tolerances / √J), and sets
-        ``found.count``. The candidates are sorted by pair; ``per_pair`` (numpy) counts them.
-        With ``tangents`` (∂p/∂α₁, ∂p/∂α₂, e₁, e₂ per candidate, :meth:`_shoot_with_tangents`)
-        two candidates are one root where the ray tube maps their directions' difference to
-        less than :data:`DUPLICATE_MISS` tolerances across the ray: roots of neighbouring
-        branches may lie closer in direction than the spread, never that close at B."""
+        pair, and sets ``found.count``. The candidates are sorted by pair; ``per_pair`` (numpy)
+        counts them. ``tangents`` (∂p/∂α₁, ∂p/∂α₂, e₁, e₂ per candidate,
+        :meth:`_shoot_with_tangents`): two candidates are one root where their launch
+        directions lie within :data:`DUPLICATE_SPREAD` tolerances / √J and the ray tube maps
+        their difference to less than :data:`DUPLICATE_MISS` tolerances across the ray: roots
+        of neighbouring branches may lie closer in direction than the spread, never that close
+        at B."""
         width = dr.width(pair)
         first = np.concatenate([[0], np.cumsum(per_pair)[:-1]]).astype(np.uint32)
         spread = DUPLICATE_SPREAD * self._tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
         lane = dr.arange(mi.UInt32, width)
         rank = lane - dr.gather(mi.UInt32, owned(mi.UInt32, first), pair)
         dr.eval(rank, spread)
+        dp1, dp2, e1, e2 = tangents
 
         # Each candidate against every earlier one of its pair, in a symbolic loop: unrolled in
         # Python, the comparisons would make a kernel as long as the most candidates a pair has
@@ -882,11 +1015,11 @@ class PointConnections:
         def compare(earlier, duplicate):
             other = lane - earlier
             apart = _take(found.direction, other) - found.direction
-            same = dr.norm(apart) < spread
-            if tangents is not None:
-                dp1, dp2, e1, e2 = tangents
-                moved = dp1 * dr.dot(apart, e1) + dp2 * dr.dot(apart, e2)
-                same &= dr.norm(moved) < DUPLICATE_MISS * self._tolerance
+            moved = dp1 * dr.dot(apart, e1) + dp2 * dr.dot(apart, e2)
+            # Across the ray only: the closest point's slide along it is no miss (a ray that
+            # grazes the faces of a layered field slides far for a small turn).
+            moved = dr.fma(found.arrival, -dr.dot(moved, found.arrival), moved)
+            same = (dr.norm(apart) < spread) & (dr.norm(moved) < DUPLICATE_MISS * self._tolerance)
             duplicate |= dr.gather(mi.Bool, found.found, other) & same
             return earlier + 1, duplicate
 
@@ -904,8 +1037,7 @@ def miss_rate(connections, A, inside, samples, seed=0, toward=None):
     rays leave each A in uniform directions (or, with ``toward``, aimed at points uniform in
     that box), B is the marched ray's point at a uniform arc length in (0, one scene
     diagonal) (rays that end before it, at a surface or by escaping, make no pair), and a
-    pair is missed when no connection found leaves A within :data:`DUPLICATE_SPREAD`
-    tolerances / √J of the ray's direction. It is the missed share of the measure dΩ(A) ds
+    pair is missed when no connection found is that ray (:func:`miss_summary`). It is the missed share of the measure dΩ(A) ds
     (weighted by the aiming density with ``toward``) over the rays' first diagonal.
 
     Parameters
@@ -943,7 +1075,7 @@ def miss_rate(connections, A, inside, samples, seed=0, toward=None):
     target = _point_at(connections, origin, direction, inside, arc)
     made = dr.isfinite(target.x)
     found = connections.connect(origin, target, inside, made)
-    return miss_summary(connections._tolerance, found, direction, made)[0]
+    return miss_summary(connections, found, origin, direction, target, inside, made)[0]
 
 
 @dataclasses.dataclass
