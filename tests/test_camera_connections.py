@@ -39,6 +39,13 @@ so a point near the horizon has up to twenty rays. On the camera's rays in the f
 own tube maps the two launch directions within a few tolerances at the point) finds almost
 every ray; with the scan's branch edges left unlocated it misses a large share.
 
+**The volume-measure identity** (:func:`~nlvrl.media.camera_connections.camera_measure`): for
+points uniform in a region, (V/N) Σ over their connections of W_e T / J, by the band of film rows
+each lands in, equals ∫ dω W_e ∫ ds T over the camera's rays inside the region (dV = J dω ds),
+which a plain march of camera rays estimates. In the lower tank, where the rays of rows 30–69%
+graze the layers, both sides agree within 3 standard errors in each of three bands; with the
+branch edges left unlocated the middle band falls short by more than 3.
+
 **One ray, one connection.** A ray that grazes the layers slides far along itself for a small
 turn of its launch direction (the closest point's derivative is mostly along the ray), so two
 candidates of one root are compared across the ray only: on the rays of rows 30–44 no point
@@ -58,7 +65,7 @@ import mitsuba as mi
 
 from nlvrl import scenes
 from nlvrl.media import camera_connections, mirrors, point_connections
-from nlvrl.media.camera_connections import CameraConnections, camera_miss_rate, read_table_settings
+from nlvrl.media.camera_connections import CameraConnections, camera_measure, camera_miss_rate, read_table_settings
 from nlvrl.media.nonlinear import scene_medium
 
 TANK = np.array([390.0, 145.0, 145.0])      # points inside the tank, clear of its walls
@@ -299,3 +306,25 @@ def test_a_ray_that_grazes_the_layers_is_one_connection():
         twice += bool(np.any(apart < width[mine, None]))
     print(f"{len(reached)} points on rays of rows 30-44, {kept.sum()} connections, {twice} points with a ray twice")
     assert len(reached) > 200 and twice == 0
+
+
+@pytest.mark.slow
+def test_the_connections_integrate_the_camera_rays_measure_band_by_band(monkeypatch):
+    camera = connections(laser(True), bounces=0)
+    region = ((-400.0, -150.0, 0.0), (400.0, 30.0, 400.0))
+    bands = ((0.30, 0.42), (0.42, 0.53), (0.53, 0.69))
+    measured = camera_measure(camera, 3000, 1 << 16, region=region, seed=1, bands=bands)
+    monkeypatch.setattr(point_connections.PointConnections, "_split_branches", lambda self, scan, pairs, shoot: scan)
+    unlocated = camera_measure(camera, 3000, 1 << 16, region=region, seed=1, bands=bands)
+    print(f"connected / marched by band: {measured['connected'] / measured['marched']}, z {measured['z']}; "
+          f"branch edges not located: z {unlocated['z']}")
+    assert np.all(measured["marched"] > 10 * measured["marched_error"])
+    assert np.all(np.abs(measured["z"]) < 3.0)
+    assert unlocated["z"].min() < -3.0
+
+
+@pytest.mark.parametrize("key", ["points", "rays"])
+def test_the_measure_refuses_an_empty_sample_by_name(key):
+    counts = {"points": 10, "rays": 10, key: 0}
+    with pytest.raises(ValueError, match=key):
+        camera_measure(connections(laser(False)), counts["points"], counts["rays"])

@@ -91,6 +91,8 @@ ARC_WINDOW = 2.0
 SCAN_ROWS = 16.0
 #: The most voxels of the cell grid.
 MAX_VOXELS = 1 << 23
+#: Points connected per call by :func:`camera_measure`.
+MEASURE_CHUNK = 5000
 
 
 def _reorder(found, order):
@@ -721,3 +723,104 @@ def camera_miss_rate(camera, samples, seed=0, details=False, film_rows=(0.0, 1.0
         result["samples"] = {"point": target.numpy().T, "arc": arc.numpy(), "made": made.numpy(),
                              "missed": missed.numpy()}
     return result
+
+
+@dataclasses.dataclass
+class _Measure:
+    integral: mi.Float      # ∫ T ds over the ray's pieces in the medium and the region so far
+    travelled: mi.Float     # arc length marched
+
+
+def _slab(origin, direction, length, low, high):
+    """(t₀, t₁): the part of the piece origin + t·direction, t ∈ [0, length], inside the box."""
+    t0, t1 = mi.Float(0.0), mi.Float(length)
+    for a in range(3):
+        inverse = 1.0 / direction[a]
+        near, far = (low[a] - origin[a]) * inverse, (high[a] - origin[a]) * inverse
+        flat = direction[a] == 0
+        inside = (origin[a] >= low[a]) & (origin[a] <= high[a])
+        near = dr.select(flat, dr.select(inside, -dr.inf, dr.inf), near)
+        far = dr.select(flat, dr.select(inside, dr.inf, -dr.inf), far)
+        t0, t1 = dr.maximum(t0, dr.minimum(near, far)), dr.minimum(t1, dr.maximum(near, far))
+    return t0, t1
+
+
+def camera_measure(camera, points, rays, region=None, seed=0, bands=((0.0, 1.0),)):
+    """The volume-measure identity of the connections (``docs/design.md`` §16), by bands of film
+    rows: for points x uniform in ``region`` (a box (low, high) inside the medium; default the
+    scene's box), (V/N) Σ over each point's connections of W_e T / J estimates ∫ dV Σ W_e T / J,
+    which the change of variables dV = J dω ds turns into ∫ dω W_e ∫ ds T over the camera's
+    rays where they lie in the medium and the region: a plain march of ``rays`` camera rays
+    (film positions uniform, through the planar mirrors as the connections go, to the table's
+    reach) estimates that. A connection missed, one counted twice or a wrong J shows as a
+    difference; no photon, phase function or index weight enters either side.
+
+    Parameters: ``points`` and ``rays`` (ints >= 1), ``bands`` ((low, high) film-row fractions,
+    top 0). Returns a dict of numpy arrays over the bands: ``connected`` and ``marched`` with
+    their Monte Carlo ``connected_error`` and ``marched_error``, and ``z``, their difference
+    over its error."""
+    points = read_integer({"points": points}, "points", 1, minimum=1)
+    rays = read_integer({"rays": rays}, "rays", 1, minimum=1)
+    box = camera.scene.bbox()
+    low, high = (np.asarray(corner, np.float64) for corner in (region or (box.min, box.max)))
+    band_low, band_high = (np.array([band[k] for band in bands], np.float64) for k in (0, 1))
+    solver = camera.solver
+    first, spacing = camera._arc
+    reach = dr.opaque(mi.Float, first + (camera.knots - 1) * spacing, 1)
+    sigma_t = dr.opaque(mi.Float, solver._sigma_t, 1)
+    low_d, high_d = (mi.Point3f(*(dr.opaque(mi.Float, float(c), 1) for c in corner)) for corner in (low, high))
+    is_mirror, bounces = solver._is_mirror, dr.opaque(mi.UInt32, solver.mirror_bounces)
+
+    def on_event(event, s, sampler):
+        finite = dr.isfinite(event.length)
+        length = dr.minimum(dr.select(finite, event.length, 0.0), dr.maximum(reach - s.travelled, 0.0))
+        t0, t1 = _slab(event.origin, event.direction, length, low_d, high_d)
+        kept = event.inside & finite & (t1 > t0)
+        attenuated = dr.exp(-event.optical_depth) * (dr.exp(-sigma_t * t0) - dr.exp(-sigma_t * t1)) / sigma_t
+        s.integral += dr.select(kept, dr.select(sigma_t > 0, attenuated, t1 - t0), 0.0)
+        s.travelled += length
+        going = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
+        direction = event.direction
+        if is_mirror is not None:
+            reflects, _, direction = mirrors.mirror_reflection(is_mirror, event, bounces, True)
+            going |= reflects
+        return s, direction, going & (s.travelled < reach)
+
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(seed, rays)
+    u, v = sampler.next_1d(), sampler.next_1d()
+    direction = camera.film_directions(u, v)
+    dr.eval(u, v, direction)      # the sampler's state must not enter the march's loop
+    origin = mi.Point3f(*(dr.opaque(mi.Float, float(c), 1) for c in camera.camera)) + dr.zeros(mi.Point3f, rays)
+    state, _ = marcher.march(camera.scene, camera.medium, origin, direction, dr.full(mi.Bool, camera.inside, rays),
+                             sampler, on_event, _Measure(dr.zeros(mi.Float, rays), dr.zeros(mi.Float, rays)),
+                             sample_scattering=False, report_faces=True)
+    integral, row = state.integral.numpy().astype(np.float64), v.numpy().astype(np.float64)
+    in_band = (row[None] >= band_low[:, None]) & (row[None] < band_high[:, None])
+    per_ray = np.where(in_band, integral[None], 0.0)
+    marched, marched_error = per_ray.mean(axis=1), per_ray.std(axis=1) / np.sqrt(rays)
+
+    rng = np.random.default_rng(seed)
+    volume = float(np.prod(high - low))
+    height = float(camera.sensor.film().crop_size()[1])
+    per_point = np.zeros((len(bands), points))
+    for start in range(0, points, MEASURE_CHUNK):
+        count = min(MEASURE_CHUNK, points - start)
+        chunk = low + (high - low) * rng.random((count, 3))
+        found = camera.connect(owned(mi.Point3f, np.ascontiguousarray(chunk.T.astype(np.float32))))
+        made = dr.compress(found.found)
+        if dr.width(made) == 0:
+            continue
+        uv, importance = camera.importance(_take(found.direction, made))
+        weight = (importance[0] * dr.gather(mi.Float, found.transmittance, made) *
+                  _take(found.throughput, made)[0] / dr.gather(mi.Float, found.jacobian, made)).numpy()
+        pair = dr.gather(mi.UInt32, found.pair, made).numpy().astype(np.int64)
+        landed = uv.y.numpy().astype(np.float64) / height
+        for band in range(len(bands)):
+            here = (landed >= band_low[band]) & (landed < band_high[band])
+            per_point[band, start:start + count] += np.bincount(pair[here], weights=weight[here], minlength=count)
+    per_point *= volume
+    connected, connected_error = per_point.mean(axis=1), per_point.std(axis=1) / np.sqrt(points)
+    error = np.hypot(connected_error, marched_error)
+    return {"connected": connected, "connected_error": connected_error, "marched": marched,
+            "marched_error": marched_error, "z": (connected - marched) / np.where(error > 0, error, np.inf)}
