@@ -281,7 +281,7 @@ def test_the_branches_beside_their_edges_are_found(monkeypatch):
     camera = connections(laser(True), bounces=0)
     rows = (27 / 64, 34 / 64)
     located = camera_miss_rate(camera, 600, seed=4, film_rows=rows)
-    monkeypatch.setattr(point_connections.PointConnections, "_split_branches", lambda self, scan, pairs, shoot: scan)
+    monkeypatch.setattr(point_connections.PointConnections, "_split_branches", lambda self, scan, *unused: scan)
     unlocated = camera_miss_rate(camera, 600, seed=4, film_rows=rows)
     print(f"rows 27-34 of the layered tank: edges located {located}; not located {unlocated}")
     assert located["pairs"] > 300
@@ -314,7 +314,7 @@ def test_the_connections_integrate_the_camera_rays_measure_band_by_band(monkeypa
     region = ((-400.0, -150.0, 0.0), (400.0, 30.0, 400.0))
     bands = ((0.30, 0.42), (0.42, 0.53), (0.53, 0.69))
     measured = camera_measure(camera, 3000, 1 << 16, region=region, seed=1, bands=bands)
-    monkeypatch.setattr(point_connections.PointConnections, "_split_branches", lambda self, scan, pairs, shoot: scan)
+    monkeypatch.setattr(point_connections.PointConnections, "_split_branches", lambda self, scan, *unused: scan)
     unlocated = camera_measure(camera, 3000, 1 << 16, region=region, seed=1, bands=bands)
     print(f"connected / marched by band: {measured['connected'] / measured['marched']}, z {measured['z']}; "
           f"branch edges not located: z {unlocated['z']}")

@@ -151,6 +151,9 @@ ARC_DIAGONALS = 2.0
 #: EDGE_RESOLUTION radians (float32 launch angles near π/2 resolve ~1e-7).
 EDGE_BISECTIONS = 10
 EDGE_ROUNDS = 3
+#: ... and this many times where only the layer a ray from outside enters differs (each step a
+#: straight ray to the medium, no march).
+ENTRY_BISECTIONS = 16
 EDGE_RESOLUTION = 4e-7
 #: The fields of a scan's branch label (:meth:`_Closest.branch`).
 BRANCH_KEYS = ("entry", "turns", "turned")
@@ -734,59 +737,61 @@ class PointConnections:
                            owned(mi.UInt32, wanted.ravel().astype(np.uint32)) > 0, extra.shape[1])
         return self._merge_scan(scan, {"theta": extra, **shot}, wanted)
 
-    def _split_branches(self, scan, pairs, shoot_angles):
+    def _split_branches(self, scan, pairs, shoot_angles, entry_index, outside):
         """The scan with the edges of the ray family's branches located (docs/design.md §16):
         where neighbouring angles' rays lie on different branches (:func:`_same_branch`), the
         miss jumps between them, and a root of the branch beside the jump may lie in the
         interval, the miss's sign at its ends telling nothing of it. Each such interval is
-        bisected :data:`EDGE_BISECTIONS` times on the branch label, and both final ends join
-        the scan: then every branch's part of the scan ends within 2^-EDGE_BISECTIONS of an
-        interval of its edge, and a root there has a bracket. An interval may hold several
-        edges: :data:`EDGE_ROUNDS` rounds bisect the ones left."""
+        bisected on the branch label and both final ends join the scan: then every branch's
+        part of the scan ends within 2^-bisections of an interval of its edge, and a root there
+        has a bracket. Where only the layer the ray enters differs, from an A outside the
+        medium (numpy ``outside`` per pair), the bisection needs no march: ``entry_index(pair,
+        θ)`` (the index where the straight ray from A meets the medium) decides it, for
+        :data:`ENTRY_BISECTIONS` steps; elsewhere each of :data:`EDGE_BISECTIONS` steps marches.
+        An interval may hold several edges: :data:`EDGE_ROUNDS` rounds bisect the ones left."""
         for _ in range(EDGE_ROUNDS):
             th = scan["theta"]
             resolution = np.diff(th, axis=1) > EDGE_RESOLUTION
-            label = [scan[key] for key in BRANCH_KEYS]
-            differs = ~((label[0][:, 1:] == label[0][:, :-1]) & (label[1][:, 1:] == label[1][:, :-1]) &
-                        (label[2][:, 1:] == label[2][:, :-1]))
-            edges = differs & resolution & np.isfinite(scan["f"][:, 1:]) & np.isfinite(scan["f"][:, :-1])
+            entry, turns, turned = (scan[key] for key in BRANCH_KEYS)
+            same_turns = (turns[:, 1:] == turns[:, :-1]) & (turned[:, 1:] == turned[:, :-1])
+            same_entry = entry[:, 1:] == entry[:, :-1]
+            edges = ~(same_turns & same_entry) & resolution & np.isfinite(scan["f"][:, 1:]) & \
+                np.isfinite(scan["f"][:, :-1])
             pair, column = np.nonzero(edges)
             if pair.size == 0:
                 break
+            # Both ends entered the medium before their closest points, in different layers.
+            entered = (entry[pair, column] > 0) & (entry[pair, column + 1] > 0)
+            by_entry = owned(mi.UInt32, (same_turns[pair, column] & entered & outside[pair]).astype(np.uint32)) > 0
             lo, hi = owned(mi.Float, th[pair, column].astype(np.float32)), \
                 owned(mi.Float, th[pair, column + 1].astype(np.float32))
             lanes = owned(mi.UInt32, pair.astype(np.uint32))
             lo_label = tuple(owned(type_, scan[key][pair, column].astype(dtype))
                              for key, type_, dtype in zip(BRANCH_KEYS, (mi.Float, mi.UInt32, mi.Float),
                                                           (np.float32, np.uint32, np.float32)))
-            ends = {"lo": None, "hi": None}
-            for _ in range(EDGE_BISECTIONS):
+            lo_entry = entry_index(lanes, lo)
+            for step in range(max(ENTRY_BISECTIONS, EDGE_BISECTIONS)):
                 mid = 0.5 * (lo + hi)
-                shot = shoot_angles(lanes, mid)
-                same = _same_branch(shot.branch(), lo_label)
-                for side, taken in (("lo", same), ("hi", ~same)):
-                    values = {"theta": mid, "f": shot.f, "distance": shot.distance,
-                              **dict(zip(BRANCH_KEYS, shot.branch()))}
-                    if ends[side] is None:
-                        ends[side] = {key: dr.select(taken, value, dr.nan if key == "theta" else value)
-                                      for key, value in values.items()}
-                    else:
-                        ends[side] = {key: dr.select(taken, value, ends[side][key])
-                                      for key, value in values.items()}
-                lo, hi = dr.select(same, mid, lo), dr.select(same, hi, mid)
-                dr.eval(lo, hi, ends)
+                marching = step < EDGE_BISECTIONS
+                same = entry_index(lanes, mid) == lo_entry
+                moving = mi.Bool(by_entry) if step < ENTRY_BISECTIONS else mi.Bool(False)
+                if marching:
+                    shot = shoot_angles(lanes, mid, ~by_entry)
+                    same = dr.select(by_entry, same, _same_branch(shot.branch(), lo_label))
+                    moving |= ~by_entry
+                lo, hi = dr.select(moving & same, mid, lo), dr.select(moving & ~same, mid, hi)
+                dr.eval(lo, hi)
             # Each edge's rank in its pair (np.nonzero is row-major) picks its two columns.
             slot = np.arange(pair.size) - np.searchsorted(pair, pair)
             width = 2 * (int(slot.max()) + 1)
             extra = {key: np.full((pairs, width), np.nan) for key in scan}
-            wanted = np.zeros((pairs, width), bool)
-            for k, side in enumerate(("lo", "hi")):
-                values = {key: np.asarray(value.numpy(), np.float64) for key, value in ends[side].items()}
-                shot_here = np.isfinite(values["theta"])
-                for key in scan:
-                    extra[key][pair, 2 * slot + k] = values[key]
-                wanted[pair, 2 * slot + k] = shot_here
-            scan = self._merge_scan(scan, extra, wanted)
+            for k, end in enumerate((lo, hi)):
+                shot = shoot_angles(lanes, end)
+                values = {"theta": end, "f": shot.f, "distance": shot.distance, **dict(zip(BRANCH_KEYS, shot.branch()))}
+                dr.eval(values)
+                for key, value in values.items():
+                    extra[key][pair, 2 * slot + k] = np.asarray(value.numpy(), np.float64)
+            scan = self._merge_scan(scan, extra, np.isfinite(extra["theta"]))
         return scan
 
     def _layered(self, A, B, inside, active, pairs, window=None, image=None):
@@ -821,6 +826,14 @@ class PointConnections:
             shot.distance = dr.select(shooting, shot.distance, dr.inf)
             return shot
 
+        def entry_index(pair, theta):
+            # The index where the straight ray from A first meets a surface (the medium's
+            # boundary, for an A outside it): the layer it enters decides its branch.
+            ray = mi.Ray3f(_take(A, pair), launch(theta, dr.zeros(mi.Vector3f, dr.width(pair)) + axis,
+                                                   _take(side, pair)))
+            hit = self.scene.ray_intersect(ray)
+            return dr.select(hit.is_valid(), self.medium.field.index_at(hit.p), 0.0)
+
         def scan_misses(theta, valid, per_pair):
             # Opaque: the angles per pair vary with the pairs (the critical angles, the windows),
             # and as a literal each count would compile the march again.
@@ -835,7 +848,8 @@ class PointConnections:
         table = {"theta": np.asarray(theta.numpy(), np.float64).reshape(pairs, scan),
                  **scan_misses(theta, valid, scan)}
         table = self._refine_scan(table, pairs, scan_misses)
-        table = self._split_branches(table, pairs, shoot_angles)
+        table = self._split_branches(table, pairs, shoot_angles, entry_index,
+                                     ~np.asarray(mi.Bool(inside | dr.zeros(mi.Bool, pairs)).numpy(), bool))
         scan = table["theta"].shape[1]
         theta, f, distance = (owned(mi.Float, table[key].astype(np.float32).ravel())
                               for key in ("theta", "f", "distance"))
