@@ -151,10 +151,10 @@ ARC_DIAGONALS = 2.0
 #: EDGE_RESOLUTION radians (float32 launch angles near π/2 resolve ~1e-7).
 EDGE_BISECTIONS = 10
 EDGE_ROUNDS = 3
+EDGE_RESOLUTION = 4e-7
 #: ... and this many times where only the layer a ray from outside enters differs (each step a
 #: straight ray to the medium, no march).
 ENTRY_BISECTIONS = 16
-EDGE_RESOLUTION = 4e-7
 #: The fields of a scan's branch label (:meth:`_Closest.branch`).
 BRANCH_KEYS = ("entry", "turns", "turned")
 
@@ -213,6 +213,13 @@ class _Closest:
 def _same_branch(a, b):
     """Whether two branch labels (:meth:`_Closest.branch`, per lane) are one branch."""
     return (a[0] == b[0]) & (a[1] == b[1]) & (a[2] == b[2])
+
+
+def _neighbours_alike(scan):
+    """(same entry, same turns): numpy (pairs, angles − 1), whether each scan angle's ray and
+    the next one's entered the medium in the same layer, and turned at the same faces."""
+    entry, turns, turned = (scan[key] for key in BRANCH_KEYS)
+    return entry[:, 1:] == entry[:, :-1], (turns[:, 1:] == turns[:, :-1]) & (turned[:, 1:] == turned[:, :-1])
 
 
 def _axis_vector(axis):
@@ -752,9 +759,8 @@ class PointConnections:
         for _ in range(EDGE_ROUNDS):
             th = scan["theta"]
             resolution = np.diff(th, axis=1) > EDGE_RESOLUTION
-            entry, turns, turned = (scan[key] for key in BRANCH_KEYS)
-            same_turns = (turns[:, 1:] == turns[:, :-1]) & (turned[:, 1:] == turned[:, :-1])
-            same_entry = entry[:, 1:] == entry[:, :-1]
+            entry = scan["entry"]
+            same_entry, same_turns = _neighbours_alike(scan)
             edges = ~(same_turns & same_entry) & resolution & np.isfinite(scan["f"][:, 1:]) & \
                 np.isfinite(scan["f"][:, :-1])
             pair, column = np.nonzero(edges)
@@ -855,10 +861,9 @@ class PointConnections:
                               for key in ("theta", "f", "distance"))
         # Brackets: neighbouring angles on one branch whose misses differ in sign (across a
         # branch's edge the miss jumps, and the edge itself is no root).
-        labels = [table[key] for key in BRANCH_KEYS]
-        one_branch = np.zeros(labels[0].shape, bool)
-        one_branch[:, :-1] = ((labels[0][:, 1:] == labels[0][:, :-1]) & (labels[1][:, 1:] == labels[1][:, :-1]) &
-                              (labels[2][:, 1:] == labels[2][:, :-1]))
+        same_entry, same_turns = _neighbours_alike(table)
+        one_branch = np.zeros(table["theta"].shape, bool)
+        one_branch[:, :-1] = same_entry & same_turns
         columns = dr.opaque(mi.UInt32, scan, 1)
         left = dr.arange(mi.UInt32, pairs * scan)
         left_pair = left // columns
