@@ -39,8 +39,8 @@ connected by the per-pair layered scan over its seeds' launch angles (:meth:`Cam
 which resolves those branches: one scan per mirror sequence, around that sequence's seeds, in
 the plane its rays lie in once unfolded across its mirrors (those parallel or perpendicular to
 the layer axis map the field onto itself). :func:`camera_miss_rate` measures the share missed
-on the camera's own rays: 0 at constant index, 0.45–0.66% in the shipped layered fields, 4–7%
-in smooth and grid ones (§16).
+on the camera's own rays: 0 at constant index, 0.04% in the laser tank (0.5–0.7% in the other
+shipped layered fields by the laxer test before 2026-12-25), 4–7% in smooth and grid ones (§16).
 
 Parameters (``props``, read with :mod:`nlvrl.params`; each refused by name outside its range):
 
@@ -71,7 +71,7 @@ from nlvrl._device import owned
 from nlvrl.media import marcher, mirrors
 from nlvrl.media.nonlinear import starts_inside
 from nlvrl.media.point_connections import (ARC_DIAGONALS, MIN_TURN, PointConnections, _point_at, _take,
-                                           miss_summary, newton_step, read_counts)
+                                           miss_summary, newton_step, onward, read_counts)
 from nlvrl.params import read_integer
 
 #: Parameters: (default, minimum, maximum).
@@ -769,7 +769,7 @@ def camera_measure(camera, points, rays, region=None, seed=0, bands=((0.0, 1.0),
     reach = dr.opaque(mi.Float, first + (camera.knots - 1) * spacing, 1)
     sigma_t = dr.opaque(mi.Float, solver._sigma_t, 1)
     low_d, high_d = (mi.Point3f(*(dr.opaque(mi.Float, float(c), 1) for c in corner)) for corner in (low, high))
-    is_mirror, bounces = solver._is_mirror, dr.opaque(mi.UInt32, solver.mirror_bounces)
+    bounces = dr.opaque(mi.UInt32, solver.mirror_bounces)
 
     def on_event(event, s, sampler):
         finite = dr.isfinite(event.length)
@@ -779,11 +779,7 @@ def camera_measure(camera, points, rays, region=None, seed=0, bands=((0.0, 1.0),
         attenuated = dr.exp(-event.optical_depth) * (dr.exp(-sigma_t * t0) - dr.exp(-sigma_t * t1)) / sigma_t
         s.integral += dr.select(kept, dr.select(sigma_t > 0, attenuated, t1 - t0), 0.0)
         s.travelled += length
-        going = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
-        direction = event.direction
-        if is_mirror is not None:
-            reflects, _, direction = mirrors.mirror_reflection(is_mirror, event, bounces, True)
-            going |= reflects
+        going, direction = onward(solver, event, bounces)
         return s, direction, going & (s.travelled < reach)
 
     sampler = mi.load_dict({"type": "independent"})

@@ -342,6 +342,18 @@ def newton_step(point, arrival, target, dp1, dp2, e1, e2):
     return dr.select(turn > MAX_TURN, MAX_TURN / turn, 1.0) * (a1 * e1 + a2 * e2), turn
 
 
+def _same_ray(apart, tube, arrival, spread, tolerance):
+    """Whether two launch directions ``apart`` (their difference) lie within ``spread`` and the
+    ray tube ``tube`` (∂p/∂α₁, ∂p/∂α₂, e₁, e₂ of one of them) maps their difference to less than
+    :data:`DUPLICATE_MISS` tolerances across the ray (``arrival`` its direction at B): the
+    closest point's slide along the ray is no miss (a ray that grazes the faces of a layered
+    field slides far for a small turn)."""
+    dp1, dp2, e1, e2 = tube
+    moved = dp1 * dr.dot(apart, e1) + dp2 * dr.dot(apart, e2)
+    moved = dr.fma(arrival, -dr.dot(moved, arrival), moved)
+    return (dr.norm(apart) < spread) & (dr.norm(moved) < DUPLICATE_MISS * tolerance)
+
+
 def miss_summary(connections, found, origin, sampled, target, inside, made):
     """The miss rate's dict (:func:`miss_rate`) and the missed lanes: a lane of ``made`` (a
     ray from ``origin`` along ``sampled`` through ``target``) is missed when no connection of
@@ -349,17 +361,14 @@ def miss_summary(connections, found, origin, sampled, target, inside, made):
     to within :data:`DUPLICATE_MISS` tolerances across the ray at ``target`` (and within
     :data:`DUPLICATE_SPREAD` tolerances / √J), the duplicates' test. A root of a neighbouring
     branch of a layered field passes the spread alone (docs/design.md §16)."""
-    shot, dp1, dp2, e1, e2 = connections._shoot_with_tangents(origin, sampled, target, inside, made)
+    shot, *tube = connections._shoot_with_tangents(origin, sampled, target, inside, made)
     pair = found.pair
-    apart = found.direction - _take(sampled, pair)
-    moved = _take(dp1, pair) * dr.dot(apart, _take(e1, pair)) + _take(dp2, pair) * dr.dot(apart, _take(e2, pair))
-    arrival = _take(shot.direction, pair)
-    moved = dr.fma(arrival, -dr.dot(moved, arrival), moved)
     tolerance = connections._tolerance
     spread = DUPLICATE_SPREAD * tolerance / dr.sqrt(dr.maximum(found.jacobian, 1e-30))
+    same = _same_ray(found.direction - _take(sampled, pair), [_take(value, pair) for value in tube],
+                     _take(shot.direction, pair), spread, tolerance)
     hits = dr.zeros(mi.UInt32, dr.width(made))
-    dr.scatter_add(hits, mi.UInt32(1), pair, found.found & (dr.norm(apart) < spread) &
-                   (dr.norm(moved) < DUPLICATE_MISS * tolerance))
+    dr.scatter_add(hits, mi.UInt32(1), pair, found.found & same)
     missed_lanes = made & (hits == 0)
     pairs = int(dr.sum(mi.UInt32(made))[0])
     missed = int(dr.sum(mi.UInt32(missed_lanes))[0])
@@ -884,7 +893,7 @@ class PointConnections:
         f_lo, f_hi = dr.gather(mi.Float, f, brackets), dr.gather(mi.Float, f, brackets + 1)
         d_lo, d_hi = dr.gather(mi.Float, distance, brackets), dr.gather(mi.Float, distance, brackets + 1)
         A_b, B_b, inside_b = _take(A, pair_b), _take(B, pair_b), _take(inside, pair_b)
-        axis_b, side_b, normal_b = dr.zeros(mi.Vector3f, count) + axis, _take(side, pair_b), _take(normal, pair_b)
+        axis_b, side_b = dr.zeros(mi.Vector3f, count) + axis, _take(side, pair_b)
         best = dr.select(d_lo < d_hi, lo, hi)
         best_distance = dr.minimum(d_lo, d_hi)
         refining = best_distance > self._tolerance
@@ -894,9 +903,8 @@ class PointConnections:
             step = f_hi * (hi - lo) / (f_hi - f_lo)
             mid = dr.select(dr.isfinite(step), hi - step, 0.5 * (lo + hi))
             mid = dr.clip(mid, dr.minimum(lo, hi), dr.maximum(lo, hi))
-            shot = self._shoot(A_b, launch(mid, axis_b, side_b), B_b, inside_b, refining)
-            f_mid = _signed_miss(shot, normal_b, B_b)
-            f_mid = dr.select(dr.isfinite(f_mid), f_mid, dr.copysign(dr.largest(mi.Float), f_hi))
+            shot = shoot_angles(pair_b, mid, refining)
+            f_mid = dr.select(dr.isfinite(shot.f), shot.f, dr.copysign(dr.largest(mi.Float), f_hi))
             keeps_lo = (f_mid < 0) == (f_hi < 0)
             lo, f_lo = (dr.select(refining, dr.select(keeps_lo, lo, hi), lo),
                         dr.select(refining, dr.select(keeps_lo, 0.5 * f_lo, f_hi), f_lo))
@@ -1026,19 +1034,14 @@ class PointConnections:
         lane = dr.arange(mi.UInt32, width)
         rank = lane - dr.gather(mi.UInt32, owned(mi.UInt32, first), pair)
         dr.eval(rank, spread)
-        dp1, dp2, e1, e2 = tangents
 
         # Each candidate against every earlier one of its pair, in a symbolic loop: unrolled in
         # Python, the comparisons would make a kernel as long as the most candidates a pair has
         # (hundreds through a closed furnace's mirrors), compiled anew for every count.
         def compare(earlier, duplicate):
             other = lane - earlier
-            apart = _take(found.direction, other) - found.direction
-            moved = dp1 * dr.dot(apart, e1) + dp2 * dr.dot(apart, e2)
-            # Across the ray only: the closest point's slide along it is no miss (a ray that
-            # grazes the faces of a layered field slides far for a small turn).
-            moved = dr.fma(found.arrival, -dr.dot(moved, found.arrival), moved)
-            same = (dr.norm(apart) < spread) & (dr.norm(moved) < DUPLICATE_MISS * self._tolerance)
+            same = _same_ray(_take(found.direction, other) - found.direction, tangents, found.arrival, spread,
+                             self._tolerance)
             duplicate |= dr.gather(mi.Bool, found.found, other) & same
             return earlier + 1, duplicate
 
@@ -1103,12 +1106,24 @@ class _Walk:
     travelled: mi.Float   # arc length of the pieces so far
 
 
+def onward(connections, event, bounces):
+    """(going, next direction) of a plain walk along a connection's ray: on through index faces
+    and null surfaces, reflected by the planar mirrors as ``connections`` follows them
+    (``bounces``: its opaque bound), ended by any other surface."""
+    going = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
+    direction = event.direction
+    if connections._is_mirror is not None:
+        reflects, _, direction = mirrors.mirror_reflection(connections._is_mirror, event, bounces, True)
+        going |= reflects
+    return going, direction
+
+
 def _point_at(connections, origin, direction, inside, arc):
     """The point at arc length ``arc`` along the marched rays (NaN where they end before), through
     the planar mirrors as ``connections`` follows them."""
     width = dr.width(arc)
 
-    is_mirror, bounces = connections._is_mirror, dr.opaque(mi.UInt32, connections.mirror_bounces)
+    bounces = dr.opaque(mi.UInt32, connections.mirror_bounces)
 
     def on_event(event, s, sampler):
         finite = dr.isfinite(event.length)
@@ -1116,11 +1131,7 @@ def _point_at(connections, origin, direction, inside, arc):
         here = ~dr.isfinite(s.point.x) & (s.travelled + length >= arc)
         s.point = dr.select(here, dr.fma(event.direction, arc - s.travelled, event.origin), s.point)
         s.travelled += dr.select(finite, event.length, 0.0)
-        going = (event.kind == marcher.FACE) | (event.kind == marcher.PASS)
-        d = event.direction
-        if is_mirror is not None:
-            reflects, _, d = mirrors.mirror_reflection(is_mirror, event, bounces, True)
-            going |= reflects
+        going, d = onward(connections, event, bounces)
         return s, d, going & ~dr.isfinite(s.point.x)
 
     state = _Walk(point=dr.full(mi.Point3f, dr.nan, width), travelled=dr.zeros(mi.Float, width))
